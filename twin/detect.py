@@ -35,7 +35,7 @@ import math
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -427,6 +427,19 @@ def _merge_boxes(
     return list(groups.values())
 
 
+class _Object(NamedTuple):
+    """One object as the detectors use it internally (`Cluster` is its public, copied form)."""
+
+    points: np.ndarray  # (n, 2), may be a view into the frame's kept points
+    index: np.ndarray  # (n,)
+    edge_lo_rad: float
+    edge_hi_rad: float
+    lo_nohit: bool
+    hi_nohit: bool
+    bounds: tuple[float, float, float, float]  # x min, x max, y min, y max of the points
+    near_m: float  # distance from the robot to the nearest point
+
+
 def _clusters(
     pts_all: np.ndarray,
     idx_all: np.ndarray,
@@ -437,18 +450,19 @@ def _clusters(
     angle_of,
     step_rad: float,
     p: DetectParams,
-    max_range_m: float,
-) -> list[Cluster]:
-    """Group the kept points; `angle_of(i)` gives the world direction of slot i (ray or column)."""
-    # Range per slot (inf where no hit) and whether the slot was dropped as map / robot.
-    if idx_all.shape[0] == n_slots:  # every slot hit (idx_all is then 0 .. n_slots - 1)
-        slot_range = range_all
-    else:
-        slot_range = np.full(n_slots, np.inf)
-        slot_range[idx_all] = range_all
-    pts, idx, rng = pts_all[keep], idx_all[keep], range_all[keep]
-    if pts.shape[0] == 0:
+    robot_xy: tuple[float, float],
+) -> list[_Object]:
+    """Group the kept points; `angle_of(i)` gives the world direction of slot i (ray or column).
+
+    pts_all / idx_all / range_all are every slot that hit (in slot order), keep marks the points
+    that are neither map nor robot.
+    """
+    kept = keep.nonzero()[0]  # positions into the hits
+    if kept.shape[0] == 0:
         return []
+    # Integer take, not a boolean mask: a masked (n, 2) gather costs ~10x more in numpy 2.
+    pts, idx, rng = pts_all.take(kept, axis=0), idx_all.take(kept), range_all.take(kept)
+    run_idx = idx
     if wrap and pts.shape[0] > 1 and idx[0] == 0 and idx[-1] == n_slots - 1:
         # An object across ray 0: rotate so that the scan starts after the first break.
         jump = np.hypot(*(pts[0] - pts[-1]))
@@ -457,69 +471,88 @@ def _clusters(
             if breaks.shape[0]:
                 shift = int(breaks[0]) + 1
                 order = np.concatenate((np.arange(shift, idx.shape[0]), np.arange(shift)))
-                pts, idx, rng = pts[order], idx[order], rng[order]
-                idx_unwrapped = np.where(np.arange(idx.shape[0]) >= idx.shape[0] - shift, idx + n_slots, idx)
-                starts, stops = _segment_runs(pts, idx_unwrapped, rng, step_rad, p)
-                return _finish(
-                    pts, idx, rng, starts, stops, slot_range, n_slots, wrap, angle_of, p, max_range_m
-                )
-    starts, stops = _segment_runs(pts, idx, rng, step_rad, p)
-    return _finish(pts, idx, rng, starts, stops, slot_range, n_slots, wrap, angle_of, p, max_range_m)
-
-
-def _edge_angle(
-    slot: int, outer: int, slot_range: np.ndarray, n_slots: int, wrap: bool, angle_of, margin_m: float
-) -> float:
-    """Mid-angle to the outer neighbour if it saw something clearly farther (a silhouette), else NaN."""
-    if not wrap and not 0 <= outer < n_slots:
-        return math.nan  # the image border: the object may continue
-    if not slot_range[outer % n_slots] > slot_range[slot] + margin_m:
-        return math.nan  # nearer (occluder) or as near (touching a wall): the object may continue
-    return 0.5 * (angle_of(slot) + angle_of(outer))
-
-
-def _finish(
-    pts, idx, rng, starts, stops, slot_range, n_slots, wrap, angle_of, p, max_range_m
-) -> list[Cluster]:
-    # Each run's bounding box in four reductions over all runs at once.
+                pts, idx, rng, kept = pts[order], idx[order], rng[order], kept[order]
+                run_idx = np.where(np.arange(idx.shape[0]) >= idx.shape[0] - shift, idx + n_slots, idx)
+    starts, stops = _segment_runs(pts, run_idx, rng, step_rad, p)
+    # Each run's bounding box and nearest point in a few reductions over all runs at once.
     lows = np.minimum.reduceat(pts, starts, axis=0).tolist()
     highs = np.maximum.reduceat(pts, starts, axis=0).tolist()
-    bounds = [[a[0], b[0], a[1], b[1]] for a, b in zip(lows, highs, strict=True)]
-    runs = list(zip(starts.tolist(), stops.tolist(), bounds, strict=True))
-    if len(runs) > 1:
-        groups = _merge_boxes([r[2] for r in runs], p.merge_m, 2.0 * p.face_tol_m, p.gap_max_m)
+    bounds = [(a[0], b[0], a[1], b[1]) for a, b in zip(lows, highs, strict=True)]
+    if len(bounds) > 1:
+        groups = _merge_boxes(bounds, p.merge_m, 2.0 * p.face_tol_m, p.gap_max_m)
     else:
-        groups = [[0]] * len(runs)
-    out: list[Cluster] = []
+        groups = [[0]]
+    starts_l, stops_l = starts.tolist(), stops.tolist()
+    near = None
+    out: list[_Object] = []
+    n_hits = idx_all.shape[0]
     for g in groups:
-        g = sorted(g)
-        count = sum(runs[k][1] - runs[k][0] for k in g)
+        count = sum(stops_l[k] - starts_l[k] for k in g)
         if count < p.min_points:
             continue
-        a0, b1 = runs[g[0]][0], runs[g[-1]][1]
+        if near is None:
+            rx, ry = robot_xy
+            near = np.minimum.reduceat(np.hypot(pts[:, 0] - rx, pts[:, 1] - ry), starts).tolist()
+        a0, b1 = starts_l[g[0]], stops_l[g[-1]]
         if b1 - a0 == count:  # consecutive runs: one slice
-            c_pts, c_idx = pts[a0:b1].copy(), idx[a0:b1].copy()
+            c_pts, c_idx = pts[a0:b1], idx[a0:b1]
         else:
-            sel = np.concatenate([np.arange(runs[k][0], runs[k][1]) for k in g])
+            sel = np.concatenate([np.arange(starts_l[k], stops_l[k]) for k in g])
             c_pts, c_idx = pts[sel], idx[sel]
-        first, last = int(idx[runs[g[0]][0]]), int(idx[runs[g[-1]][1] - 1])
-
-        lo = _edge_angle(first, first - 1, slot_range, n_slots, wrap, angle_of, p.wall_tol_m)
-        hi = _edge_angle(last, last + 1, slot_range, n_slots, wrap, angle_of, p.wall_tol_m)
-        lo_nohit = (wrap or first > 0) and math.isinf(slot_range[(first - 1) % n_slots])
-        hi_nohit = (wrap or last < n_slots - 1) and math.isinf(slot_range[(last + 1) % n_slots])
-        out.append(
-            Cluster(
-                points=c_pts,
-                index=c_idx,
-                edge_lo_rad=lo,
-                edge_hi_rad=hi,
-                lo_nohit=bool(lo_nohit),
-                hi_nohit=bool(hi_nohit),
-                max_range_m=max_range_m,
+        if len(g) == 1:
+            box = bounds[g[0]]
+            near_m = near[g[0]]
+        else:
+            box = (
+                min(bounds[k][0] for k in g),
+                max(bounds[k][1] for k in g),
+                min(bounds[k][2] for k in g),
+                max(bounds[k][3] for k in g),
             )
-        )
+            near_m = min(near[k] for k in g)
+        # The outer neighbours of the first and last slot: the hits next to them in slot order,
+        # if those are the neighbouring slots (else the neighbour returned nothing).
+        first, last = int(idx[a0]), int(idx[b1 - 1])
+        q_lo, q_hi = int(kept[a0]) - 1, int(kept[b1 - 1]) + 1
+        lo = hi = math.nan
+        lo_nohit = hi_nohit = False
+        if wrap or first > 0:
+            outer = first - 1
+            if q_lo < 0 and wrap:
+                q_lo += n_hits
+            if 0 <= q_lo and int(idx_all[q_lo]) == outer % n_slots:
+                if float(range_all[q_lo]) > float(range_all[kept[a0]]) + p.wall_tol_m:
+                    lo = 0.5 * (angle_of(first) + angle_of(outer))
+            else:
+                lo_nohit = True
+                lo = 0.5 * (angle_of(first) + angle_of(outer))
+        if wrap or last < n_slots - 1:
+            outer = last + 1
+            if q_hi >= n_hits and wrap:
+                q_hi -= n_hits
+            if q_hi < n_hits and int(idx_all[q_hi]) == outer % n_slots:
+                if float(range_all[q_hi]) > float(range_all[kept[b1 - 1]]) + p.wall_tol_m:
+                    hi = 0.5 * (angle_of(last) + angle_of(outer))
+            else:
+                hi_nohit = True
+                hi = 0.5 * (angle_of(last) + angle_of(outer))
+        out.append(_Object(c_pts, c_idx, lo, hi, lo_nohit, hi_nohit, box, near_m))
     return out
+
+
+def _public(objects: list[_Object], max_range_m: float) -> list[Cluster]:
+    return [
+        Cluster(
+            points=o.points.copy(),
+            index=o.index.copy(),
+            edge_lo_rad=o.edge_lo_rad,
+            edge_hi_rad=o.edge_hi_rad,
+            lo_nohit=o.lo_nohit,
+            hi_nohit=o.hi_nohit,
+            max_range_m=max_range_m,
+        )
+        for o in objects
+    ]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -554,11 +587,14 @@ def box_improved(
     max_range_m: float = math.inf,
 ) -> tuple[float, float, float, float]:
     """Box from an object's visible faces, silhouette edges and the size prior -> (cx, cy, d1, d2)."""
-    return _box_improved(points, robot_xy, edge_lo_rad, edge_hi_rad, p, nohit, max_range_m)[:4]
+    (x0, y0), (x1, y1) = _col_min_max(points)
+    bounds = (x0, x1, y0, y1)
+    return _box_improved(points, bounds, robot_xy, edge_lo_rad, edge_hi_rad, p, nohit, max_range_m)[:4]
 
 
 def _box_improved(
     points: np.ndarray,
+    bounds: tuple[float, float, float, float],
     robot_xy: tuple[float, float],
     edge_lo_rad: float,
     edge_hi_rad: float,
@@ -592,7 +628,7 @@ def _box_improved(
     if points.shape[0] <= _PY_FACES_MAX:
         # Few points (the laser's objects): plain floats beat numpy's per-call cost; same arithmetic.
         xl, yl = points[:, 0].tolist(), points[:, 1].tolist()
-        x0, x1, y0, y1 = min(xl), max(xl), min(yl), max(yl)
+        x0, x1, y0, y1 = bounds
         x_side = -1 if rx < x0 - tol else (1 if rx > x1 + tol else 0)  # -1: the west face faces the robot
         y_side = -1 if ry < y0 - tol else (1 if ry > y1 + tol else 0)
         if x_side:
@@ -612,7 +648,7 @@ def _box_improved(
         first, last = [xl[0], yl[0]], [xl[-1], yl[-1]]
     else:
         xs, ys = points[:, 0], points[:, 1]
-        (x0, y0), (x1, y1) = _col_min_max(points)
+        x0, x1, y0, y1 = bounds
         x_side = -1 if rx < x0 - tol else (1 if rx > x1 + tol else 0)  # -1: the west face faces the robot
         y_side = -1 if ry < y0 - tol else (1 if ry > y1 + tol else 0)
         on_x = np.abs(xs - (x0 if x_side < 0 else x1)) <= tol2 if x_side else np.zeros(xs.shape, bool)
@@ -892,7 +928,19 @@ def laser_objects(
     exclude_circles: np.ndarray | None = None,
 ) -> list[Cluster]:
     """Steps 1-3 for the laser: Eq. 1 points, static map removed, grouped into objects."""
-    p = params or _DEFAULT_PARAMS
+    objects = _laser_objects(x_m, y_m, yaw_rad, ranges_m, walls, params or _DEFAULT_PARAMS, exclude_circles)
+    return _public(objects, LASER_MAX_M)
+
+
+def _laser_objects(
+    x_m: float,
+    y_m: float,
+    yaw_rad: float,
+    ranges_m: np.ndarray,
+    walls: np.ndarray | StaticMap,
+    p: DetectParams,
+    exclude_circles: np.ndarray | None,
+) -> list[_Object]:
     r = np.asarray(ranges_m, dtype=np.float64)
     if r.shape != (LASER_RAYS,):
         raise ValueError(f"laser scan has shape {r.shape}; expected ({LASER_RAYS},)")
@@ -907,7 +955,7 @@ def laser_objects(
     def angle_of(k: int) -> float:
         return yaw_rad + k * _LASER_STEP_RAD
 
-    return _clusters(pts, idx, keep, rr, LASER_RAYS, True, angle_of, _LASER_STEP_RAD, p, LASER_MAX_M)
+    return _clusters(pts, idx, keep, rr, LASER_RAYS, True, angle_of, _LASER_STEP_RAD, p, (x_m, y_m))
 
 
 def camera_objects(
@@ -926,6 +974,20 @@ def camera_objects(
     depth discontinuities against the background (or the image border, or a wall it touches).
     """
     p = params or _DEFAULT_PARAMS
+    objects = _camera_objects(x_m, y_m, yaw_rad, depth_m, walls, p, exclude_circles, angles_rad)
+    return _public(objects, CAMERA_MAX_M)
+
+
+def _camera_objects(
+    x_m: float,
+    y_m: float,
+    yaw_rad: float,
+    depth_m: np.ndarray,
+    walls: np.ndarray | StaticMap,
+    p: DetectParams,
+    exclude_circles: np.ndarray | None,
+    angles_rad: np.ndarray | None,
+) -> list[_Object]:
     z = np.asarray(depth_m, dtype=np.float64)
     if z.ndim != 1 or z.shape[0] < 8:
         raise ValueError(f"camera row has shape {z.shape}; expected (W,) with W >= 8")
@@ -944,7 +1006,7 @@ def camera_objects(
     # The gap rule's spacing uses z-depth: close enough to range within the 77 degree FoV.
     step_rad = CAMERA_FOV_RAD / z.shape[0]
     pc = _camera_params(p)
-    return _clusters(pts, idx, keep, zz, z.shape[0], False, angle_of, step_rad, pc, CAMERA_MAX_M)
+    return _clusters(pts, idx, keep, zz, z.shape[0], False, angle_of, step_rad, pc, (x_m, y_m))
 
 
 def detect_laser(
@@ -960,8 +1022,8 @@ def detect_laser(
 ) -> list[Detection]:
     """Sec. 4.1.1: obstacles in one 360-ray scan (ray k at yaw + k degrees), beyond the static map."""
     p = params or _DEFAULT_PARAMS
-    clusters = laser_objects(x_m, y_m, yaw_rad, ranges_m, walls, p, exclude_circles)
-    return [_to_detection(c, x_m, y_m, "laser", method, p) for c in clusters]
+    objects = _laser_objects(x_m, y_m, yaw_rad, ranges_m, walls, p, exclude_circles)
+    return [_to_detection(o, x_m, y_m, "laser", method, p, LASER_MAX_M) for o in objects]
 
 
 def detect_camera(
@@ -980,48 +1042,49 @@ def detect_camera(
     p = params or _DEFAULT_PARAMS
     z = np.asarray(depth_m, dtype=np.float64)
     theta = column_angles(z.shape[0], angles_rad) if z.ndim == 1 else None
-    clusters = camera_objects(x_m, y_m, yaw_rad, z, walls, p, exclude_circles, theta)
+    objects = _camera_objects(x_m, y_m, yaw_rad, z, walls, p, exclude_circles, theta)
     out = []
-    for c in clusters:
+    for c in objects:
         lo, hi = int(c.index[0]), int(c.index[-1])
         partial = lo == 0 or hi == z.shape[0] - 1
         if method == "paper":
             assert theta is not None
             cx, cy, w, h = camera_box_paper(z, lo, hi, x_m, y_m, yaw_rad, theta)
-            rng = float(np.hypot(c.points[:, 0] - x_m, c.points[:, 1] - y_m).min())
             n = int(c.points.shape[0])
-            out.append(Detection(cx, cy, abs(w), abs(h), "camera", "paper", rng, n, partial))
+            out.append(Detection(cx, cy, abs(w), abs(h), "camera", "paper", c.near_m, n, partial))
         else:
-            out.append(_to_detection(c, x_m, y_m, "camera", method, p, partial))
+            out.append(_to_detection(c, x_m, y_m, "camera", method, p, CAMERA_MAX_M, partial))
     return out
 
 
 def _to_detection(
-    c: Cluster,
+    c: _Object,
     x_m: float,
     y_m: float,
     source: Literal["laser", "camera"],
     method: Method,
     p: DetectParams,
+    max_range_m: float,
     partial: bool = False,
 ) -> Detection:
     if method == "paper":
-        cx, cy, w, h = box_minmax(c.points)
+        x0, x1, y0, y1 = c.bounds  # box_minmax
+        cx, cy, w, h = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
     elif method == "improved":
         cx, cy, w, h, complete = _box_improved(
             c.points,
+            c.bounds,
             (x_m, y_m),
             c.edge_lo_rad,
             c.edge_hi_rad,
             p,
             (c.lo_nohit, c.hi_nohit),
-            c.max_range_m,
+            max_range_m,
         )
         partial = partial or not complete
     else:
         raise ValueError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
-    rng = float(np.hypot(c.points[:, 0] - x_m, c.points[:, 1] - y_m).min())
-    return Detection(cx, cy, w, h, source, method, rng, int(c.points.shape[0]), partial)
+    return Detection(cx, cy, w, h, source, method, c.near_m, int(c.points.shape[0]), partial)
 
 
 # ---------------------------------------------------------------------------------------------
