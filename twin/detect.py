@@ -362,22 +362,36 @@ def _gap_m(range_m: np.ndarray, step_rad: float, p: DetectParams) -> np.ndarray:
     return np.minimum(np.maximum(range_m * k + 3.0 * p.noise_m, p.gap_min_m), p.gap_max_m)
 
 
-def _segment_runs(pts: np.ndarray, idx: np.ndarray, ranges: np.ndarray, step_rad: float, p: DetectParams):
-    """Start/stop positions (into pts) of runs of neighbouring rays whose points are close."""
+def _segment_runs(
+    pts: np.ndarray, idx: np.ndarray, ranges: np.ndarray, step_rad: float, p: DetectParams
+) -> tuple[list[int], list[int]]:
+    """Start/stop positions (into pts) of runs of neighbouring rays whose points are close.
+
+    Consecutive points split where their slots are not neighbours or they are farther apart than
+    `_gap_m` of the larger range. The gap lies in [min(gap_min, gap_max), gap_max], so only the few
+    pairs between those two bounds need it; it is computed for them alone, in the same float
+    operations as `_gap_m` (the vectorised rule, element by element).
+    """
     n = pts.shape[0]
     if n == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return [], []
     d = np.subtract(pts[1:], pts[:-1])
     jump2 = np.einsum("ij,ij->i", d, d)
-    gap = _gap_m(np.maximum(ranges[:-1], ranges[1:]), step_rad, p)
-    cut = np.flatnonzero(((idx[1:] - idx[:-1]) != 1) | (jump2 > gap * gap)) + 1
-    starts = np.empty(cut.shape[0] + 1, dtype=cut.dtype)
-    starts[0] = 0
-    starts[1:] = cut
-    stops = np.empty_like(starts)
-    stops[:-1] = cut
-    stops[-1] = n
-    return starts, stops
+    g_hi = p.gap_max_m
+    g_lo = min(p.gap_min_m, g_hi)
+    maybe = jump2 > g_lo * g_lo
+    maybe |= (idx[1:] - idx[:-1]) != 1
+    cuts = []
+    for i in maybe.nonzero()[0].tolist():
+        j2 = float(jump2[i])
+        if j2 > g_hi * g_hi or int(idx[i + 1]) - int(idx[i]) != 1:
+            cuts.append(i + 1)
+            continue
+        r = max(float(ranges[i]), float(ranges[i + 1]))
+        gap = min(max(r * _gap_factor(step_rad, p.gap_lambda_rad) + 3.0 * p.noise_m, p.gap_min_m), g_hi)
+        if j2 > gap * gap:
+            cuts.append(i + 1)
+    return [0, *cuts], [*cuts, n]
 
 
 def _continues(a: list[float], b: list[float], k: int, tol_m: float, gap_m: float, max_gap_m: float) -> bool:
@@ -473,7 +487,8 @@ def _clusters(
                 order = np.concatenate((np.arange(shift, idx.shape[0]), np.arange(shift)))
                 pts, idx, rng, kept = pts[order], idx[order], rng[order], kept[order]
                 run_idx = np.where(np.arange(idx.shape[0]) >= idx.shape[0] - shift, idx + n_slots, idx)
-    starts, stops = _segment_runs(pts, run_idx, rng, step_rad, p)
+    starts_l, stops_l = _segment_runs(pts, run_idx, rng, step_rad, p)
+    starts = np.array(starts_l, dtype=np.intp)
     # Each run's bounding box and nearest point in a few reductions over all runs at once.
     lows = np.minimum.reduceat(pts, starts, axis=0).tolist()
     highs = np.maximum.reduceat(pts, starts, axis=0).tolist()
@@ -482,7 +497,6 @@ def _clusters(
         groups = _merge_boxes(bounds, p.merge_m, 2.0 * p.face_tol_m, p.gap_max_m)
     else:
         groups = [[0]]
-    starts_l, stops_l = starts.tolist(), stops.tolist()
     near = None
     out: list[_Object] = []
     n_hits = idx_all.shape[0]
