@@ -602,12 +602,15 @@ def box_improved(
 ) -> tuple[float, float, float, float]:
     """Box from an object's visible faces, silhouette edges and the size prior -> (cx, cy, d1, d2)."""
     (x0, y0), (x1, y1) = _col_min_max(points)
-    bounds = (x0, x1, y0, y1)
-    return _box_improved(points, bounds, robot_xy, edge_lo_rad, edge_hi_rad, p, nohit, max_range_m)[:4]
+    xs, ys = points[:, 0], points[:, 1]
+    return _box_improved(xs, ys, (x0, x1, y0, y1), robot_xy, edge_lo_rad, edge_hi_rad, p, nohit, max_range_m)[
+        :4
+    ]
 
 
 def _box_improved(
-    points: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
     bounds: tuple[float, float, float, float],
     robot_xy: tuple[float, float],
     edge_lo_rad: float,
@@ -616,7 +619,7 @@ def _box_improved(
     nohit: tuple[bool, bool],
     max_range_m: float,
 ) -> tuple[float, float, float, float, bool]:
-    """`box_improved` and whether the box is complete (False: only a lower bound of the object).
+    """`box_improved` of the points (xs, ys) and whether the box is complete (False: a lower bound).
 
     An axis-aligned box shows the robot at most one face per axis: the x-face (x = const) when the
     robot is outside the box's x span, the y-face likewise. Each of the box's four sides is bounded
@@ -635,120 +638,154 @@ def _box_improved(
     grazing-face case. An axis the prior does not fit keeps the estimates (open sides: the points);
     if such an axis has an open side, or no face was recognised, the box is incomplete (a lower
     bound: an object occluded on both sides, a few far points).
+
+    `bounds` are the points' (x min, x max, y min, y max). A face point lies within 2 face_tol_m of
+    the extreme coordinate: |v - x min| is v - x min exactly (v >= x min), so no abs is taken.
     """
     rx, ry = robot_xy
     tol = p.face_tol_m
     tol2 = 2 * tol
-    if points.shape[0] <= _PY_FACES_MAX:
+    x0, x1, y0, y1 = bounds
+    x_side = -1 if rx < x0 - tol else (1 if rx > x1 + tol else 0)  # -1: the west face faces the robot
+    y_side = -1 if ry < y0 - tol else (1 if ry > y1 + tol else 0)
+    if xs.shape[0] <= _PY_FACES_MAX:
         # Few points (the laser's objects): plain floats beat numpy's per-call cost; same arithmetic.
-        xl, yl = points[:, 0].tolist(), points[:, 1].tolist()
-        x0, x1, y0, y1 = bounds
-        x_side = -1 if rx < x0 - tol else (1 if rx > x1 + tol else 0)  # -1: the west face faces the robot
-        y_side = -1 if ry < y0 - tol else (1 if ry > y1 + tol else 0)
-        if x_side:
-            xe = x0 if x_side < 0 else x1
-            fx_i = [i for i, v in enumerate(xl) if abs(v - xe) <= tol2]
+        xl, yl = xs.tolist(), ys.tolist()
+        if x_side < 0:
+            fx_i = [i for i, v in enumerate(xl) if v - x0 <= tol2]
+        elif x_side:
+            fx_i = [i for i, v in enumerate(xl) if x1 - v <= tol2]
         else:
             fx_i = []
-        if y_side:
-            ye = y0 if y_side < 0 else y1
-            fy_i = [i for i, v in enumerate(yl) if abs(v - ye) <= tol2]
+        if y_side < 0:
+            fy_i = [i for i, v in enumerate(yl) if v - y0 <= tol2]
+        elif y_side:
+            fy_i = [i for i, v in enumerate(yl) if y1 - v <= tol2]
         else:
             fy_i = []
         xf = _median_list([xl[i] for i in fx_i])
         yf = _median_list([yl[i] for i in fy_i])
+        # A face is real when it has points beyond the corner it shares with the other face.
         has_x = bool(x_side) and _two_off(fx_i, yl, yf, tol2)
         has_y = bool(y_side) and _two_off(fy_i, xl, xf, tol2)
-        first, last = [xl[0], yl[0]], [xl[-1], yl[-1]]
+        first, last = (xl[0], yl[0]), (xl[-1], yl[-1])
     else:
-        xs, ys = points[:, 0], points[:, 1]
-        x0, x1, y0, y1 = bounds
-        x_side = -1 if rx < x0 - tol else (1 if rx > x1 + tol else 0)  # -1: the west face faces the robot
-        y_side = -1 if ry < y0 - tol else (1 if ry > y1 + tol else 0)
-        on_x = np.abs(xs - (x0 if x_side < 0 else x1)) <= tol2 if x_side else np.zeros(xs.shape, bool)
-        on_y = np.abs(ys - (y0 if y_side < 0 else y1)) <= tol2 if y_side else np.zeros(ys.shape, bool)
+        if x_side < 0:
+            on_x = np.subtract(xs, x0) <= tol2
+        elif x_side:
+            on_x = np.subtract(x1, xs) <= tol2
+        if y_side < 0:
+            on_y = np.subtract(ys, y0) <= tol2
+        elif y_side:
+            on_y = np.subtract(y1, ys) <= tol2
         # The face's line: the median of its points (robust to the other face's points near the corner).
-        xf = _median(xs[on_x])
-        yf = _median(ys[on_y])
-        # A face is real when it has points beyond the corner it shares with the other face.
-        has_x = bool(x_side) and int(np.count_nonzero(on_x & ~(np.abs(ys - yf) <= tol2))) >= 2
-        has_y = bool(y_side) and int(np.count_nonzero(on_y & ~(np.abs(xs - xf) <= tol2))) >= 2
-        first, last = points[0].tolist(), points[-1].tolist()
+        xf = _median(xs[on_x]) if x_side else math.nan
+        yf = _median(ys[on_y]) if y_side else math.nan
+        # Points off the other face's line; with no other face (NaN line) every face point is.
+        has_x = bool(x_side) and _count_off(on_x, ys, yf, tol2) >= 2
+        has_y = bool(y_side) and _count_off(on_y, xs, xf, tol2) >= 2
+        first, last = (float(xs[0]), float(ys[0])), (float(xs[-1]), float(ys[-1]))
     if not has_x and not has_y:
         return (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, False  # box_minmax
     inf = math.inf
-    # side[axis][end] = (lowest, estimate, highest) of that side's coordinate; face[axis][end].
-    side = {"x": [(-inf, x0, x0), (x1, x1, inf)], "y": [(-inf, y0, y0), (y1, y1, inf)]}
-    face = {"x": [False, False], "y": [False, False]}
+    # side[axis][end] = (lowest, estimate, highest) of that side's coordinate (axis 0: x, 1: y);
+    # face[axis][end]: pinned by a face.
+    side = [[(-inf, x0, x0), (x1, x1, inf)], [(-inf, y0, y0), (y1, y1, inf)]]
+    face = [[False, False], [False, False]]
     if has_x:
         k = 0 if x_side < 0 else 1
-        side["x"][k] = (xf, xf, xf)
-        face["x"][k] = True
+        side[0][k] = (xf, xf, xf)
+        face[0][k] = True
     if has_y:
         k = 0 if y_side < 0 else 1
-        side["y"][k] = (yf, yf, yf)
-        face["y"][k] = True
-    reach_m = max_range_m - 3.0 * p.noise_m
-    ends = ((first, edge_lo_rad, nohit[0]), (last, edge_hi_rad, nohit[1]))
-    for end, ang, blank in ends:
+        side[1][k] = (yf, yf, yf)
+        face[1][k] = True
+    delta = 3.0 * p.noise_m
+    reach_m = max_range_m - delta
+    for end, ang, blank in ((first, edge_lo_rad, nohit[0]), (last, edge_hi_rad, nohit[1])):
         if math.isnan(ang):
             continue  # occluded, touching a wall or the image border: open
-        on_x_face = has_x and (not has_y or abs(end[0] - xf) <= abs(end[1] - yf))
+        ex, ey = end
+        on_x_face = has_x and (not has_y or abs(ex - xf) <= abs(ey - yf))
         line_y = yf
         line_x = xf
-        if not on_x_face and not has_x and x_side and abs(end[1] - yf) > 2 * tol:
-            on_x_face, line_x = True, float(end[0])
+        if not on_x_face and not has_x and x_side and abs(ey - yf) > tol2:
+            on_x_face, line_x = True, ex
             kx = 0 if x_side < 0 else 1
-            side["x"][kx] = (line_x, line_x, line_x)
-            face["x"][kx] = True
-        elif on_x_face and not has_y and y_side and abs(end[0] - xf) > 2 * tol:
+            side[0][kx] = (line_x, line_x, line_x)
+            face[0][kx] = True
+        elif on_x_face and not has_y and y_side and abs(ex - xf) > tol2:
             # The end is past the corner on the other face, too few points to count as a face:
             # it pins that face's line (the corner is seen) and bounds x along it.
-            on_x_face, line_y = False, float(end[1])
+            on_x_face, line_y = False, ey
             ky = 0 if y_side < 0 else 1
-            side["y"][ky] = (line_y, line_y, line_y)
-            face["y"][ky] = True
-        axis, line, r_on, r_along = ("y", line_x, rx, ry) if on_x_face else ("x", line_y, ry, rx)
-        along = float(end[1] if on_x_face else end[0])
-        lo_v, hi_v = side[axis][0][2], side[axis][1][0]  # the points' extremes on this axis
+            side[1][ky] = (line_y, line_y, line_y)
+            face[1][ky] = True
+        if on_x_face:  # the end bounds y along the line x = line_x
+            axis, line, r_on, r_along, along = 1, line_x, rx, ry, ey
+        else:
+            axis, line, r_on, r_along, along = 0, line_y, ry, rx, ex
+        sides = side[axis]
+        lo_v, hi_v = sides[0][2], sides[1][0]  # the points' extremes on this axis
         k = 1 if abs(along - hi_v) <= abs(along - lo_v) else 0
         if face[axis][k]:
             continue
-        end_ang = math.atan2(end[1] - ry, end[0] - rx)
+        end_ang = math.atan2(ey - ry, ex - rx)
 
         # The outer ray against the face's line, the line known to +/- 3 sigma of ranging noise: at
         # grazing incidence a centimetre moves the crossing by decimetres, so take the farthest.
+        # Crossing of the ray at angle a with the line (x = line on an x-face): distance
+        # t = (line - r_on) / cos a (sin a on a y-face), coordinate along r_along + t sin a (cos a).
         outer = 2.0 * ang - end_ang
-        delta = 3.0 * p.noise_m
-        crossings = _crossings(outer, on_x_face, (line + -delta, line + 0.0, line + delta), r_on, r_along)
-        if any(t <= 0.0 or math.isinf(t) or (blank and t >= reach_m) for t, _ in crossings):
+        c, s = math.cos(outer), math.sin(outer)
+        den, f = (c, s) if on_x_face else (s, c)
+        if abs(den) < 1e-12:
+            continue  # parallel to the line: open
+        t_lo = (line + -delta - r_on) / den
+        t_mid = (line + 0.0 - r_on) / den
+        t_hi = (line + delta - r_on) / den
+        if (
+            t_lo <= 0.0
+            or t_mid <= 0.0
+            or t_hi <= 0.0
+            or math.isinf(t_lo)
+            or math.isinf(t_mid)
+            or math.isinf(t_hi)
+            or (blank and (t_lo >= reach_m or t_mid >= reach_m or t_hi >= reach_m))
+        ):
             continue  # that ray could not have seen the face go on: open
-        at_o = min(c[1] for c in crossings) if k == 0 else max(c[1] for c in crossings)
-        t_m, at_m = _crossing(ang, on_x_face, line, r_on, r_along)
-        est = at_m if t_m > 0.0 else 0.5 * (along + at_o)
-        if k:
-            side[axis][1] = (hi_v, min(max(est, hi_v), at_o), max(at_o, hi_v))
+        if k == 0:
+            at_o = min(r_along + t_lo * f, r_along + t_mid * f, r_along + t_hi * f)
         else:
-            side[axis][0] = (min(at_o, lo_v), max(min(est, lo_v), at_o), lo_v)
+            at_o = max(r_along + t_lo * f, r_along + t_mid * f, r_along + t_hi * f)
+        # The mid-angle ray's crossing (parallel: at infinity).
+        c, s = math.cos(ang), math.sin(ang)
+        den, f = (c, s) if on_x_face else (s, c)
+        if abs(den) < 1e-12:
+            est = inf
+        else:
+            t_m = (line - r_on) / den
+            est = r_along + t_m * f if t_m > 0.0 else 0.5 * (along + at_o)
+        if k:
+            sides[1] = (hi_v, min(max(est, hi_v), at_o), max(at_o, hi_v))
+        else:
+            sides[0] = (min(at_o, lo_v), max(min(est, lo_v), at_o), lo_v)
+    fx = fy = None
     if p.size_prior_m is not None:
         pa, pb = p.size_prior_m
-        options = []
-        fits = []
-        for px, py in ((pa, pb), (pb, pa)):
-            fx = _prior_fit(side["x"], face["x"], px, p.snap_tol_m)
-            fy = _prior_fit(side["y"], face["y"], py, p.snap_tol_m)
-            options.append((fx is not None) + (fy is not None))
-            fits.append((fx, fy))
-            if options[-1] == 2:
-                break
-        fx, fy = fits[options.index(max(options))]
-    else:
-        fx = fy = None
-    bx0, bx1 = fx if fx is not None else (side["x"][0][1], side["x"][1][1])
-    by0, by1 = fy if fy is not None else (side["y"][0][1], side["y"][1][1])
-    complete = all(
-        f is not None or not (math.isinf(ends[0][0]) or math.isinf(ends[1][2]))
-        for f, ends in ((fx, side["x"]), (fy, side["y"]))
+        snap = p.snap_tol_m
+        fx = _prior_fit(side[0], face[0], pa, snap)
+        fy = _prior_fit(side[1], face[1], pb, snap)
+        if fx is None or fy is None:  # the other orientation, if it fits more axes
+            fx2 = _prior_fit(side[0], face[0], pb, snap)
+            fy2 = _prior_fit(side[1], face[1], pa, snap)
+            if (fx2 is not None) + (fy2 is not None) > (fx is not None) + (fy is not None):
+                fx, fy = fx2, fy2
+    sx, sy = side
+    bx0, bx1 = fx if fx is not None else (sx[0][1], sx[1][1])
+    by0, by1 = fy if fy is not None else (sy[0][1], sy[1][1])
+    complete = (fx is not None or not (math.isinf(sx[0][0]) or math.isinf(sx[1][2]))) and (
+        fy is not None or not (math.isinf(sy[0][0]) or math.isinf(sy[1][2]))
     )
     return (bx0 + bx1) / 2, (by0 + by1) / 2, bx1 - bx0, by1 - by0, complete
 
@@ -778,6 +815,13 @@ def _median(v: np.ndarray) -> float:
     return 0.5 * (float(part[n // 2]) + float(part[: n // 2].max()))
 
 
+def _count_off(on: np.ndarray, vals: np.ndarray, line: float, tol2: float) -> int:
+    """How many of the points marked `on` lie farther than tol2 from line (a NaN line: all)."""
+    if math.isnan(line):
+        return int(np.count_nonzero(on))
+    return int(np.count_nonzero(on & (np.abs(vals - line) > tol2)))
+
+
 def _two_off(sel: list[int], vals: list[float], line: float, tol2: float) -> bool:
     """At least two of vals[i], i in sel, lie farther than tol2 from line (NaN: all do)."""
     n = 0
@@ -787,36 +831,6 @@ def _two_off(sel: list[int], vals: list[float], line: float, tol2: float) -> boo
             if n == 2:
                 return True
     return False
-
-
-def _crossings(
-    a: float, on_x_face: bool, lines: tuple[float, ...], r_on: float, r_along: float
-) -> list[tuple[float, float]]:
-    """`_crossing` of one ray with several parallel lines (its cosine and sine computed once)."""
-    c, s = math.cos(a), math.sin(a)
-    den = c if on_x_face else s
-    if abs(den) < 1e-12:
-        return [(math.inf, math.inf)] * len(lines)
-    f = s if on_x_face else c
-    out = []
-    for line in lines:
-        t = (line - r_on) / den
-        out.append((t, r_along + t * f))
-    return out
-
-
-def _crossing(a: float, on_x_face: bool, line: float, r_on: float, r_along: float) -> tuple[float, float]:
-    """Where the ray at world angle a from the robot meets a face line: (distance, coordinate along).
-
-    On an x-face the line is x = line (r_on = robot x) and the coordinate along it is y; on a y-face
-    the roles swap. A ray parallel to the line gives (inf, inf).
-    """
-    c, s = math.cos(a), math.sin(a)
-    den = c if on_x_face else s
-    if abs(den) < 1e-12:
-        return math.inf, math.inf
-    t = (line - r_on) / den
-    return t, r_along + t * (s if on_x_face else c)
 
 
 def _prior_fit(
@@ -1086,7 +1100,8 @@ def _to_detection(
         cx, cy, w, h = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
     elif method == "improved":
         cx, cy, w, h, complete = _box_improved(
-            c.points,
+            c.points[:, 0],
+            c.points[:, 1],
             c.bounds,
             (x_m, y_m),
             c.edge_lo_rad,
