@@ -164,20 +164,23 @@ def laser_points(
     Rays at the 3.5 m cap are "no hit" and dropped, and so are readings below the 0.12 m minimum
     (a real LDS-01 reports 0 for "no return"; twin.sensors clamps near hits to exactly 0.12).
     """
-    return _laser_points(x_m, y_m, yaw_rad, np.asarray(ranges_m, dtype=np.float64))[:2]
+    xy, idx, _ = _laser_points(x_m, y_m, yaw_rad, np.asarray(ranges_m, dtype=np.float64))
+    return xy.T.copy(), idx
 
 
 def _laser_points(
     x_m: float, y_m: float, yaw_rad: float, r: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`laser_points` and the kept rays' ranges."""
+    """`laser_points` as rows (2, M): x then y, each contiguous; and the kept rays' ranges."""
     idx = ((r < LASER_MAX_M - 1e-9) & (r >= LASER_MIN_M - 1e-9)).nonzero()[0]
     ang = yaw_rad + idx * _LASER_STEP_RAD
     rr = r[idx]
-    pts = np.empty((idx.shape[0], 2))
-    pts[:, 0] = x_m + rr * np.cos(ang)
-    pts[:, 1] = y_m + rr * np.sin(ang)
-    return pts, idx, rr
+    xy = np.empty((2, idx.shape[0]))
+    np.multiply(rr, np.cos(ang), out=xy[0])
+    xy[0] += x_m  # x_m + r cos(a)
+    np.multiply(rr, np.sin(ang), out=xy[1])
+    xy[1] += y_m
+    return xy, idx, rr
 
 
 def column_angles(columns: int, angles_rad: np.ndarray | None = None) -> np.ndarray:
@@ -210,13 +213,14 @@ def camera_points(
     zero depths (a RealSense's "no data").
     """
     z = np.asarray(depth_m, dtype=np.float64)
-    return _camera_points(x_m, y_m, yaw_rad, z, column_angles(z.shape[0], angles_rad))[:2]
+    xy, idx, _ = _camera_points(x_m, y_m, yaw_rad, z, column_angles(z.shape[0], angles_rad))
+    return xy.T.copy(), idx
 
 
 def _camera_points(
     x_m: float, y_m: float, yaw_rad: float, z: np.ndarray, theta: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`camera_points` and the kept columns' depths (read only: may be z itself)."""
+    """`camera_points` as rows (2, M) and the kept columns' depths (read only: may be z itself)."""
     idx = ((z < CAMERA_MAX_M - 1e-9) & (z > 0.0)).nonzero()[0]
     tan = _cached_column_tan(z.shape[0]) if theta is _cached_column_angles(z.shape[0]) else np.tan(theta)
     if idx.shape[0] == z.shape[0]:  # every column hit: no gather needed
@@ -225,10 +229,14 @@ def _camera_points(
         zz = z[idx]
         left = zz * tan[idx]
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    pts = np.empty((idx.shape[0], 2))
-    pts[:, 0] = x_m + zz * c - left * s
-    pts[:, 1] = y_m + zz * s + left * c
-    return pts, idx, zz
+    xy = np.empty((2, idx.shape[0]))
+    np.multiply(zz, c, out=xy[0])  # (x_m + z cos(yaw)) - left sin(yaw), in that order
+    xy[0] += x_m
+    xy[0] -= left * s
+    np.multiply(zz, s, out=xy[1])
+    xy[1] += y_m
+    xy[1] += left * c
+    return xy, idx, zz
 
 
 class StaticMap:
@@ -269,7 +277,7 @@ class StaticMap:
         nv, nh = self.vx.shape[0], self.hy.shape[0]
         self._across = np.array([0] * nv + [1] * nh, dtype=np.intp)
         self._along = 1 - self._across
-        self._c = np.concatenate((self.vx, self.hy))
+        self._c = np.concatenate((self.vx, self.hy))[:, None]  # a column: walls x points
         self._lohi: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     @classmethod
@@ -278,11 +286,15 @@ class StaticMap:
 
     def near(self, px: np.ndarray, py: np.ndarray, tol_m: float) -> np.ndarray:
         """True for points within tol_m of a wall (a square cap at wall ends: within tol_m * sqrt 2)."""
-        return self.near_points(np.column_stack((px, py)), tol_m)
+        return self.near_rows(np.stack((px, py)), tol_m)
 
     def near_points(self, pts: np.ndarray, tol_m: float) -> np.ndarray:
         """`near` for points (n, 2)."""
-        n = pts.shape[0]
+        return self.near_rows(pts.T, tol_m)
+
+    def near_rows(self, xy: np.ndarray, tol_m: float) -> np.ndarray:
+        """`near` for points as rows (2, n); walls x points arrays, so each row runs over points."""
+        n = xy.shape[1]
         if n == 0:
             return np.zeros(0, dtype=bool)
         if self._c.shape[0]:
@@ -290,18 +302,18 @@ class StaticMap:
             if bounds is None:
                 lo = np.concatenate((self.vy0, self.hx0)) - tol_m
                 hi = np.concatenate((self.vy1, self.hx1)) + tol_m
-                bounds = self._lohi[tol_m] = (lo, hi)
-            across = pts[:, self._across]
-            along = pts[:, self._along]
+                bounds = self._lohi[tol_m] = (lo[:, None], hi[:, None])
+            across = xy[self._across]
+            along = xy[self._along]
             across -= self._c
             m = np.abs(across, out=across) < tol_m
             m &= along > bounds[0]
             m &= along < bounds[1]
-            out = m.any(axis=1)
+            out = m.any(axis=0)
         else:
             out = np.zeros(n, dtype=bool)
         if self.oblique.shape[0]:
-            out |= static_mask(pts, self.oblique, tol_m)
+            out |= static_mask(xy.T, self.oblique, tol_m)
         return out
 
 
@@ -318,11 +330,12 @@ def static_mask(points: np.ndarray, walls: np.ndarray, tol_m: float) -> np.ndarr
     return np.any(dist2 < tol_m * tol_m, axis=1)
 
 
-def _circle_mask(points: np.ndarray, circles: np.ndarray | None, tol_m: float) -> np.ndarray:
-    if circles is None or len(circles) == 0 or points.shape[0] == 0:
-        return np.zeros(points.shape[0], dtype=bool)
+def _circle_mask(xy: np.ndarray, circles: np.ndarray | None, tol_m: float) -> np.ndarray:
+    """True for points (rows (2, n)) within tol_m of a circle [cx, cy, r]."""
+    if circles is None or len(circles) == 0 or xy.shape[1] == 0:
+        return np.zeros(xy.shape[1], dtype=bool)
     c = np.asarray(circles, dtype=np.float64).reshape(-1, 3)
-    d = np.hypot(points[:, None, 0] - c[None, :, 0], points[:, None, 1] - c[None, :, 1])
+    d = np.hypot(xy[0][:, None] - c[None, :, 0], xy[1][:, None] - c[None, :, 1])
     return np.any(d < c[None, :, 2] + tol_m, axis=1)
 
 
@@ -363,20 +376,20 @@ def _gap_m(range_m: np.ndarray, step_rad: float, p: DetectParams) -> np.ndarray:
 
 
 def _segment_runs(
-    pts: np.ndarray, idx: np.ndarray, ranges: np.ndarray, step_rad: float, p: DetectParams
+    xy: np.ndarray, idx: np.ndarray, ranges: np.ndarray, step_rad: float, p: DetectParams
 ) -> tuple[list[int], list[int]]:
-    """Start/stop positions (into pts) of runs of neighbouring rays whose points are close.
+    """Start/stop positions (into the points xy (2, n)) of runs of neighbouring rays whose points are close.
 
     Consecutive points split where their slots are not neighbours or they are farther apart than
     `_gap_m` of the larger range. The gap lies in [min(gap_min, gap_max), gap_max], so only the few
     pairs between those two bounds need it; it is computed for them alone, in the same float
     operations as `_gap_m` (the vectorised rule, element by element).
     """
-    n = pts.shape[0]
+    n = xy.shape[1]
     if n == 0:
         return [], []
-    d = np.subtract(pts[1:], pts[:-1])
-    jump2 = np.einsum("ij,ij->i", d, d)
+    d = np.subtract(xy[:, 1:], xy[:, :-1])
+    jump2 = np.einsum("ij,ij->j", d, d)  # dx dx + dy dy
     g_hi = p.gap_max_m
     g_lo = min(p.gap_min_m, g_hi)
     maybe = jump2 > g_lo * g_lo
@@ -444,7 +457,7 @@ def _merge_boxes(
 class _Object(NamedTuple):
     """One object as the detectors use it internally (`Cluster` is its public, copied form)."""
 
-    points: np.ndarray  # (n, 2), may be a view into the frame's kept points
+    xy: np.ndarray  # (2, n): x row, y row; may be a view into the frame's kept points
     index: np.ndarray  # (n,)
     edge_lo_rad: float
     edge_hi_rad: float
@@ -455,7 +468,7 @@ class _Object(NamedTuple):
 
 
 def _clusters(
-    pts_all: np.ndarray,
+    xy_all: np.ndarray,
     idx_all: np.ndarray,
     keep: np.ndarray,
     range_all: np.ndarray,
@@ -468,31 +481,31 @@ def _clusters(
 ) -> list[_Object]:
     """Group the kept points; `angle_of(i)` gives the world direction of slot i (ray or column).
 
-    pts_all / idx_all / range_all are every slot that hit (in slot order), keep marks the points
-    that are neither map nor robot.
+    xy_all (2, M) / idx_all / range_all are every slot that hit (in slot order), keep marks the
+    points that are neither map nor robot.
     """
     kept = keep.nonzero()[0]  # positions into the hits
     if kept.shape[0] == 0:
         return []
-    # Integer take, not a boolean mask: a masked (n, 2) gather costs ~10x more in numpy 2.
-    pts, idx, rng = pts_all.take(kept, axis=0), idx_all.take(kept), range_all.take(kept)
+    # Integer take, not a boolean mask (a masked gather costs several times more).
+    xy, idx, rng = xy_all.take(kept, axis=1), idx_all.take(kept), range_all.take(kept)
     run_idx = idx
-    if wrap and pts.shape[0] > 1 and idx[0] == 0 and idx[-1] == n_slots - 1:
+    if wrap and idx.shape[0] > 1 and idx[0] == 0 and idx[-1] == n_slots - 1:
         # An object across ray 0: rotate so that the scan starts after the first break.
-        jump = np.hypot(*(pts[0] - pts[-1]))
+        jump = np.hypot(xy[0, 0] - xy[0, -1], xy[1, 0] - xy[1, -1])
         if jump <= float(_gap_m(np.array([max(rng[0], rng[-1])]), step_rad, p)[0]):
             breaks = np.flatnonzero(np.diff(idx) != 1)
             if breaks.shape[0]:
                 shift = int(breaks[0]) + 1
                 order = np.concatenate((np.arange(shift, idx.shape[0]), np.arange(shift)))
-                pts, idx, rng, kept = pts[order], idx[order], rng[order], kept[order]
+                xy, idx, rng, kept = xy[:, order], idx[order], rng[order], kept[order]
                 run_idx = np.where(np.arange(idx.shape[0]) >= idx.shape[0] - shift, idx + n_slots, idx)
-    starts_l, stops_l = _segment_runs(pts, run_idx, rng, step_rad, p)
+    starts_l, stops_l = _segment_runs(xy, run_idx, rng, step_rad, p)
     starts = np.array(starts_l, dtype=np.intp)
     # Each run's bounding box and nearest point in a few reductions over all runs at once.
-    lows = np.minimum.reduceat(pts, starts, axis=0).tolist()
-    highs = np.maximum.reduceat(pts, starts, axis=0).tolist()
-    bounds = [(a[0], b[0], a[1], b[1]) for a, b in zip(lows, highs, strict=True)]
+    lows = np.minimum.reduceat(xy, starts, axis=1).tolist()
+    highs = np.maximum.reduceat(xy, starts, axis=1).tolist()
+    bounds = list(zip(lows[0], highs[0], lows[1], highs[1], strict=True))
     if len(bounds) > 1:
         groups = _merge_boxes(bounds, p.merge_m, 2.0 * p.face_tol_m, p.gap_max_m)
     else:
@@ -506,13 +519,13 @@ def _clusters(
             continue
         if near is None:
             rx, ry = robot_xy
-            near = np.minimum.reduceat(np.hypot(pts[:, 0] - rx, pts[:, 1] - ry), starts).tolist()
+            near = np.minimum.reduceat(np.hypot(xy[0] - rx, xy[1] - ry), starts).tolist()
         a0, b1 = starts_l[g[0]], stops_l[g[-1]]
         if b1 - a0 == count:  # consecutive runs: one slice
-            c_pts, c_idx = pts[a0:b1], idx[a0:b1]
+            c_xy, c_idx = xy[:, a0:b1], idx[a0:b1]
         else:
             sel = np.concatenate([np.arange(starts_l[k], stops_l[k]) for k in g])
-            c_pts, c_idx = pts[sel], idx[sel]
+            c_xy, c_idx = xy[:, sel], idx[sel]
         if len(g) == 1:
             box = bounds[g[0]]
             near_m = near[g[0]]
@@ -550,14 +563,14 @@ def _clusters(
             else:
                 hi_nohit = True
                 hi = 0.5 * (angle_of(last) + angle_of(outer))
-        out.append(_Object(c_pts, c_idx, lo, hi, lo_nohit, hi_nohit, box, near_m))
+        out.append(_Object(c_xy, c_idx, lo, hi, lo_nohit, hi_nohit, box, near_m))
     return out
 
 
 def _public(objects: list[_Object], max_range_m: float) -> list[Cluster]:
     return [
         Cluster(
-            points=o.points.copy(),
+            points=o.xy.T.copy(),
             index=o.index.copy(),
             edge_lo_rad=o.edge_lo_rad,
             edge_hi_rad=o.edge_hi_rad,
@@ -932,12 +945,12 @@ def camera_box_paper(
 
 
 def _kept(
-    pts: np.ndarray, walls: np.ndarray | StaticMap, p: DetectParams, circles: np.ndarray | None
+    xy: np.ndarray, walls: np.ndarray | StaticMap, p: DetectParams, circles: np.ndarray | None
 ) -> np.ndarray:
-    """Step 2: True for the points that are neither on the static map nor on another robot."""
-    removed = StaticMap.of(walls).near_points(pts, p.wall_tol_m)
+    """Step 2: True for the points (rows (2, n)) that are neither on the static map nor on a robot."""
+    removed = StaticMap.of(walls).near_rows(xy, p.wall_tol_m)
     if circles is not None and len(circles):
-        removed |= _circle_mask(pts, circles, p.robot_tol_m)
+        removed |= _circle_mask(xy, circles, p.robot_tol_m)
     return ~removed
 
 
@@ -975,15 +988,15 @@ def _laser_objects(
     if not np.isfinite(r).all():
         raise ValueError("laser scan holds non-finite values")
     _check_pose(x_m, y_m, yaw_rad)
-    pts, idx, rr = _laser_points(x_m, y_m, yaw_rad, r)
-    keep = _kept(pts, walls, p, exclude_circles)
+    xy, idx, rr = _laser_points(x_m, y_m, yaw_rad, r)
+    keep = _kept(xy, walls, p, exclude_circles)
     if not keep.any():
         return []
 
     def angle_of(k: int) -> float:
         return yaw_rad + k * _LASER_STEP_RAD
 
-    return _clusters(pts, idx, keep, rr, LASER_RAYS, True, angle_of, _LASER_STEP_RAD, p, (x_m, y_m))
+    return _clusters(xy, idx, keep, rr, LASER_RAYS, True, angle_of, _LASER_STEP_RAD, p, (x_m, y_m))
 
 
 def camera_objects(
@@ -1023,8 +1036,8 @@ def _camera_objects(
         raise ValueError("camera row holds non-finite or negative depths")
     _check_pose(x_m, y_m, yaw_rad)
     theta = column_angles(z.shape[0], angles_rad)
-    pts, idx, zz = _camera_points(x_m, y_m, yaw_rad, z, theta)
-    keep = _kept(pts, walls, p, exclude_circles)
+    xy, idx, zz = _camera_points(x_m, y_m, yaw_rad, z, theta)
+    keep = _kept(xy, walls, p, exclude_circles)
     if not keep.any():
         return []
 
@@ -1034,7 +1047,7 @@ def _camera_objects(
     # The gap rule's spacing uses z-depth: close enough to range within the 77 degree FoV.
     step_rad = CAMERA_FOV_RAD / z.shape[0]
     pc = _camera_params(p)
-    return _clusters(pts, idx, keep, zz, z.shape[0], False, angle_of, step_rad, pc, (x_m, y_m))
+    return _clusters(xy, idx, keep, zz, z.shape[0], False, angle_of, step_rad, pc, (x_m, y_m))
 
 
 def detect_laser(
@@ -1078,7 +1091,7 @@ def detect_camera(
         if method == "paper":
             assert theta is not None
             cx, cy, w, h = camera_box_paper(z, lo, hi, x_m, y_m, yaw_rad, theta)
-            n = int(c.points.shape[0])
+            n = int(c.xy.shape[1])
             out.append(Detection(cx, cy, abs(w), abs(h), "camera", "paper", c.near_m, n, partial))
         else:
             out.append(_to_detection(c, x_m, y_m, "camera", method, p, CAMERA_MAX_M, partial))
@@ -1100,8 +1113,8 @@ def _to_detection(
         cx, cy, w, h = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
     elif method == "improved":
         cx, cy, w, h, complete = _box_improved(
-            c.points[:, 0],
-            c.points[:, 1],
+            c.xy[0],
+            c.xy[1],
             c.bounds,
             (x_m, y_m),
             c.edge_lo_rad,
@@ -1113,7 +1126,7 @@ def _to_detection(
         partial = partial or not complete
     else:
         raise ValueError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
-    return Detection(cx, cy, w, h, source, method, c.near_m, int(c.points.shape[0]), partial)
+    return Detection(cx, cy, w, h, source, method, c.near_m, int(c.xy.shape[1]), partial)
 
 
 # ---------------------------------------------------------------------------------------------
