@@ -165,16 +165,28 @@ def laser_points(
     (a real LDS-01 reports 0 for "no return"; twin.sensors clamps near hits to exactly 0.12).
     """
     xy, idx, _ = _laser_points(x_m, y_m, yaw_rad, np.asarray(ranges_m, dtype=np.float64))
-    return xy.T.copy(), idx
+    return xy.T.copy(), idx.copy()
+
+
+_ALL_RAYS = np.arange(LASER_RAYS)
+_ALL_RAYS.flags.writeable = False
+_RAY_STEP_RAD = _ALL_RAYS * _LASER_STEP_RAD  # ray k's angle off the yaw, as idx * step below
+_RAY_STEP_RAD.flags.writeable = False
 
 
 def _laser_points(
-    x_m: float, y_m: float, yaw_rad: float, r: np.ndarray
+    x_m: float, y_m: float, yaw_rad: float, r: np.ndarray, all_hit: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`laser_points` as rows (2, M): x then y, each contiguous; and the kept rays' ranges."""
-    idx = ((r < LASER_MAX_M - 1e-9) & (r >= LASER_MIN_M - 1e-9)).nonzero()[0]
-    ang = yaw_rad + idx * _LASER_STEP_RAD
-    rr = r[idx]
+    """`laser_points` as rows (2, M): x then y, each contiguous; and the kept rays' ranges.
+
+    all_hit: the caller checked that every ray hit (no mask needed; idx is then read only).
+    """
+    if all_hit:
+        idx, ang, rr = _ALL_RAYS, yaw_rad + _RAY_STEP_RAD, r
+    else:
+        idx = ((r < LASER_MAX_M - 1e-9) & (r >= LASER_MIN_M - 1e-9)).nonzero()[0]
+        ang = yaw_rad + idx * _LASER_STEP_RAD
+        rr = r[idx]
     xy = np.empty((2, idx.shape[0]))
     np.multiply(rr, np.cos(ang), out=xy[0])
     xy[0] += x_m  # x_m + r cos(a)
@@ -198,6 +210,13 @@ def _cached_column_angles(columns: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=8)
+def _all_columns(columns: int) -> np.ndarray:
+    a = np.arange(columns)
+    a.flags.writeable = False
+    return a
+
+
+@functools.lru_cache(maxsize=8)
 def _cached_column_tan(columns: int) -> np.ndarray:
     t = np.tan(_cached_column_angles(columns))
     t.flags.writeable = False
@@ -214,14 +233,17 @@ def camera_points(
     """
     z = np.asarray(depth_m, dtype=np.float64)
     xy, idx, _ = _camera_points(x_m, y_m, yaw_rad, z, column_angles(z.shape[0], angles_rad))
-    return xy.T.copy(), idx
+    return xy.T.copy(), idx.copy()
 
 
 def _camera_points(
-    x_m: float, y_m: float, yaw_rad: float, z: np.ndarray, theta: np.ndarray
+    x_m: float, y_m: float, yaw_rad: float, z: np.ndarray, theta: np.ndarray, all_hit: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`camera_points` as rows (2, M) and the kept columns' depths (read only: may be z itself)."""
-    idx = ((z < CAMERA_MAX_M - 1e-9) & (z > 0.0)).nonzero()[0]
+    """`camera_points` as rows (2, M) and the kept columns' depths (read only: may be z itself).
+
+    all_hit: the caller checked that every column hit (no mask needed; idx is then read only).
+    """
+    idx = _all_columns(z.shape[0]) if all_hit else ((z < CAMERA_MAX_M - 1e-9) & (z > 0.0)).nonzero()[0]
     tan = _cached_column_tan(z.shape[0]) if theta is _cached_column_angles(z.shape[0]) else np.tan(theta)
     if idx.shape[0] == z.shape[0]:  # every column hit: no gather needed
         zz, left = z, z * tan
@@ -470,7 +492,7 @@ class _Object(NamedTuple):
 def _clusters(
     xy_all: np.ndarray,
     idx_all: np.ndarray,
-    keep: np.ndarray,
+    kept: np.ndarray,
     range_all: np.ndarray,
     n_slots: int,
     wrap: bool,
@@ -481,12 +503,9 @@ def _clusters(
 ) -> list[_Object]:
     """Group the kept points; `angle_of(i)` gives the world direction of slot i (ray or column).
 
-    xy_all (2, M) / idx_all / range_all are every slot that hit (in slot order), keep marks the
-    points that are neither map nor robot.
+    xy_all (2, M) / idx_all / range_all are every slot that hit (in slot order), kept are the
+    positions (into them) of the points that are neither map nor robot.
     """
-    kept = keep.nonzero()[0]  # positions into the hits
-    if kept.shape[0] == 0:
-        return []
     # Integer take, not a boolean mask (a masked gather costs several times more).
     xy, idx, rng = xy_all.take(kept, axis=1), idx_all.take(kept), range_all.take(kept)
     run_idx = idx
@@ -947,11 +966,11 @@ def camera_box_paper(
 def _kept(
     xy: np.ndarray, walls: np.ndarray | StaticMap, p: DetectParams, circles: np.ndarray | None
 ) -> np.ndarray:
-    """Step 2: True for the points (rows (2, n)) that are neither on the static map nor on a robot."""
+    """Step 2: positions of the points (rows (2, n)) that are neither on the static map nor on a robot."""
     removed = StaticMap.of(walls).near_rows(xy, p.wall_tol_m)
     if circles is not None and len(circles):
         removed |= _circle_mask(xy, circles, p.robot_tol_m)
-    return ~removed
+    return (~removed).nonzero()[0]
 
 
 def _check_pose(x_m: float, y_m: float, yaw_rad: float) -> None:
@@ -985,18 +1004,20 @@ def _laser_objects(
     r = np.asarray(ranges_m, dtype=np.float64)
     if r.shape != (LASER_RAYS,):
         raise ValueError(f"laser scan has shape {r.shape}; expected ({LASER_RAYS},)")
-    if not np.isfinite(r).all():
+    r_min, r_max = float(r.min()), float(r.max())  # NaN if any is
+    if not (math.isfinite(r_min) and math.isfinite(r_max)):
         raise ValueError("laser scan holds non-finite values")
     _check_pose(x_m, y_m, yaw_rad)
-    xy, idx, rr = _laser_points(x_m, y_m, yaw_rad, r)
-    keep = _kept(xy, walls, p, exclude_circles)
-    if not keep.any():
+    all_hit = r_min >= LASER_MIN_M - 1e-9 and r_max < LASER_MAX_M - 1e-9
+    xy, idx, rr = _laser_points(x_m, y_m, yaw_rad, r, all_hit)
+    kept = _kept(xy, walls, p, exclude_circles)
+    if kept.shape[0] == 0:
         return []
 
     def angle_of(k: int) -> float:
         return yaw_rad + k * _LASER_STEP_RAD
 
-    return _clusters(xy, idx, keep, rr, LASER_RAYS, True, angle_of, _LASER_STEP_RAD, p, (x_m, y_m))
+    return _clusters(xy, idx, kept, rr, LASER_RAYS, True, angle_of, _LASER_STEP_RAD, p, (x_m, y_m))
 
 
 def camera_objects(
@@ -1032,13 +1053,15 @@ def _camera_objects(
     z = np.asarray(depth_m, dtype=np.float64)
     if z.ndim != 1 or z.shape[0] < 8:
         raise ValueError(f"camera row has shape {z.shape}; expected (W,) with W >= 8")
-    if not np.isfinite(z).all() or (z < 0.0).any():
+    z_min, z_max = float(z.min()), float(z.max())  # NaN if any is
+    if not (z_min >= 0.0 and z_max < math.inf):
         raise ValueError("camera row holds non-finite or negative depths")
     _check_pose(x_m, y_m, yaw_rad)
     theta = column_angles(z.shape[0], angles_rad)
-    xy, idx, zz = _camera_points(x_m, y_m, yaw_rad, z, theta)
-    keep = _kept(xy, walls, p, exclude_circles)
-    if not keep.any():
+    all_hit = z_min > 0.0 and z_max < CAMERA_MAX_M - 1e-9
+    xy, idx, zz = _camera_points(x_m, y_m, yaw_rad, z, theta, all_hit)
+    kept = _kept(xy, walls, p, exclude_circles)
+    if kept.shape[0] == 0:
         return []
 
     def angle_of(k: int) -> float:
@@ -1047,7 +1070,7 @@ def _camera_objects(
     # The gap rule's spacing uses z-depth: close enough to range within the 77 degree FoV.
     step_rad = CAMERA_FOV_RAD / z.shape[0]
     pc = _camera_params(p)
-    return _clusters(xy, idx, keep, zz, z.shape[0], False, angle_of, step_rad, pc, (x_m, y_m))
+    return _clusters(xy, idx, kept, zz, z.shape[0], False, angle_of, step_rad, pc, (x_m, y_m))
 
 
 def detect_laser(
