@@ -411,7 +411,8 @@ def _segment_runs(
     if n == 0:
         return [], []
     d = np.subtract(xy[:, 1:], xy[:, :-1])
-    jump2 = np.einsum("ij,ij->j", d, d)  # dx dx + dy dy
+    d *= d
+    jump2 = np.add(d[0], d[1])  # dx dx + dy dy
     g_hi = p.gap_max_m
     g_lo = min(p.gap_min_m, g_hi)
     maybe = jump2 > g_lo * g_lo
@@ -449,8 +450,14 @@ def _merge_boxes(
     Also joined: two pieces of one face line (both thinner than line_tol_m across the same line)
     less than line_gap_m apart along it. A face seen at grazing incidence splits where the gap rule
     cuts between widely spaced rays; its pieces are one object, not several with false silhouettes.
+
+    Pairs are visited in order of x0: once a box starts `reach` beyond box i's x1, so do all later
+    ones, and neither rule can join them (each needs the x gap below merge_m, line_gap_m or about
+    line_tol_m), so a noisy row of hundreds of pieces costs about n log n, not n^2. The groups are
+    the connected components, listed by smallest index, whatever the order of the unions.
     """
-    parent = list(range(len(boxes)))
+    n = len(boxes)
+    parent = list(range(n))
 
     def find(i: int) -> int:
         while parent[i] != i:
@@ -458,8 +465,14 @@ def _merge_boxes(
             i = parent[i]
         return i
 
-    for i in range(len(boxes)):
-        for j in range(i + 1, len(boxes)):
+    reach = max(merge_m, line_gap_m, 2.0 * line_tol_m) + 1e-6
+    order = sorted(range(n), key=lambda i: boxes[i][0])
+    for pos, i0 in enumerate(order):
+        x1_i = boxes[i0][1]
+        for j0 in order[pos + 1 :]:
+            if boxes[j0][0] - x1_i >= reach:
+                break  # this box and all later ones start too far right
+            i, j = (i0, j0) if i0 < j0 else (j0, i0)
             a, b = boxes[i], boxes[j]
             gx = max(a[0] - b[1], b[0] - a[1], 0.0)
             gy = max(a[2] - b[3], b[2] - a[3], 0.0)
@@ -471,7 +484,7 @@ def _merge_boxes(
             ):
                 parent[find(i)] = find(j)
     groups: dict[int, list[int]] = {}
-    for i in range(len(boxes)):
+    for i in range(n):
         groups.setdefault(find(i), []).append(i)
     return list(groups.values())
 
