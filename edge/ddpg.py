@@ -11,6 +11,13 @@ Actions live in [-1, 1]^(2 + M) (the actor ends in tanh); `edge.env.decode_actio
 Checkpoints are plain torch state dicts plus a JSON-safe config, loaded with `weights_only=True`;
 `save_checkpoint` writes a temporary file in the same directory and `os.replace`s it, so an
 interrupted save leaves the previous file intact.
+
+Update speed (issue #6, docs/module3.md "Training wall time"): the update's matmuls run in bfloat16
+under `torch.autocast` where the CPU has AMX-BF16 (`DdpgConfig.update_dtype`), with fp32 master
+weights, fp32 Adam and fp32 output layers (Q reaches thousands; bf16 keeps 8 mantissa bits); Adam is
+torch's fused CPU kernel; the actor's gradient is taken w.r.t. the actor's parameters only (the
+critic's weight gradients of the actor loss were computed and thrown away); the Polyak update is one
+`torch._foreach_lerp_`. Inference (`act`, `edge.policy.Policy`) stays fp32.
 """
 
 from __future__ import annotations
@@ -56,7 +63,16 @@ class DdpgConfig:
     # are on one scale (DDPG + BC loss, Nair et al. 2018; the normalisation of TD3+BC, Fujimoto and
     # Gu 2021). 0 = plain DDPG. It keeps fine-tuning from forgetting the demonstrations.
     bc_weight: float = 0.0
+    # Precision of the update's matmuls: "auto" = bfloat16 where the CPU runs it natively (AMX-BF16
+    # through oneDNN: the 3 x 500 update ~2x faster) and the layers are wide (BF16_MIN_WIDTH), else
+    # float32; "float32" / "bfloat16" force one.
+    # Weights, Adam and the output layers stay fp32 either way; acting is always fp32.
+    update_dtype: str = "auto"
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.update_dtype not in UPDATE_DTYPES:
+            raise ValueError(f"update_dtype {self.update_dtype!r} is not one of {', '.join(UPDATE_DTYPES)}")
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -69,6 +85,65 @@ class DdpgConfig:
         d["hidden"] = tuple(d.get("hidden", (500, 500, 500)))
         known = set(cls.__dataclass_fields__)
         return cls(**{k: v for k, v in d.items() if k in known})
+
+
+UPDATE_DTYPES = ("auto", "float32", "bfloat16")
+
+
+def bf16_is_native() -> bool:
+    """True where oneDNN runs bfloat16 matmuls in hardware (AMX tiles, AVX512-BF16); elsewhere
+    torch emulates bf16 and it is slower than fp32."""
+    try:
+        return bool(torch.cpu._is_amx_tile_supported()) and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # an older torch or a build without oneDNN
+        return False
+
+
+# "auto" picks bf16 only for layers this wide: at 64 units the casts cost more than the matmuls
+# save (measured: 30 seeded trials of a 2 x 64 net took 11.7 s in bf16, 7.4 s in fp32).
+BF16_MIN_WIDTH = 256
+
+
+def resolve_update_dtype(name: str, hidden: tuple[int, ...] = ()) -> torch.dtype:
+    """The dtype of the update's matmuls for DdpgConfig.update_dtype `name` and layer widths."""
+    if name == "auto":
+        wide = max(hidden, default=0) >= BF16_MIN_WIDTH
+        return torch.bfloat16 if wide and bf16_is_native() else torch.float32
+    if name not in UPDATE_DTYPES:
+        raise ValueError(f"update_dtype {name!r} is not one of {', '.join(UPDATE_DTYPES)}")
+    return torch.bfloat16 if name == "bfloat16" else torch.float32
+
+
+def make_adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
+    """Adam with torch's fused CPU kernel (one pass over param, grad and both moments: about 3x
+    the default per-tensor loop on 1.1 M parameters); the foreach kernel where fused is missing."""
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+def load_adam_state(opt: torch.optim.Adam, state: dict[str, Any]) -> None:
+    """Load an optimizer state dict but keep this optimizer's kernel choice: a saved param group
+    carries its own `fused` / `foreach` flags (None in checkpoints written before the fused
+    kernel), and load_state_dict would restore them."""
+    flags = [(g.get("fused"), g.get("foreach")) for g in opt.param_groups]
+    opt.load_state_dict(state)
+    for g, (fused, foreach) in zip(opt.param_groups, flags, strict=True):
+        g["fused"], g["foreach"] = fused, foreach
+
+
+def fp32_head(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """Run `net` with its last Linear outside autocast, in fp32: under bf16 autocast the hidden
+    layers run in bf16, but Q (thousands, Table 3's -200..+100 per step) and the action keep fp32
+    resolution. Without autocast this is exactly net(x)."""
+    *body, head = net
+    for layer in body:
+        x = layer(x)
+    if not torch.is_autocast_enabled("cpu"):  # inference: no context switch (~25 us per act)
+        return head(x)
+    with torch.autocast("cpu", enabled=False):
+        return head(x.float())
 
 
 def mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
@@ -92,7 +167,7 @@ class Actor(nn.Module):
         nn.init.uniform_(last.bias, -3e-3, 3e-3)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(obs))
+        return torch.tanh(fp32_head(self.net, obs))
 
 
 class Critic(nn.Module):
@@ -101,7 +176,7 @@ class Critic(nn.Module):
         self.net = mlp(obs_dim + act_dim, hidden, 1)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
+        return fp32_head(self.net, torch.cat([obs, act], dim=-1)).squeeze(-1)
 
 
 class ReplayBuffer:
@@ -114,6 +189,11 @@ class ReplayBuffer:
         self.rew = np.zeros(self.capacity, dtype=np.float32)
         self.next_obs = np.zeros((self.capacity, obs_dim), dtype=np.float32)
         self.terminated = np.zeros(self.capacity, dtype=np.float32)
+        # torch views of the same memory: a minibatch is one index_select per array, straight
+        # into torch, with no numpy gather and no copy in between
+        self._views = tuple(
+            torch.from_numpy(a) for a in (self.obs, self.act, self.rew, self.next_obs, self.terminated)
+        )
         self.size = 0
         self._i = 0
 
@@ -133,14 +213,12 @@ class ReplayBuffer:
         self.size = min(self.size + 1, self.capacity)
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
-        idx = rng.integers(0, self.size, size=batch_size)
-        return (
-            torch.from_numpy(self.obs[idx]),
-            torch.from_numpy(self.act[idx]),
-            torch.from_numpy(self.rew[idx]),
-            torch.from_numpy(self.next_obs[idx]),
-            torch.from_numpy(self.terminated[idx]),
-        )
+        """(obs, act, rew, next_obs, terminated) of `batch_size` transitions drawn uniformly with
+        replacement by `rng` (the same draws as before the torch views: seeded runs are unchanged)."""
+        if self.size == 0:
+            raise ValueError("cannot sample a minibatch from an empty replay buffer")
+        idx = torch.from_numpy(rng.integers(0, self.size, size=batch_size))
+        return tuple(torch.index_select(v, 0, idx) for v in self._views)
 
 
 @dataclass
@@ -164,8 +242,14 @@ class DdpgAgent:
         self.critic_target = copy.deepcopy(self.critic)
         for p in list(self.actor_target.parameters()) + list(self.critic_target.parameters()):
             p.requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = list(self.critic.parameters())
+        # (online, target) parameter lists for the one-call Polyak update
+        self._online_params = self.actor_params + self.critic_params
+        self._target_params = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
+        self.actor_opt = make_adam(self.actor_params, config.actor_lr)
+        self.critic_opt = make_adam(self.critic_params, config.critic_lr)
+        self.update_dtype = resolve_update_dtype(config.update_dtype, config.hidden)
         self.buffer = ReplayBuffer(config.obs_dim, config.act_dim, config.buffer_size)
         self.state = TrainState()
         self.demo_obs: torch.Tensor | None = None  # (N, obs_dim) demonstrated states
@@ -197,36 +281,43 @@ class DdpgAgent:
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
     # -- learning -------------------------------------------------------------------------------
+    def autocast(self) -> torch.autocast:
+        """The update's precision context (bf16 matmuls where `update_dtype` resolves to bf16)."""
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.update_dtype == torch.bfloat16)
+
     def update(self, actor: bool = True) -> dict[str, float]:
         """One DDPG step on a minibatch; `actor=False` fits the critic only (a warm-up after
-        behaviour cloning, so a random critic does not drag a demonstrated actor away)."""
+        behaviour cloning, so a random critic does not drag a demonstrated actor away).
+
+        Order as in Lillicrap et al. (Alg. 1) and CleanRL: the critic steps first, the actor's
+        gradient then goes through the updated critic, then both targets move by tau."""
         c = self.config
         obs, act, rew, nxt, term = self.buffer.sample(c.batch_size, self.rng)
-        with torch.no_grad():
-            q_next = self.critic_target(nxt, self.actor_target(nxt))
-            y = c.reward_scale * rew + c.gamma * (1.0 - term) * q_next
-        q = self.critic(obs, act)
-        critic_loss = torch.nn.functional.mse_loss(q, y)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        # Two autocast regions: autocast caches the bf16 copy of each weight for the region, and
+        # the critic's weights change between the critic's step and the actor's loss.
+        with self.autocast():
+            with torch.no_grad():
+                q_next = self.critic_target(nxt, self.actor_target(nxt))
+                y = c.reward_scale * rew + c.gamma * (1.0 - term) * q_next
+            q = self.critic(obs, act)
+            critic_loss = torch.nn.functional.mse_loss(q, y)
+        _step(self.critic_opt, self.critic_params, critic_loss)
 
-        q_pi = self.critic(obs, self.actor(obs))
-        if c.bc_weight > 0.0 and self.demo_obs is not None and self.demo_act is not None:
-            idx = torch.from_numpy(self.rng.integers(0, self.demo_obs.shape[0], size=c.batch_size))
-            bc = torch.nn.functional.mse_loss(self.actor(self.demo_obs[idx]), self.demo_act[idx])
-            actor_loss = -q_pi.mean() / q_pi.detach().abs().mean().clamp_min(1e-6) + c.bc_weight * bc
-        else:
-            actor_loss = -q_pi.mean()
+        with self.autocast(), torch.set_grad_enabled(actor):
+            q_pi = self.critic(obs, self.actor(obs))
+            if c.bc_weight > 0.0 and self.demo_obs is not None and self.demo_act is not None:
+                idx = torch.from_numpy(self.rng.integers(0, self.demo_obs.shape[0], size=c.batch_size))
+                demo_pi = self.actor(torch.index_select(self.demo_obs, 0, idx))
+                bc = torch.nn.functional.mse_loss(demo_pi, torch.index_select(self.demo_act, 0, idx))
+                actor_loss = -q_pi.mean() / q_pi.detach().abs().mean().clamp_min(1e-6) + c.bc_weight * bc
+            else:
+                actor_loss = -q_pi.mean()
         if actor:
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            self.actor_opt.step()
+            # the actor's parameters only: the critic's weight gradients of this loss are not needed
+            _step(self.actor_opt, self.actor_params, actor_loss)
 
         with torch.no_grad():
-            for net, tgt in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-                for p, pt in zip(net.parameters(), tgt.parameters(), strict=True):
-                    pt.mul_(1.0 - c.tau).add_(p, alpha=c.tau)
+            torch._foreach_lerp_(self._target_params, self._online_params, c.tau)  # Polyak
         self.state.updates += 1
         return {
             "critic_loss": float(critic_loss.detach()),
@@ -246,6 +337,8 @@ class DdpgAgent:
         return {
             "format": CHECKPOINT_FORMAT,
             "config": self.config.to_json(),
+            # what update_dtype resolved to on the machine that trained ("auto" depends on the CPU)
+            "update_dtype": str(self.update_dtype).removeprefix("torch."),
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict(),
             "actor_target": self.actor_target.state_dict(),
@@ -287,8 +380,8 @@ class DdpgAgent:
                 agent.critic.load_state_dict(ck["critic"])
                 agent.critic_target.load_state_dict(ck.get("critic_target", ck["critic"]))
             if "actor_opt" in ck:
-                agent.actor_opt.load_state_dict(ck["actor_opt"])
-                agent.critic_opt.load_state_dict(ck["critic_opt"])
+                load_adam_state(agent.actor_opt, ck["actor_opt"])
+                load_adam_state(agent.critic_opt, ck["critic_opt"])
         except (RuntimeError, KeyError, ValueError) as exc:
             raise CheckpointError(f"{path}: checkpoint does not fit the network: {exc}") from None
         demos = ck.get("demos")
@@ -312,6 +405,7 @@ class DdpgAgent:
             {
                 "format": CHECKPOINT_FORMAT,
                 "config": self.config.to_json(),
+                "update_dtype": str(self.update_dtype).removeprefix("torch."),
                 "actor": self.actor.state_dict(),
                 "train_state": {
                     "env_steps": self.state.env_steps,
@@ -326,6 +420,13 @@ class DdpgAgent:
             },
             path,
         )
+
+
+def _step(opt: torch.optim.Optimizer, params: list[nn.Parameter], loss: torch.Tensor) -> None:
+    """Gradients of `loss` w.r.t. `params` only, then one optimizer step."""
+    for p, g in zip(params, torch.autograd.grad(loss, params), strict=True):
+        p.grad = g
+    opt.step()
 
 
 def save_checkpoint(obj: dict[str, Any], path: str | Path) -> None:

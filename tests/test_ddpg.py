@@ -145,3 +145,60 @@ def test_bc_term_pulls_the_actor_to_the_demonstrations(tmp_path: Path) -> None:
     assert back.demo_act is not None and torch.equal(back.demo_act, agent.demo_act)
     with pytest.raises(ValueError, match="as many states as actions"):
         agent.set_demonstrations(demo_obs, demo_act[:3])
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "scenarios" / "policies" / "s2.pt"
+
+
+def test_acting_is_fp32_and_the_plain_mlp_whatever_the_update_dtype() -> None:
+    """Issue #6 made the update bf16 where AMX exists; inference must stay the fp32 MLP it was."""
+    obs = np.random.default_rng(0).random((20, 82), dtype=np.float32)
+    for dtype in ddpg.UPDATE_DTYPES:
+        agent = DdpgAgent.load(SHIPPED, update_dtype=dtype)
+        with torch.no_grad():
+            plain = torch.tanh(agent.actor.net(torch.from_numpy(obs))).numpy()  # the pre-#6 forward
+        np.testing.assert_array_equal(agent.act(obs), plain)
+        np.testing.assert_array_equal(Policy.load(SHIPPED).raw(obs), plain)
+
+
+def test_bf16_update_tracks_fp32_and_the_dtype_is_recorded(tmp_path: Path) -> None:
+    losses = {}
+    for dtype in ("float32", "bfloat16"):
+        agent = DdpgAgent(DdpgConfig(**{**SMALL, "hidden": (256, 256)}, update_dtype=dtype, seed=5))  # type: ignore[arg-type]
+        agent.buffer = _filled(5).buffer
+        assert agent.update_dtype == getattr(torch, dtype)
+        losses[dtype] = [agent.update() for _ in range(3)]
+        agent.save(tmp_path / f"{dtype}.pt", META)
+        ck = load_checkpoint(tmp_path / f"{dtype}.pt")
+        assert ck["config"]["update_dtype"] == dtype and ck["update_dtype"] == dtype
+        assert DdpgAgent.load(tmp_path / f"{dtype}.pt").update_dtype == getattr(torch, dtype)
+    for lf, lb in zip(losses["float32"], losses["bfloat16"], strict=True):
+        # bf16 keeps 8 mantissa bits in the hidden layers; the fp32 output layers keep Q exact enough
+        assert lb["critic_loss"] == pytest.approx(lf["critic_loss"], rel=0.05)
+        assert lb["q_mean"] == pytest.approx(lf["q_mean"], rel=0.05, abs=1e-3)
+    with pytest.raises(ValueError, match="update_dtype 'fp8' is not one of auto, float32, bfloat16"):
+        DdpgConfig(obs_dim=6, act_dim=4, update_dtype="fp8")
+    # "auto": bf16 only where the CPU runs it natively and the layers are wide enough to gain
+    small = ddpg.resolve_update_dtype("auto", (64, 64))
+    wide = ddpg.resolve_update_dtype("auto", (500, 500, 500))
+    assert small == torch.float32
+    assert wide == (torch.bfloat16 if ddpg.bf16_is_native() else torch.float32)
+
+
+def test_loading_an_old_optimizer_state_keeps_the_fused_kernel(tmp_path: Path) -> None:
+    agent = _filled()
+    # a checkpoint as written before issue #6: Adam's default flags (fused / foreach None)
+    agent.actor_opt = torch.optim.Adam(agent.actor_params, lr=1e-4)
+    agent.critic_opt = torch.optim.Adam(agent.critic_params, lr=1e-4)
+    agent.update()
+    agent.save(tmp_path / "old.pt", META)
+    assert load_checkpoint(tmp_path / "old.pt")["actor_opt"]["param_groups"][0]["fused"] is None
+    back = DdpgAgent.load(tmp_path / "old.pt")
+    fresh = DdpgAgent(back.config)
+    for opt, ref in ((back.actor_opt, fresh.actor_opt), (back.critic_opt, fresh.critic_opt)):
+        assert [g["fused"] for g in opt.param_groups] == [g["fused"] for g in ref.param_groups]
+    assert back.actor_opt.state_dict()["state"].keys() == agent.actor_opt.state_dict()["state"].keys()
+    back.buffer = agent.buffer
+    back.update()  # the loaded moments step with the fused kernel
+    with pytest.raises(ValueError, match="empty replay buffer"):
+        DdpgAgent(back.config).update()
