@@ -37,9 +37,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from edge.policy import Decision, action_size, command_from_action
+from edge.policy import Decision, action_size, command_from_action, new_decision
 from edge.reward import reward_terms
-from edge.state import LASER_NORM_M, SLICE_LASER, build_state, state_bounds, state_size
+from edge.state import LASER_NORM_M, SLICE_LASER, build_state, pool_camera, state_bounds, state_size
 from edge.strategies import STRATEGIES, ap_distances_m, choose_ap, closest_ap
 from twin.link import LinkStatus, LinkTracker, boot_ap_index
 from twin.odometry import Odometry
@@ -90,9 +90,15 @@ class _Robot:
     odom_rng: np.random.Generator
     prev: Decision = Decision(0.0, 0.0, 0, False, 0.0, 0.0)
     dist_m: float = 0.0
-    laser_m: np.ndarray = field(default_factory=lambda: np.full(360, LASER_NORM_M))
-    camera_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    laser_m: np.ndarray = field(default_factory=lambda: np.full(360, LASER_NORM_M))  # as the wire has it
+    laser_nearest_m: float = LASER_NORM_M  # min(laser_m): the reward's nearest return, the stop's fast path
+    # the camera row as World.sense gives it, and the state's CAMERA_BINS maxima of its wire (float32)
+    # values: the maxima of the raw row rounded to float32, as rounding is monotonic (the same values,
+    # without casting all W columns)
+    camera_raw_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    camera_bins_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     snr_db: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    snr_list_db: list[float] = field(default_factory=list)  # snr_db.tolist()
     link: LinkStatus | None = None
     pose: Pose2D = Pose2D(0.0, 0.0, 0.0)  # true pose (reward, arrival, RF)
     odom_pose: Pose2D = Pose2D(0.0, 0.0, 0.0)  # what the robot reports (state)
@@ -100,6 +106,11 @@ class _Robot:
     done: bool = False
     last_cmd_tick: int = 0  # tick at which the last command reached the robot (start: tick 0)
     stopped_by_watchdog: bool = False
+
+    @property
+    def camera_m(self) -> np.ndarray:
+        """The camera row as the edge receives it (float32 values)."""
+        return _wire(self.camera_raw_m)
 
 
 def _configured(scenario: Scenario, layout: tuple[Box, ...] | None, cfg: EnvConfig) -> Scenario:
@@ -127,6 +138,10 @@ def _configured(scenario: Scenario, layout: tuple[Box, ...] | None, cfg: EnvConf
         ap_strategy=strategy,
         max_steps=max_steps,
     )
+
+
+_min_reduce = np.minimum.reduce  # a.min() without its Python wrapper
+_isfinite = math.isfinite
 
 
 def _wire(a: np.ndarray) -> np.ndarray:
@@ -333,7 +348,7 @@ class DarwinParallelEnv:
         obs: dict[str, np.ndarray] = {}
         infos: dict[str, dict[str, Any]] = {}
         for rid, r in self._robots.items():
-            self._sense(r, False)
+            self._sense(r, self.world.robot_pose(rid), False)
             r.dist_m = math.hypot(r.target.x_m - r.pose.x_m, r.target.y_m - r.pose.y_m)
             obs[rid] = self._state(r)
             infos[rid] = {
@@ -344,22 +359,28 @@ class DarwinParallelEnv:
             }
         return obs, infos
 
-    def _sense(self, r: _Robot, moved: bool) -> None:
-        """Tick `self._tick`: the robot's sensors and odometry, the APs' SNR and the link status."""
-        r.pose = self.world.robot_pose(r.rid)
+    def _sense(self, r: _Robot, pose: Pose2D, moved: bool) -> None:
+        """Tick `self._tick`: the robot's sensors and odometry, the APs' SNR and the link status.
+        `pose` is the robot's true pose now (World.step's result, or World.robot_pose)."""
+        r.pose = pose
         # laser noise then camera noise from the robot's one sensor stream (World.sense)
         laser, camera = self.world.sense(r.rid, r.sensors_rng, noiseless=self.config.noiseless_sensors)
-        r.laser_m, r.camera_m = _wire(laser), _wire(camera)
+        r.laser_m = laser = _wire(laser)
+        r.laser_nearest_m = float(_min_reduce(laser, axis=None))
+        r.camera_raw_m = camera
+        r.camera_bins_m = _wire(pool_camera(camera))
         if moved:
-            r.odom_pose = r.odom.update(r.pose, self.dt_s, r.odom_rng).pose
-        r.snr_db = np.asarray(self.radio.snr_db(r.pose.x_m, r.pose.y_m, r.rf_rng), dtype=np.float64)
-        r.link = r.tracker.step(self._tick, r.snr_db, r.prev.ap_index)
+            r.odom_pose = r.odom.update(pose, self.dt_s, r.odom_rng).pose
+        r.snr_db = snr = np.asarray(self.radio.snr_db(pose.x_m, pose.y_m, r.rf_rng), dtype=np.float64)
+        r.snr_list_db = snr.tolist()
+        r.link = r.tracker.step(self._tick, snr, r.prev.ap_index)
 
     def _state(self, r: _Robot) -> np.ndarray:
         p = r.odom_pose
         return build_state(
             laser_m=r.laser_m,
-            camera_m=r.camera_m,
+            # the pooled bins pool to themselves (one column per bin): the state of the whole row
+            camera_m=r.camera_bins_m,
             x_m=p.x_m,
             y_m=p.y_m,
             yaw_rad=p.yaw_rad,
@@ -387,7 +408,8 @@ class DarwinParallelEnv:
         for rid in active:
             r = self._robots[rid]
             a = np.asarray(actions[rid], dtype=np.float64)
-            if a.shape != shape or not np.isfinite(a).all():
+            # math.isfinite over the few values: np.isfinite(a).all() without numpy's per-call cost
+            if a.shape != shape or not all(map(_isfinite, a.tolist())):
                 raise ValueError(f"robot {rid}: action must be {shape} finite values, got {a!r}")
             link = r.link
             assert link is not None
@@ -408,12 +430,13 @@ class DarwinParallelEnv:
                     lv_max_mps=self.lv_max_mps,
                     av_max_radps=self.av_max_radps,
                     dt_s=self.dt_s,
+                    laser_nearest_m=r.laser_nearest_m,
                 )
             else:
                 # Sec. 4.3.5: nothing reaches the robot; it repeats its last command (and AP),
                 # until the robot's watchdog (cmd_timeout_s without a command) stops it, exactly
                 # as robot_agent.core does: at tick t + 1 with t + 1 - last_cmd_tick >= W
-                # (Decision(...) field by field: what dataclasses.replace builds, without its cost)
+                # (the Decision field by field: what dataclasses.replace builds, without its cost)
                 q = r.prev
                 lv, av, ap = q.lv_mps, q.av_radps, q.ap_index
                 if self._tick + 1 - r.last_cmd_tick >= self.watchdog_ticks:
@@ -427,7 +450,7 @@ class DarwinParallelEnv:
                         dist_m=ap_distances_m(p.x_m, p.y_m, self.ap_xy_m),
                         ap_logits=r.snr_db,
                     )
-                d = Decision(lv, av, ap, False, q.proposed_lv_mps, q.proposed_av_radps)
+                d = new_decision(lv, av, ap, False, q.proposed_lv_mps, q.proposed_av_radps)
             if usable:
                 r.last_cmd_tick = self._tick
                 r.stopped_by_watchdog = False
@@ -443,25 +466,29 @@ class DarwinParallelEnv:
             d, decided = pre[rid]
             res = results[rid]
             r.prev = d
-            self._sense(r, True)
+            self._sense(r, res.pose, True)
             link = r.link
             assert link is not None
+            pose, odom, target = r.pose, r.odom_pose, r.target
             prev_dist = r.dist_m
-            r.dist_m = math.hypot(r.target.x_m - r.pose.x_m, r.target.y_m - r.pose.y_m)
-            arrived = r.dist_m < target_radius_m
+            r.dist_m = dist_m = math.hypot(target.x_m - pose.x_m, target.y_m - pose.y_m)
+            arrived = dist_m < target_radius_m
             collided = bool(res.collided)
             ob = self._state(r)
             terms_ = reward_terms(
                 prev_dist_m=prev_dist,
-                dist_m=r.dist_m,
+                dist_m=dist_m,
                 arrived=arrived,
-                min_laser_m=float(r.laser_m.min()),
-                # the 16 pooled values of the state, range / 3.5 m in [0, 1] (Table 3 "laser")
-                laser_unit=ob[SLICE_LASER].astype(np.float64),
+                min_laser_m=r.laser_nearest_m,
+                # the 16 pooled values of the state, range / 3.5 m in [0, 1] (Table 3 "laser"),
+                # float32 (reward_terms takes them as float64)
+                laser_unit=ob[SLICE_LASER],
                 lv_mps=d.lv_mps,
                 av_radps=d.av_radps,
-                assoc_snr_db=float(r.snr_db[link.assoc]),
-                max_snr_db=float(r.snr_db.max()),
+                # Python floats: the same values as float(snr_db[i]) and float(snr_db.max()) (the
+                # replayed SNR is finite, and both take the first of equal values)
+                assoc_snr_db=r.snr_list_db[link.assoc],
+                max_snr_db=max(r.snr_list_db),
                 handover=bool(link.handover),
                 omega=self.omega,
                 kappa=self.kappa,
@@ -489,10 +516,10 @@ class DarwinParallelEnv:
                 "proposed_av_radps": d.proposed_av_radps,
                 "lv_mps": d.lv_mps,
                 "av_radps": d.av_radps,
-                "snr_db": r.snr_db.tolist(),
-                "dist_m": r.dist_m,
-                "pose": pose_dict(r.pose),
-                "odom_pose": pose_dict(r.odom_pose),
+                "snr_db": list(r.snr_list_db),
+                "dist_m": dist_m,
+                "pose": {"x_m": pose.x_m, "y_m": pose.y_m, "yaw_rad": pose.yaw_rad},  # pose_dict, inline
+                "odom_pose": {"x_m": odom.x_m, "y_m": odom.y_m, "yaw_rad": odom.yaw_rad},
                 "steps": r.steps,
                 "tick": self._tick,
             }

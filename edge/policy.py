@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from edge.ddpg import Actor, CheckpointError, DdpgConfig, load_checkpoint
-from edge.safety import SAFETY_DISTANCE_M, Command, safety_stop
+from edge.safety import SAFETY_DISTANCE_M, stop_needed
 from edge.state import build_state
 from edge.strategies import STRATEGIES, ap_distances_m, choose_ap
 
@@ -46,9 +46,23 @@ def decode_action(
     action: np.ndarray, lv_max_mps: float, av_max_radps: float
 ) -> tuple[float, float, np.ndarray]:
     """[-1, 1]^(2+M) -> (lv_mps, av_radps, ap_logits). Values outside [-1, 1] are clipped."""
-    # np.clip(a, -1, 1) without its Python wrapper (the same values)
-    a = np.minimum(np.maximum(np.asarray(action, dtype=np.float64), -1.0), 1.0)
-    return (float(a[0]) + 1.0) * 0.5 * lv_max_mps, float(a[1]) * av_max_radps, a[2:]
+    a = np.asarray(action, dtype=np.float64)
+    lv, av = _velocities(a, lv_max_mps, av_max_radps)
+    return lv, av, _clipped_logits(a)
+
+
+def _velocities(a: np.ndarray, lv_max_mps: float, av_max_radps: float) -> tuple[float, float]:
+    # np.clip(a, -1, 1) of the first two values in Python floats: the same values (min / max of
+    # floats, NaN kept as np.minimum / np.maximum keep it)
+    a0, a1 = a[:2].tolist()
+    a0 = min(max(a0, -1.0), 1.0)
+    a1 = min(max(a1, -1.0), 1.0)
+    return (a0 + 1.0) * 0.5 * lv_max_mps, a1 * av_max_radps
+
+
+def _clipped_logits(a: np.ndarray) -> np.ndarray:
+    # np.clip(a[2:], -1, 1) without its Python wrapper (the same values)
+    return np.minimum(np.maximum(a[2:], -1.0), 1.0)
 
 
 def encode_action(
@@ -144,6 +158,36 @@ class Decision:
     proposed_av_radps: float
 
 
+_new = object.__new__
+_set = object.__setattr__
+
+
+def new_decision(
+    lv_mps: float,
+    av_radps: float,
+    ap_index: int,
+    safety_stop: bool,
+    proposed_lv_mps: float,
+    proposed_av_radps: float,
+) -> Decision:
+    """What Decision(...) builds (the same fields in the same order, so it compares and pickles the
+    same), without the frozen dataclass's one object.__setattr__ per field: one per robot-step."""
+    d = _new(Decision)
+    _set(
+        d,
+        "__dict__",
+        {
+            "lv_mps": lv_mps,
+            "av_radps": av_radps,
+            "ap_index": ap_index,
+            "safety_stop": safety_stop,
+            "proposed_lv_mps": proposed_lv_mps,
+            "proposed_av_radps": proposed_av_radps,
+        },
+    )
+    return d
+
+
 def command_from_action(
     action: np.ndarray,
     *,
@@ -155,18 +199,22 @@ def command_from_action(
     av_max_radps: float,
     dt_s: float,
     safety_distance_m: float = SAFETY_DISTANCE_M,
+    laser_nearest_m: float | None = None,
 ) -> Decision:
     """Actor output in [-1, 1]^(2+M) -> the command sent: decode (Sec. 4.3.2), AP by `strategy`
     (closest by `ap_dist_m`, best by `snr_db` (Eq. 8), learned by the actor's logits), then the
-    edge's 25 cm safety stop on the laser scan the state was built from (Sec. 4.3.5)."""
-    lv, av, logits = decode_action(action, lv_max_mps, av_max_radps)
+    edge's 25 cm safety stop on the laser scan the state was built from (Sec. 4.3.5).
+    `laser_nearest_m`, if given, must be min(laser_m) (the env has it from the reward)."""
+    a = np.asarray(action, dtype=np.float64)
+    lv, av = _velocities(a, lv_max_mps, av_max_radps)
+    # the logits only matter to the learned strategy (edge.strategies.choose_ap)
+    logits = _clipped_logits(a) if strategy == "learned" else a
     ap = choose_ap(strategy, snr_db=np.asarray(snr_db), dist_m=np.asarray(ap_dist_m), ap_logits=logits)
-    stopped = safety_stop(laser_m, Command(lv, av), dt_s, safety_distance_m)
-    if stopped:
+    if stop_needed(laser_m, lv, av, dt_s, safety_distance_m, nearest_m=laser_nearest_m):
         # stop the centre, keep the turn: a robot stopped facing a wall must be able to turn away
         # (with (0, 0) a deterministic policy proposing the same action froze there for good)
-        return Decision(0.0, av, ap, True, lv, av)
-    return Decision(lv, av, ap, False, lv, av)
+        return new_decision(0.0, av, ap, True, lv, av)
+    return new_decision(lv, av, ap, False, lv, av)
 
 
 def decide(

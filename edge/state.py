@@ -148,21 +148,23 @@ def build_state(
     if row.ndim != 1 or row.size < CAMERA_BINS:
         raise ValueError(f"camera row must be 1-D with at least {CAMERA_BINS} columns, got shape {row.shape}")
     norm, lo, hi = _scales(snr.size)
-    # One float64 vector with pool_laser, pool_camera and the SNR (the 4 scalars are set below),
-    # divided by its norms and clipped elementwise: the same float64 values as
-    # np.clip(pool / 3.5, 0, 1) and snr_unit(snr), cast to float32 once.
+    # One float64 vector with pool_laser, pool_camera, the 4 scalars and the SNR, divided by its
+    # norms and clipped elementwise, cast to float32 once: the same values as np.clip(pool / 3.5,
+    # 0, 1) and snr_unit(snr). The 4 scalars have norm 1 and bounds -inf / inf, which leave every
+    # float (NaN included) unchanged, and astype rounds them to float32 as item assignment would.
     v = np.empty(norm.size)
     np.minimum.reduceat(scan, _RAY_STARTS).take(_SECTOR_ORDER, out=v[SLICE_LASER])
-    np.maximum.reduceat(row, _camera_starts(row.size, CAMERA_BINS), out=v[SLICE_CAMERA])
-    v[IDX_DIST:IDX_SNR] = 0.0
+    if row.size == CAMERA_BINS:
+        v[SLICE_CAMERA] = row  # one column per bin: the max-pooling is the identity
+    else:
+        np.maximum.reduceat(row, _camera_starts(row.size, CAMERA_BINS), out=v[SLICE_CAMERA])
+    dist_m, heading_rad = target_error(x_m, y_m, yaw_rad, target_x_m, target_y_m)
+    v[IDX_DIST] = min(dist_m / map_diagonal_m, 1.0)
+    v[IDX_HEADING] = heading_rad / math.pi
+    v[IDX_PREV_LV] = min(max(prev_lv_mps / lv_max_mps, 0.0), 1.0)
+    v[IDX_PREV_AV] = min(max(prev_av_radps / av_max_radps, -1.0), 1.0)
     v[IDX_SNR:] = snr
     v /= norm
     np.maximum(v, lo, out=v)
     np.minimum(v, hi, out=v)
-    out = v.astype(np.float32)
-    dist_m, heading_rad = target_error(x_m, y_m, yaw_rad, target_x_m, target_y_m)
-    out[IDX_DIST] = min(dist_m / map_diagonal_m, 1.0)
-    out[IDX_HEADING] = heading_rad / math.pi
-    out[IDX_PREV_LV] = min(max(prev_lv_mps / lv_max_mps, 0.0), 1.0)
-    out[IDX_PREV_AV] = min(max(prev_av_radps / av_max_radps, -1.0), 1.0)
-    return out
+    return v.astype(np.float32)

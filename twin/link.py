@@ -107,7 +107,8 @@ class LinkTracker:
         """Advance to `tick` with this tick's SNR per AP and association; return the link status."""
         if self._last_tick is not None and tick <= self._last_tick:
             raise ValueError(f"tick {tick} does not advance past {self._last_tick}")
-        self._check_assoc(assoc_index)
+        if type(assoc_index) is not int or not 0 <= assoc_index < self._n_ap:
+            self._check_assoc(assoc_index)  # the full check (numpy ints, bools, range) off the common path
         snr = np.array(snr_db, dtype=float)  # a copy: the status must not change under the caller
         if snr.shape != (self._n_ap,):
             raise ValueError(f"snr_db has shape {snr.shape}; expected ({self._n_ap},)")
@@ -118,14 +119,15 @@ class LinkTracker:
         self._assoc = assoc_index
         self._last_tick = tick
         in_handover = tick < self._until
+        # positional: a frozen dataclass built with keywords costs twice as much (once per robot-tick)
         return LinkStatus(
-            tick=tick,
-            snr_db=snr,
-            assoc=assoc_index,
-            outage=bool(snr[assoc_index] < self.outage_db),  # Eq. 12, see in_outage()
-            in_handover=in_handover,
-            until_tick=self._until if in_handover else tick,
-            handover=switched,
+            tick,
+            snr,
+            assoc_index,
+            bool(snr[assoc_index] < self.outage_db),  # outage, Eq. 12, see in_outage()
+            in_handover,
+            self._until if in_handover else tick,  # until_tick
+            switched,  # handover
         )
 
     def _check_assoc(self, assoc_index: int) -> None:

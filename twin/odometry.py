@@ -96,15 +96,20 @@ class Odometry:
         """Advance by one tick in which the robot moved to `true_pose`; returns the new reading."""
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be finite and > 0, got {dt_s}")
-        for v in (true_pose.x_m, true_pose.y_m, true_pose.yaw_rad):
-            if not math.isfinite(v):
-                raise ValueError(f"true pose must be finite, got {true_pose}")
+        isfinite = math.isfinite
+        if not (isfinite(true_pose.x_m) and isfinite(true_pose.y_m) and isfinite(true_pose.yaw_rad)):
+            raise ValueError(f"true pose must be finite, got {true_pose}")
         ds, dyaw = true_increment(self._true, true_pose)
         self._true = true_pose
-        if (self.lin_noise > 0.0 or self.ang_noise > 0.0) and rng is None:
+        lin, ang = self.lin_noise > 0.0, self.ang_noise > 0.0
+        if (lin or ang) and rng is None:
             raise ValueError("odometry noise > 0 needs a numpy.random.Generator (rng=...)")
-        e_lin = float(rng.standard_normal()) if self.lin_noise > 0.0 else 0.0
-        e_ang = float(rng.standard_normal()) if self.ang_noise > 0.0 else 0.0
+        if lin and ang:
+            # one call for both: standard_normal(2) draws exactly what two scalar calls draw
+            e_lin, e_ang = rng.standard_normal(2).tolist()
+        else:
+            e_lin = float(rng.standard_normal()) if lin else 0.0
+            e_ang = float(rng.standard_normal()) if ang else 0.0
         ds_m = ds * (1.0 + self.lin_noise * e_lin)
         dyaw_m = dyaw * (1.0 + self.ang_noise * e_ang) + self.yaw_drift_radps * dt_s
         half = 0.5 * dyaw_m
