@@ -5,7 +5,8 @@ the replay stream), `darwin/<run>/world` (layout revisions; the current one is q
 so a late joiner knows the layout), `darwin/<run>/clock` and the robots' liveliness tokens (a robot
 that is gone is not waited for); publishes
 `darwin/<run>/ap/<aid>/link/<rid>` per robot per tick and `darwin/<run>/ack/ap/<aid>` once per tick.
-Everything is polled with try_recv in one loop (DESIGN: a busy main thread starves callbacks).
+Every subscription is a `proto.runtime.Inbox` channel (the zenoh callback only appends); the loop
+blocks on the inbox until something arrives, then drains it with try_recv (issue 7: no polling).
 Malformed frames are logged (the first few per reason), counted and skipped.
 """
 
@@ -26,6 +27,9 @@ from proto.messages import Clock, RobotTruth, WorldLayout
 
 MAX_LOGGED_PER_REASON = 5
 WORLD_QUERY_TIMEOUT_S = 2.0
+# Longest block on the inbox with nothing arriving: bounds how late a stop or an ack timeout
+# (ApCore.due_acks, a wall-clock rule) is seen.
+MAX_WAIT_S = 0.02
 
 
 @dataclass
@@ -145,12 +149,11 @@ def serve(
     """Run the AP until `stop` is set; every zenoh entity is undeclared on the way out."""
     run = core.run
     loop = _Loop(session, core, log, now)
-    truth_sub = runtime.fifo_subscriber(session, keys.all_truth(run), 65536)
-    world_sub = runtime.fifo_subscriber(session, keys.world(run), 256)
-    clock_sub = runtime.ring_subscriber(session, keys.clock(run), 64)
-    alive_sub = session.liveliness().declare_subscriber(
-        f"{keys.run_prefix(run)}/alive/robot/*", zenoh.handlers.FifoChannel(1024), history=True
-    )
+    inbox = runtime.Inbox()
+    truth_sub = inbox.subscribe(session, keys.all_truth(run), 65536)
+    world_sub = inbox.subscribe(session, keys.world(run), 256)
+    clock_sub = inbox.subscribe(session, keys.clock(run), 64)
+    alive_sub = inbox.liveliness(session, f"{keys.run_prefix(run)}/alive/robot/*", 1024)
     token = runtime.declare_alive(session, run, "ap", core.ap_id)
     try:
         loop.query_world()
@@ -169,8 +172,11 @@ def serve(
                 loop.on_truth(sample)
             loop.acks()
             if not busy:
-                stop.wait(0.001)
+                inbox.wait(MAX_WAIT_S)
     finally:
         token.undeclare()
-        for entity in (truth_sub, world_sub, clock_sub, alive_sub, *loop.publishers.values()):
+        if dropped := inbox.dropped():
+            log.warning("inbox overflow, oldest dropped: %s", dropped)
+        inbox.close()
+        for entity in loop.publishers.values():
             entity.undeclare()

@@ -26,6 +26,7 @@ runs.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 import tempfile
@@ -82,8 +83,63 @@ def in_process_ticks_per_s(scenario: str, k: int, steps: int, policy_path: Path)
     return n / step_s
 
 
+class CpuSampler:
+    """CPU seconds of every child, by role, read from /proc/<pid>/stat while the run goes (a child
+    is reaped at the end, so its last sample stands). Linux only; elsewhere it reports nothing."""
+
+    def __init__(self) -> None:
+        self.cpu_s: dict[str, float] = {}
+        self.roles: dict[str, str] = {}
+        self._pids: dict[str, int] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._tick_s = 1.0 / os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 0.01
+
+    def attach(self, launcher) -> None:
+        for name, child in launcher.children.items():
+            self._pids[name] = child.handle.pid
+            self.roles[name] = child.spec.role
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        for name, pid in self._pids.items():
+            try:
+                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            self.cpu_s[name] = (int(fields[11]) + int(fields[12])) * self._tick_s  # utime + stime
+
+    def _loop(self) -> None:
+        while not self._stop.wait(0.1):
+            self._read()
+
+    def mark(self) -> dict[str, float]:
+        self._read()
+        return dict(self.cpu_s)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+
+    def by_role(self, start: dict[str, float], end: dict[str, float]) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for name, t in end.items():
+            role = self.roles[name]
+            out[role] = out.get(role, 0.0) + t - start.get(name, 0.0)
+        return out
+
+
 def live_run(
-    scenario: str, k: int, steps: int, policy_path: Path, tmp: Path, rtf: float | None = None, on_ready=None
+    scenario: str,
+    k: int,
+    steps: int,
+    policy_path: Path,
+    tmp: Path,
+    rtf: float | None = None,
+    on_ready=None,
+    sink: bool = False,
 ) -> dict:
     endpoint = f"tcp/127.0.0.1:{runtime.free_tcp_port()}"
     cfg = UpConfig(
@@ -92,7 +148,7 @@ def live_run(
         steps=steps,
         rtf=rtf,
         policy=str(policy_path),
-        sink=False,
+        sink=sink,
         listen=endpoint,
         run_id=f"bench{os.getpid()}k{k}{'rt' if rtf else ''}",
         log_dir=tmp / f"logs_k{k}",
@@ -100,17 +156,45 @@ def live_run(
         stop_when_done=False,
         grace_s=5.0,
     )
-    result = run_up(
-        cfg,
-        factory=PopenFactory(log_dir=cfg.log_dir, cwd=REPO),
-        hooks=Hooks(on_ready=on_ready),
-        out=lambda s: None,
-        install_signals=False,
-    )
+    cpu = CpuSampler()
+    marks: dict[str, dict[str, float]] = {}
+
+    def ready(launcher, endpoint: str, run_id: str) -> None:
+        if on_ready is not None:
+            on_ready(launcher, endpoint, run_id)
+        cpu.attach(launcher)
+        marks["start"] = cpu.mark()
+
+    try:
+        result = run_up(
+            cfg,
+            factory=PopenFactory(log_dir=cfg.log_dir, cwd=REPO),
+            hooks=Hooks(on_ready=ready),
+            out=lambda s: None,
+            install_signals=False,
+        )
+    finally:
+        cpu.close()
     if result.exit_code != 0 or result.clock is None:
         raise RuntimeError(f"K={k}: darwin up failed: {result.error} (logs in {cfg.log_dir})")
     lost = sum(len(t) for t in result.clock.lost.values())
-    return {"ticks_per_s": result.clock.ticks_per_s, "ticks": result.clock.ticks, "lost": lost}
+    # CPU per tick by role, start-up excluded (children's CPU up to their exit, after the stop)
+    by_role = cpu.by_role(marks.get("start", {}), cpu.cpu_s)
+    by_role["launcher"] = float(result.summary.clock.get("launcher_cpu_s", 0.0)) if result.summary else 0.0
+    ticks = max(result.clock.ticks, 1)
+    cpu_ms = {role: 1e3 * t / ticks for role, t in sorted(by_role.items())}
+    return {
+        "ticks_per_s": result.clock.ticks_per_s,
+        "ticks": result.clock.ticks,
+        "lost": lost,
+        "cpu_ms_per_tick": cpu_ms,
+    }
+
+
+def cpu_line(cpu_ms: dict[str, float]) -> str:
+    total = sum(cpu_ms.values())
+    parts = ", ".join(f"{role} {ms:.2f}" for role, ms in cpu_ms.items())
+    return f"CPU ms per tick (all processes of a role): {parts}; total {total:.2f}"
 
 
 NULL_PARTY = """
@@ -123,7 +207,8 @@ role, ident, run, ep = sys.argv[1:5]
 stop = runtime.stop_on_signals()
 st = Stamper(run, ident, boot=time.time_ns())
 with runtime.open_session(runtime.ZenohOptions(connect=(ep,))) as s:
-    clock = runtime.fifo_subscriber(s, keys.clock(run))
+    inbox = runtime.Inbox()  # event-driven, as the real parties are
+    clock = inbox.subscribe(s, keys.clock(run))
     ack = runtime.reliable_publisher(s, keys.ack(run, role, ident))
     truth = runtime.reliable_publisher(s, keys.truth(run, ident)) if role == "robot" else None
     token = runtime.declare_alive(s, run, role, ident)
@@ -139,8 +224,9 @@ with runtime.open_session(runtime.ZenohOptions(connect=(ep,))) as s:
                 truth.put(encode(RobotTruth(h=st.header(c.h.tick, "t"), robot_id=ident, x_m=0.0, y_m=0.0,
                     yaw_rad=0.0, lv_mps=0.0, av_radps=0.0, collided=False, reached=False)))
             ack.put(encode(Ack(h=st.header(c.h.tick, "a"), role=role, ident=ident)))
-        time.sleep(0.0002)
+        inbox.wait(0.1)
     token.undeclare()
+    inbox.close()
 """
 
 
@@ -251,6 +337,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rt-ticks", type=int, default=100, help="real-time ticks (10 Hz)")
     args = p.parse_args(argv)
     os.environ.setdefault("CI", "true")
+    # lost ticks are counted in the table; the clock's per-tick warnings would bury it
+    logging.getLogger("darwin.clock").setLevel(logging.ERROR)
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPU(s)")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -269,6 +357,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"  {k:>3} {sc:>10} {live['ticks_per_s']:>13.1f} {env:>11.1f} {live['ticks_per_s'] / env:>15.2f}x"
                 f" {live['lost']:>5} {floor:>15.1f}"
             )
+            print(f"      {cpu_line(live['cpu_ms_per_tick'])}")
             if k == 4:
                 verdict = "meets" if live["ticks_per_s"] >= 200 else "misses"
                 print(f"      K = 4 target >= 200 ticks/s: {verdict} ({live['ticks_per_s']:.0f})")
@@ -297,6 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"  target p99 <= 10 ms: {'meets' if p99 <= 10 else 'misses'}; missed deadlines (lost ticks): {live['lost']}"
         )
+        print(f"  {cpu_line(live['cpu_ms_per_tick'])}")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     return 0
 

@@ -11,8 +11,9 @@ Two layers, in the house style (pure core, imperative shell):
   training env shares: decode, AP strategy, 25 cm safety stop), and the
   background retrainer (`edge.retrain`). It returns the messages to publish; it opens no session
   and reads no clock except `time.perf_counter` for the stage timings it reports.
-- `EdgeService` is the zenoh shell: subscribers polled with `try_recv` in one loop (no work in
-  callbacks), liveliness of robots and APs, the lockstep wait, publishers, clean close.
+- `EdgeService` is the zenoh shell: a `proto.runtime.Inbox` (callbacks only append; the loop
+  blocks on it until something arrives and drains it with `try_recv`), liveliness of robots and
+  APs, the lockstep wait, publishers, clean close.
 
 The edge never subscribes to robot truth or to the world keeper's layout: the twin learns only
 from sensor frames (docs/architecture.md, "Module placement in the edge").
@@ -75,6 +76,8 @@ log = logging.getLogger("darwin.edge")
 DEFAULT_TICK_TIMEOUT_S = 1.0  # below the clock's 2 s ack timeout, so the edge acks before it gives up
 MISSED_DEADLINES_BEFORE_ABSENT = 2
 MAX_TWIN_BACKLOG_TICKS = 20  # ticks of frames waiting for Modules 1-2 before the oldest are shed
+# Longest block on the inbox with nothing arriving: bounds how late a stop signal is seen.
+MAX_WAIT_S = 0.1
 
 
 @dataclass
@@ -982,22 +985,20 @@ class EdgeService:
 
         core, run = self.core, self.run
         n_robots = max(len(core.robots), 1)
+        inbox = runtime.Inbox()
         subs = {
-            "clock": runtime.fifo_subscriber(self.session, keys.clock(run), 4096),
-            "uplink": runtime.ring_subscriber(self.session, keys.all_uplink(run), 64 * n_robots),
-            "link": runtime.ring_subscriber(
-                self.session, keys.all_links(run), 64 * n_robots * max(core.n_aps, 1)
-            ),
+            "clock": inbox.subscribe(self.session, keys.clock(run), 4096),
+            # sensor frames and link states keep the newest (a ring): the oldest are dropped
+            "uplink": inbox.subscribe(self.session, keys.all_uplink(run), 64 * n_robots),
+            "link": inbox.subscribe(self.session, keys.all_links(run), 64 * n_robots * max(core.n_aps, 1)),
         }
-        live = self.session.liveliness()
-        alive_robots = live.declare_subscriber(f"{keys.run_prefix(run)}/alive/robot/*", history=True)
-        alive_aps = live.declare_subscriber(f"{keys.run_prefix(run)}/alive/ap/*", history=True)
+        alive_robots = inbox.liveliness(self.session, f"{keys.run_prefix(run)}/alive/robot/*")
+        alive_aps = inbox.liveliness(self.session, f"{keys.run_prefix(run)}/alive/ap/*")
         token = runtime.declare_alive(self.session, run, "edge", "edge")
         self._clock_sub = subs["clock"]
         clocks: list[Clock] = []
         current: Clock | None = None
         deadline = 0.0
-        idle_since = time.monotonic()
         try:
             self.out("edge ready")
             while not self.stop.is_set():
@@ -1032,7 +1033,7 @@ class EdgeService:
                         out, _ = core.twin_step()
                         self.publish(out)
                     else:
-                        time.sleep(0.001)
+                        inbox.wait(0.001)  # the retrainer's thread does not wake the inbox
                     continue
                 # the current tick closes when complete, on timeout, or when a newer tick arrives
                 if current is None and clocks:
@@ -1080,11 +1081,11 @@ class EdgeService:
                     out, _ = core.twin_step()
                     self.publish(out)
                     got = True
-                if got:
-                    idle_since = time.monotonic()
-                else:
-                    # poll fast while a run is going, back off when nothing has happened for a while
-                    time.sleep(0.0003 if time.monotonic() - idle_since < 1.0 else 0.005)
+                if not got:
+                    # nothing to do: block until a frame arrives, or the open tick's deadline; a
+                    # finished retraining (real time) is picked up by the next wake-up
+                    wait_s = MAX_WAIT_S if current is None else deadline - time.monotonic()
+                    inbox.wait(min(wait_s, MAX_WAIT_S))
         finally:
             if core.retrainer is not None:
                 core.retrainer.close()
@@ -1096,10 +1097,9 @@ class EdgeService:
             except Exception:  # noqa: BLE001 - the session may already be closing
                 pass
             token.undeclare()
-            alive_robots.undeclare()
-            alive_aps.undeclare()
-            for s in subs.values():
-                s.undeclare()
+            if dropped := inbox.dropped():
+                log.warning("inbox overflow, oldest dropped: %s", dropped)
+            inbox.close()
             for p in self._pubs.values():
                 p.undeclare()
             self.out(f"edge stopped: {summary}")

@@ -17,6 +17,7 @@ import json
 import logging
 import signal
 import threading
+from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -144,7 +145,125 @@ def fifo_subscriber(session: zenoh.Session, key: str, size: int = 4096) -> zenoh
     return session.declare_subscriber(key, zenoh.handlers.FifoChannel(size))
 
 
-def drain(subscriber: zenoh.Subscriber, limit: int = 100_000) -> Iterator[zenoh.Sample]:
+class InboxChannel:
+    """One subscription's bounded FIFO of received items (samples or queries), filled by zenoh.
+
+    Order is arrival order (zenoh delivers one key expression's samples in order). When the queue
+    holds `size` items, a new one drops the oldest and counts it in `dropped`, as a zenoh
+    RingChannel does: zenoh's thread never blocks on a slow reader. `try_recv()` and
+    `undeclare()` match a channel subscriber's, so `drain()` serves both.
+    """
+
+    def __init__(self, inbox: Inbox, name: str, size: int) -> None:
+        if size < 1:
+            raise ValueError(f"inbox channel {name}: size must be >= 1, got {size}")
+        self.name = name
+        self.size = size
+        self.dropped = 0
+        self._queue: deque[Any] = deque(maxlen=size)
+        self._wake = inbox._event
+        self._entity: Any = None
+
+    def _put(self, item: Any) -> None:
+        # zenoh's callback thread: append and wake, nothing else (no decoding, no locks held)
+        if len(self._queue) == self.size:
+            self.dropped += 1
+        self._queue.append(item)
+        self._wake.set()
+
+    def try_recv(self) -> Any:
+        try:
+            return self._queue.popleft()
+        except IndexError:
+            return None
+
+    def __len__(self) -> int:
+        return len(self._queue)
+
+    def undeclare(self) -> None:
+        entity, self._entity = self._entity, None
+        if entity is not None:
+            entity.undeclare()
+
+
+def _handler(ch: InboxChannel) -> zenoh.handlers.Callback:
+    # indirect=False: the callback runs on the zenoh thread that received the sample, in arrival
+    # order across every key of the session, as zenoh's own channels are filled. zenoh's default
+    # (indirect=True) hands each subscription to its own Python thread, and then, e.g., the clock's
+    # tick t + 1 could be appended before the edge's command for t + 1 that arrived first: the
+    # robot would step with the old command and lockstep would no longer reproduce the env.
+    return zenoh.handlers.Callback(ch._put, indirect=False)
+
+
+class Inbox:
+    """Event-driven input for one service loop (issue 7).
+
+    Every subscription is a zenoh callback subscriber whose callback only appends the sample to
+    its channel's deque and sets one `threading.Event`. The loop blocks in `wait(timeout_s)`
+    (GIL released, woken at once by an arrival) and then drains each channel with `try_recv()`,
+    in the order it chooses, exactly as it drained zenoh channels before. Polling zenoh channels
+    with try_recv and sleeping 0.3-1 ms between polls cost every process ~1,000 wake-ups per
+    second (most of the CPU of a K = 16 run) and made each hop wait half a poll interval.
+
+    DESIGN.md's trap ("a busy Python main thread starves zenoh callbacks") is about callbacks
+    that do work while the main thread computes. These do none: the main thread waits on the
+    event whenever it is idle (GIL released), so a callback waits for the GIL only while the
+    main thread is busy with work that comes before the new input anyway. A process that is busy
+    most of the time (the edge) lowers `sys.setswitchinterval`, so zenoh's receive thread, which
+    runs the callbacks (see `_handler`), gets the GIL within that interval.
+    """
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.channels: list[InboxChannel] = []
+
+    def _channel(self, name: str, size: int) -> InboxChannel:
+        ch = InboxChannel(self, name, size)
+        self.channels.append(ch)
+        return ch
+
+    def subscribe(self, session: zenoh.Session, key: str, size: int = 4096) -> InboxChannel:
+        ch = self._channel(key, size)
+        ch._entity = session.declare_subscriber(key, _handler(ch))
+        return ch
+
+    def liveliness(self, session: zenoh.Session, key: str, size: int = 1024) -> InboxChannel:
+        """Liveliness tokens matching `key`, the ones already alive first (history)."""
+        ch = self._channel(f"alive:{key}", size)
+        ch._entity = session.liveliness().declare_subscriber(key, _handler(ch), history=True)
+        return ch
+
+    def queryable(self, session: zenoh.Session, key: str, size: int = 256) -> InboxChannel:
+        """Queries on `key`; the loop replies to each one it receives."""
+        ch = self._channel(f"query:{key}", size)
+        ch._entity = session.declare_queryable(key, _handler(ch))
+        return ch
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until something arrived since the last wait, or `timeout_s` passed; True if
+        woken by an arrival. Cleared before the caller drains, so no arrival is missed."""
+        woke = self._event.wait(max(0.0, timeout_s))
+        self._event.clear()
+        return woke
+
+    def wake(self) -> None:
+        """Wake the waiting loop from another thread. (Not from a signal handler: it runs on the
+        main thread, which may hold the event's lock; loops bound their waits instead.)"""
+        self._event.set()
+
+    def dropped(self) -> dict[str, int]:
+        return {ch.name: ch.dropped for ch in self.channels if ch.dropped}
+
+    def close(self) -> None:
+        for ch in reversed(self.channels):
+            try:
+                ch.undeclare()
+            except Exception as exc:  # noqa: BLE001 - closing must go on for the others
+                log.debug("undeclare %s failed: %s", ch.name, exc)
+        self.channels.clear()
+
+
+def drain(subscriber: zenoh.Subscriber | InboxChannel, limit: int = 100_000) -> Iterator[zenoh.Sample]:
     """Yield every sample waiting in a channel subscriber, without blocking."""
     for _ in range(limit):
         sample = subscriber.try_recv()

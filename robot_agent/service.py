@@ -5,9 +5,11 @@ for_tick <= t (or keep the last; watchdog); step the world; publish `RobotTruth(
 briefly (bounded by `peer_wait_s`) for the truth of tick t from every other live robot and put them
 in the world as kinematic circles; sense; publish `Uplink(tick=t)` and `Ack(role="robot")`.
 
-Every subscription is a channel drained with try_recv in the loop (no callbacks: a busy main
-thread starves them, shared/DESIGN.md). Every frame is decoded strictly; a malformed or foreign one
-is counted, logged (the first few and then every 100th per reason) and ignored.
+Every subscription is a `proto.runtime.Inbox` channel: zenoh's callback only appends the sample,
+the loop blocks on the inbox until something arrives and drains it with try_recv (no work in
+callbacks, shared/DESIGN.md; no polling either: issue 7). Every frame is decoded strictly; a
+malformed or foreign one is counted, logged (the first few and then every 100th per reason) and
+ignored.
 """
 
 from __future__ import annotations
@@ -29,7 +31,8 @@ from twin.scenario import Scenario
 
 DEFAULT_PEER_WAIT_S = 0.5  # longest wait for the other robots' truth of a tick
 DEFAULT_WORLD_TIMEOUT_S = 1.0  # longest wait for the world keeper's layout at start
-_IDLE_S = 0.001
+# Longest block on the inbox with nothing arriving: only bounds how late a stop signal is seen.
+_MAX_WAIT_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -71,21 +74,17 @@ class RobotAgent:
         self.alive: set[str] = set()
         self.clock_stop = False
         self._entities: list = []
+        self.inbox = runtime.Inbox()
         self.truth_pub = self._own(runtime.reliable_publisher(session, keys.truth(run, rid)))
         # Sensor frames may be dropped under congestion (the edge keeps the newest); truth and acks not.
         self.uplink_pub = self._own(session.declare_publisher(keys.uplink(run, rid)))
         self.ack_pub = self._own(runtime.reliable_publisher(session, keys.ack(run, "robot", rid)))
-        self.cmd_sub = self._own(runtime.fifo_subscriber(session, keys.cmd(run, rid), 1024))
-        self.truth_sub = self._own(runtime.fifo_subscriber(session, keys.all_truth(run), 4096))
-        self.world_sub = self._own(runtime.fifo_subscriber(session, keys.world(run), 256))
-        self.clock_sub = (
-            self._own(runtime.fifo_subscriber(session, keys.clock(run), 1024)) if cfg.rtf is None else None
-        )
-        self.alive_sub = self._own(
-            session.liveliness().declare_subscriber(
-                f"{keys.run_prefix(run)}/alive/robot/*", zenoh.handlers.FifoChannel(1024), history=True
-            )
-        )
+        inbox = self.inbox
+        self.cmd_sub = inbox.subscribe(session, keys.cmd(run, rid), 1024)
+        self.truth_sub = inbox.subscribe(session, keys.all_truth(run), 4096)
+        self.world_sub = inbox.subscribe(session, keys.world(run), 256)
+        self.clock_sub = inbox.subscribe(session, keys.clock(run), 1024) if cfg.rtf is None else None
+        self.alive_sub = inbox.liveliness(session, f"{keys.run_prefix(run)}/alive/robot/*", 1024)
         self.token = self._own(runtime.declare_alive(session, run, "robot", rid))
 
     def _own(self, entity):
@@ -93,6 +92,7 @@ class RobotAgent:
         return entity
 
     def close(self) -> None:
+        self.inbox.close()
         for entity in reversed(self._entities):
             try:
                 entity.undeclare()
@@ -229,11 +229,12 @@ class RobotAgent:
         while not self.stop.is_set():
             self.pump()
             waiting = [r for r in self.alive if self.core.other_ticks.get(r, -1) < tick]
-            if not waiting or time.monotonic() >= deadline:
+            left_s = deadline - time.monotonic()
+            if not waiting or left_s <= 0:
                 if waiting:
                     self.core.counters.add("peer_truth_late")
                 break
-            time.sleep(_IDLE_S)
+            self.inbox.wait(min(left_s, _MAX_WAIT_S))
         up = self.core.sense()
         self.uplink_pub.put(encode(Uplink(h=self.stamper.header(tick, "uplink"), **up)))
         self.ack_pub.put(encode(Ack(h=self.stamper.header(tick, "ack"), role="robot", ident=rid)))
@@ -254,7 +255,7 @@ class RobotAgent:
                 self.do_tick(clk.h.tick, clk.dt_s, self.cfg.peer_wait_s)
                 continue
             if not busy:
-                self.stop.wait(_IDLE_S)
+                self.inbox.wait(_MAX_WAIT_S)
 
     def run_paced(self) -> None:
         dt_s = self.cfg.scenario.dt_s
@@ -265,9 +266,9 @@ class RobotAgent:
             if self.cfg.max_ticks is not None and tick >= self.cfg.max_ticks:
                 return
             due = t0 + tick * period_s
-            while not self.stop.is_set() and time.monotonic() < due:
+            while not self.stop.is_set() and (left_s := due - time.monotonic()) > 0:
                 if not self.pump():
-                    self.stop.wait(min(_IDLE_S * 2, max(0.0, due - time.monotonic())))
+                    self.inbox.wait(min(left_s, _MAX_WAIT_S))
             if self.stop.is_set():
                 return
             self.do_tick(tick, dt_s, min(self.cfg.peer_wait_s, 0.5 * period_s))
@@ -305,6 +306,7 @@ def serve(cfg: AgentConfig, stop, log: logging.Logger, out=print) -> int:
     finally:
         if agent is not None:
             counts = dict(sorted(agent.core.counters.counts.items()))
+            counts.update({f"inbox_dropped {k}": n for k, n in agent.inbox.dropped().items()})
             out(
                 f"robot {cfg.robot_id} stopped: ticks {agent.ticks_done}, "
                 f"clock_stop {agent.clock_stop}, counters {counts}",

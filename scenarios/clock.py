@@ -35,6 +35,9 @@ from proto.stamp import Stamper
 log = logging.getLogger("darwin.clock")
 
 DEFAULT_ACK_TIMEOUT_S = 2.0
+# An event-driven transport's longest block with nothing arriving: the owner's hook (dead children,
+# signals) runs at least this often.
+MAX_WAIT_S = 0.05
 
 
 @dataclass(frozen=True, order=True)
@@ -110,6 +113,10 @@ class Lockstep:
 
 
 class ClockTransport(Protocol):
+    """`publish_clock` and `poll` (everything that arrived since the last poll). A transport may
+    also have `wait(timeout_s)`: block until something arrives or the timeout passes; the runner
+    then waits on it instead of sleeping `poll_s` between polls (ZenohClockTransport does)."""
+
     def publish_clock(self, tick: int, dt_s: float, stop: bool) -> None: ...
 
     def poll(self) -> list[Message]: ...
@@ -122,7 +129,7 @@ class ClockConfig:
     rtf: float | None = None  # None: lockstep; X: real time at X times wall speed
     ack_timeout_s: float = DEFAULT_ACK_TIMEOUT_S
     stop_when_done: bool = True
-    poll_s: float = 0.0005  # idle sleep while waiting (poll with try_recv, DESIGN.md)
+    poll_s: float = 0.0005  # idle sleep between polls of a transport that has no wait()
 
     def __post_init__(self) -> None:
         if not self.dt_s > 0:
@@ -193,6 +200,15 @@ class ClockRunner:
         if self.hook is not None:
             self.hook()
 
+    def _wait(self, timeout_s: float) -> None:
+        """Block until the transport has something, for at most `timeout_s` (and MAX_WAIT_S, so
+        the hook runs); a transport without `wait` is polled every `poll_s`."""
+        wait = getattr(self.transport, "wait", None)
+        if wait is None:
+            self.sleep(min(self.cfg.poll_s, max(0.0, timeout_s)))
+        else:
+            wait(min(MAX_WAIT_S, max(0.0, timeout_s)))
+
     def _all_done(self) -> bool:
         return self.cfg.stop_when_done and bool(self.robots_active) and self.robots_active <= self.robots_done
 
@@ -226,7 +242,7 @@ class ClockRunner:
                 due_s = t0 + self.tick * cfg.dt_s / cfg.rtf
                 while self.now() < due_s and self.stop_reason is None:
                     self._pump()
-                    self.sleep(min(cfg.poll_s * 4, max(0.0, due_s - self.now())))
+                    self._wait(due_s - self.now())
                 if self.stop_reason is not None:
                     break
                 if self.lockstep.tick is not None:
@@ -241,14 +257,14 @@ class ClockRunner:
                         break
                     if self.lockstep.timed_out(self.now()):
                         break
-                    self.sleep(cfg.poll_s)
+                    self._wait(self.lockstep.started_s + self.lockstep.timeout_s - self.now())
                 self._close_tick()
         if cfg.rtf is not None and self.lockstep.tick is not None and self.lockstep.waiting:
             # Give the last real-time tick its own period before judging it.
             deadline = self.now() + cfg.dt_s / cfg.rtf
             while not self.lockstep.complete() and self.now() < deadline:
                 self._pump()
-                self.sleep(cfg.poll_s)
+                self._wait(deadline - self.now())
             self._close_tick()
         self.transport.publish_clock(self.tick, cfg.dt_s, True)
         wall_s = self.now() - t0
@@ -264,8 +280,9 @@ class ClockRunner:
 class ZenohClockTransport:
     """Publishes Clock on darwin/<run>/clock; polls acks, truth and whatever else `extra_keys` names.
 
-    Every key is read through a FIFO channel with try_recv (never a callback), and every frame is
-    decoded strictly; a malformed frame is counted and logged, never fatal.
+    Every key is a `proto.runtime.Inbox` channel (the zenoh callback only appends) drained with
+    try_recv in `poll`; `wait` blocks until something arrives. Every frame is decoded strictly; a
+    malformed frame is counted and logged, never fatal.
     """
 
     def __init__(self, session, run: str, extra_keys: Iterable[str] = (), *, boot: int | None = None):
@@ -275,8 +292,12 @@ class ZenohClockTransport:
         self.stamper = Stamper(run, "clock", boot=time.time_ns() if boot is None else boot)
         self.publisher = runtime.reliable_publisher(session, keys.clock(run))
         wanted = [keys.all_acks(run), keys.all_truth(run), *extra_keys]
-        self.subscribers = [runtime.fifo_subscriber(session, k, 65536) for k in dict.fromkeys(wanted)]
+        self.inbox = runtime.Inbox()
+        self.subscribers = [self.inbox.subscribe(session, k, 65536) for k in dict.fromkeys(wanted)]
         self.malformed = runtime.Counters()
+
+    def wait(self, timeout_s: float) -> None:
+        self.inbox.wait(timeout_s)
 
     def publish_clock(self, tick: int, dt_s: float, stop: bool) -> None:
         self.publisher.put(encode(Clock(h=self.stamper.header(tick, "clock"), dt_s=dt_s, stop=stop)))
@@ -308,8 +329,9 @@ class ZenohClockTransport:
         return out
 
     def close(self) -> None:
-        for sub in self.subscribers:
-            sub.undeclare()
+        if dropped := self.inbox.dropped():
+            log.warning("inbox overflow, oldest dropped: %s", dropped)
+        self.inbox.close()
         self.publisher.undeclare()
 
 

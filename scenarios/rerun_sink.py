@@ -16,9 +16,10 @@ crossed the network, on the sim-tick timeline, so a robot on another host needs 
 `--render IN.rrd OUT.png` renders a recording with a headless viewer instead (docs/rerun.md).
 
 Prints "sink ready" once every subscription is declared. Malformed frames are counted, logged to
-stderr and into the recording's text log (`log/errors`), never fatal. Sensor and every other
-stream are read through ring channels drained with try_recv() in the main loop: if the sink falls
-behind it loses the oldest frames (and counts the gaps in seq) but it never back-pressures the run.
+stderr and into the recording's text log (`log/errors`), never fatal. Every stream is a bounded
+`proto.runtime.Inbox` channel (the zenoh callback only appends; the main loop blocks on the inbox
+and drains it with try_recv): if the sink falls behind it loses the oldest frames (and counts the
+gaps in seq) but it never back-pressures the run.
 """
 
 from __future__ import annotations
@@ -398,14 +399,15 @@ class Sink:
         prefix = keys.run_prefix(run)
         # Uplinks (~9 kB each) get their own ring so that a burst of sensor frames can never push
         # a world layout or an edge event out of the other ones.
+        self.inbox = inbox = runtime.Inbox()
         self.subs = [
-            runtime.ring_subscriber(session, keys.all_uplink(run), UPLINK_RING_SIZE),
-            runtime.ring_subscriber(session, keys.all_truth(run), RING_SIZE),
-            runtime.ring_subscriber(session, f"{prefix}/robot/*/cmd", RING_SIZE),
-            runtime.ring_subscriber(session, keys.all_links(run), RING_SIZE),
-            runtime.ring_subscriber(session, f"{prefix}/edge/**", RING_SIZE),
-            runtime.ring_subscriber(session, keys.clock(run), 1024),
-            runtime.ring_subscriber(session, keys.world(run), 1024),
+            inbox.subscribe(session, keys.all_uplink(run), UPLINK_RING_SIZE),
+            inbox.subscribe(session, keys.all_truth(run), RING_SIZE),
+            inbox.subscribe(session, f"{prefix}/robot/*/cmd", RING_SIZE),
+            inbox.subscribe(session, keys.all_links(run), RING_SIZE),
+            inbox.subscribe(session, f"{prefix}/edge/**", RING_SIZE),
+            inbox.subscribe(session, keys.clock(run), 1024),
+            inbox.subscribe(session, keys.world(run), 1024),
         ]
 
     def fetch_layout(self, timeout_s: float = 1.0) -> None:
@@ -425,9 +427,13 @@ class Sink:
                 n += 1
         return n
 
+    def wait(self, timeout_s: float) -> None:
+        self.inbox.wait(timeout_s)
+
     def close(self) -> None:
-        for sub in self.subs:
-            sub.undeclare()
+        if dropped := self.inbox.dropped():
+            self.recorder.log.warning("inbox overflow, oldest dropped: %s", dropped)
+        self.inbox.close()
 
 
 def main_config(cfg: SinkConfig, stop: threading.Event, log) -> int:
@@ -455,7 +461,9 @@ def main_config(cfg: SinkConfig, stop: threading.Event, log) -> int:
                 while not stop.is_set():
                     if sink.poll() == 0:
                         logger.flush_due()  # idle: draw what is buffered without waiting for more
-                        stop.wait(0.002)
+                        # block until frames arrive; the timeout bounds a stop's and the buffered
+                        # rows' lateness (viz.FLUSH_WALL_S is 0.1 s)
+                        sink.wait(0.02)
                     if time.monotonic() - last_flush > 2.0:
                         logger.flush_buffers()
                         rec.flush(timeout_sec=1.0)  # an .rrd on disk is at most ~2 s behind

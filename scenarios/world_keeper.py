@@ -93,10 +93,12 @@ class WorldKeeper:
 def serve(session: zenoh.Session, keeper: WorldKeeper, run: str, stop, log, ready=lambda: None) -> None:
     world_key = keys.world(run)
     publisher = runtime.reliable_publisher(session, world_key)
-    layout_q = session.declare_queryable(world_key, zenoh.handlers.FifoChannel(256))
-    op_q = session.declare_queryable(keys.world_op(run), zenoh.handlers.FifoChannel(256))
-    truth_sub = runtime.ring_subscriber(session, keys.all_truth(run), 1024)
-    clock_sub = runtime.ring_subscriber(session, keys.clock(run), 16)
+    # zenoh callbacks only append to the inbox; the loop blocks on it (issue 7: no polling)
+    inbox = runtime.Inbox()
+    layout_q = inbox.queryable(session, world_key, 256)
+    op_q = inbox.queryable(session, keys.world_op(run), 256)
+    truth_sub = inbox.subscribe(session, keys.all_truth(run), 1024)  # only the newest pose matters
+    clock_sub = inbox.subscribe(session, keys.clock(run), 16)
     token = runtime.declare_alive(session, run, "world", "world")
     try:
         publisher.put(encode(keeper.layout_msg("scenario")))
@@ -129,11 +131,11 @@ def serve(session: zenoh.Session, keeper: WorldKeeper, run: str, stop, log, read
                     publisher.put(encode(update))
                     log.info("revision %d at tick %d: %s", update.revision, keeper.tick, update.cause)
             if not busy:
-                stop.wait(0.005)
+                inbox.wait(0.1)  # the timeout only bounds how late a stop is seen
     finally:
         token.undeclare()
-        for entity in (truth_sub, clock_sub, layout_q, op_q, publisher):
-            entity.undeclare()
+        inbox.close()
+        publisher.undeclare()
 
 
 def _answer_op(keeper: WorldKeeper, query: zenoh.Query, log) -> tuple[WorldOpReply, WorldLayout | None]:

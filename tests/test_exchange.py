@@ -56,3 +56,40 @@ def test_client_without_router_fails_with_a_clear_error():
             raise AssertionError("a client with no router must not open")
     except Exception as exc:  # zenoh.ZError
         assert "unable to connect" in str(exc).lower() or "connect" in str(exc).lower()
+
+
+def test_inbox_wakes_on_arrival_keeps_order_and_drops_the_oldest_on_overflow():
+    """proto.runtime.Inbox (issue 7): callbacks only append; wait() returns at once on an arrival,
+    each channel keeps arrival order, a full channel drops its oldest and counts it."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = runtime.ZenohOptions(mode="router", connect=(), listen=(endpoint,))
+    client = runtime.ZenohOptions(mode="client", connect=(endpoint,))
+    with runtime.open_session(router) as rs, runtime.open_session(client) as cs:
+        inbox = runtime.Inbox()
+        try:
+            big = inbox.subscribe(rs, "inbox/big", 1000)
+            small = inbox.subscribe(rs, "inbox/small", 3)
+            time.sleep(0.3)  # the subscriptions reach the client
+            assert not inbox.wait(0.05), "woke with nothing sent"
+            t0 = time.monotonic()
+            cs.put("inbox/big", b"first")
+            assert inbox.wait(5.0), "no wake-up on arrival"
+            assert time.monotonic() - t0 < 1.0
+            assert bytes(big.try_recv().payload.to_bytes()) == b"first" and big.try_recv() is None
+            for i in range(200):
+                cs.put("inbox/big", str(i).encode())
+                cs.put("inbox/small", str(i).encode())
+            deadline = time.monotonic() + 5.0
+            got: list[int] = []
+            while len(got) < 200 and time.monotonic() < deadline:
+                inbox.wait(0.1)
+                got += [int(s.payload.to_bytes()) for s in runtime.drain(big)]
+            assert got == list(range(200))  # FIFO per key, nothing lost below the bound
+            while small.dropped + len(small) < 200 and time.monotonic() < deadline:
+                inbox.wait(0.1)  # each subscription has its own callback thread
+            tail = [int(s.payload.to_bytes()) for s in runtime.drain(small)]
+            assert tail == [197, 198, 199] and small.dropped == 197
+            assert inbox.dropped() == {"inbox/small": 197}
+        finally:
+            inbox.close()
+        assert inbox.channels == []
