@@ -49,7 +49,9 @@ TRIAL_FIELDS = (
 
 
 def set_torch_threads(n: int = 1) -> None:
-    """The machines have 2 cores shared by several engineers: one thread (brief, Sec. 5.2 budget)."""
+    """One thread by default: the env steps on one core, and with 2 threads the 3 x 500 update
+    gains ~1.5x on an idle 2-core machine but stalls (10x slower) whenever the other core is busy,
+    as OpenMP's barrier waits for a descheduled thread (benchmarks/bench_train.py)."""
     torch.set_num_threads(n)
 
 

@@ -63,6 +63,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--learning-starts", type=int, default=None, help="random warm-up steps")
     p.add_argument("--update-every", type=int, default=None, help="env steps per gradient update (1)")
     p.add_argument(
+        "--update-dtype",
+        choices=["auto", "float32", "bfloat16"],
+        default=None,
+        help="matmul precision of the DDPG update (auto: bfloat16 where the CPU has AMX-BF16; acting is fp32)",
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (1; 2 helps an idle 2-core machine only: a busy one stalls at every barrier)",
+    )
+    p.add_argument(
         "--demos",
         type=int,
         default=0,
@@ -99,6 +111,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     check_range("--learning-starts", args.learning_starts, 0, 10_000_000)
     check_range("--checkpoint-every", args.checkpoint_every, 1, 1_000_000)
     check_range("--update-every", args.update_every, 1, 1000)
+    check_range("--threads", args.threads, 1, 256)
     check_range("--reward-scale", args.reward_scale, 1e-6, 1e6)
     check_range("--demos", args.demos, 0, 100_000)
     check_range("--bc-weight", args.bc_weight, 0.0, 1e6)
@@ -113,7 +126,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from edge.ddpg import DdpgAgent
     from edge.training import make_env, new_agent, policy_meta, set_torch_threads, train_trials
 
-    set_torch_threads(1)
+    set_torch_threads(args.threads)
     env = make_env(
         scenario,
         strategy=args.strategy,
@@ -130,6 +143,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         overrides["learning_starts"] = args.learning_starts
     if args.update_every is not None:
         overrides["update_every"] = args.update_every
+    if args.update_dtype is not None:
+        overrides["update_dtype"] = args.update_dtype
     if args.reward_scale is not None:
         overrides["reward_scale"] = args.reward_scale
     if args.bc_weight is not None:
@@ -163,6 +178,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             agent, env, args.demos, seed=args.seed, bc_steps=args.bc_steps, critic_warmup=args.critic_warmup
         )
         meta["demos"] = demo_stats
+    t_trials = time.perf_counter()
     rows = train_trials(
         agent,
         env,
@@ -176,6 +192,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         snapshot_dir=args.snapshots,
     )
     wall_s = time.perf_counter() - t0
+    trials_s = time.perf_counter() - t_trials
+    train_steps = sum(r["steps"] for r in rows)
     if args.policy_out:
         agent.export_policy(args.policy_out, {**meta, "wall_s": wall_s})
     last = rows[-20:]
@@ -184,6 +202,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "wall_s": wall_s,
         "env_steps": agent.state.env_steps,
         "updates": agent.state.updates,
+        "train_steps": train_steps,  # robot-steps of these trials (they end early on arrival/collision)
+        "train_steps_per_s": train_steps / max(trials_s, 1e-9),  # env + updates, demos excluded
+        "update_dtype": str(agent.update_dtype).removeprefix("torch."),
+        "threads": args.threads,
         "last20_success": sum(r["arrived"] for r in last) / max(len(last), 1),
         "last20_return": sum(r["return"] for r in last) / max(len(last), 1),
         "demos": demo_stats,

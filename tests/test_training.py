@@ -66,9 +66,11 @@ def test_short_training_beats_every_untrained_seed(empty_s2) -> None:
 def test_train_then_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out, pol = tmp_path / "c.pt", tmp_path / "p.pt"
     argv = ["--scenario", "s2", "--trials", "2", "--max-steps", "30", "--learning-starts", "20"]
+    argv += ["--update-dtype", "bfloat16"]  # the update's precision; acting stays fp32
     assert cmd_train.main([*argv, "--out", str(out), "--policy-out", str(pol), "--quiet"]) == 0
     assert out.is_file() and pol.is_file() and Path(str(out) + ".log.csv").is_file()
-    capsys.readouterr()
+    result = json.loads(capsys.readouterr().out)
+    assert result["update_dtype"] == "bfloat16" and result["train_steps"] == 60
     res = tmp_path / "e.json"
     assert cmd_eval.main(["--scenario", "s2", "--policy", str(pol), "--trials", "2", "--json", str(res)]) == 0
     summary = json.loads(res.read_text())["summary"]
@@ -83,6 +85,7 @@ def test_train_then_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         (["--scenario", "s2", "--trials", "-1", "--out", "x.pt"], "--trials -1 out of range"),
         (["--scenario", "s2", "--trials", "0", "--out", "x.pt"], "--trials 0 trains nothing"),
         (["--scenario", "s2", "--omega", "-1", "--out", "x.pt"], "--omega -1.0 out of range"),
+        (["--scenario", "s2", "--threads", "0", "--out", "x.pt"], "--threads 0 out of range"),
         (["--scenario", "nope", "--out", "x.pt"], "nope"),
     ],
 )
