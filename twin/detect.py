@@ -546,13 +546,13 @@ def _clusters(
     out: list[_Object] = []
     n_hits = idx_all.shape[0]
     for g in groups:
-        count = sum(stops_l[k] - starts_l[k] for k in g)
+        a0, b1 = starts_l[g[0]], stops_l[g[-1]]
+        count = b1 - a0 if len(g) == 1 else sum(stops_l[k] - starts_l[k] for k in g)
         if count < p.min_points:
             continue
         if near is None:
             rx, ry = robot_xy
             near = np.minimum.reduceat(np.hypot(xy[0] - rx, xy[1] - ry), starts).tolist()
-        a0, b1 = starts_l[g[0]], stops_l[g[-1]]
         if b1 - a0 == count:  # consecutive runs: one slice
             c_xy, c_idx = xy[:, a0:b1], idx[a0:b1]
         else:
@@ -580,7 +580,7 @@ def _clusters(
             if q_lo < 0 and wrap:
                 q_lo += n_hits
             if 0 <= q_lo and int(idx_all[q_lo]) == outer % n_slots:
-                if float(range_all[q_lo]) > float(range_all[kept[a0]]) + p.wall_tol_m:
+                if float(range_all[q_lo]) > float(rng[a0]) + p.wall_tol_m:
                     lo = 0.5 * (angle_of(first) + angle_of(outer))
             else:
                 lo_nohit = True
@@ -590,7 +590,7 @@ def _clusters(
             if q_hi >= n_hits and wrap:
                 q_hi -= n_hits
             if q_hi < n_hits and int(idx_all[q_hi]) == outer % n_slots:
-                if float(range_all[q_hi]) > float(range_all[kept[b1 - 1]]) + p.wall_tol_m:
+                if float(range_all[q_hi]) > float(rng[b1 - 1]) + p.wall_tol_m:
                     hi = 0.5 * (angle_of(last) + angle_of(outer))
             else:
                 hi_nohit = True
@@ -727,8 +727,8 @@ def _box_improved(
         xf = _median(xs[on_x]) if x_side else math.nan
         yf = _median(ys[on_y]) if y_side else math.nan
         # Points off the other face's line; with no other face (NaN line) every face point is.
-        has_x = bool(x_side) and _count_off(on_x, ys, yf, tol2) >= 2
-        has_y = bool(y_side) and _count_off(on_y, xs, xf, tol2) >= 2
+        has_x = bool(x_side) and _count_off(ys[on_x], yf, tol2) >= 2
+        has_y = bool(y_side) and _count_off(xs[on_y], xf, tol2) >= 2
         first, last = (float(xs[0]), float(ys[0])), (float(xs[-1]), float(ys[-1]))
     if not has_x and not has_y:
         return (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, False  # box_minmax
@@ -860,11 +860,12 @@ def _median(v: np.ndarray) -> float:
     return 0.5 * (float(part[n // 2]) + float(part[: n // 2].max()))
 
 
-def _count_off(on: np.ndarray, vals: np.ndarray, line: float, tol2: float) -> int:
-    """How many of the points marked `on` lie farther than tol2 from line (a NaN line: all)."""
+def _count_off(vals: np.ndarray, line: float, tol2: float) -> int:
+    """How many of vals lie farther than tol2 from line (a NaN line: all)."""
     if math.isnan(line):
-        return int(np.count_nonzero(on))
-    return int(np.count_nonzero(on & (np.abs(vals - line) > tol2)))
+        return vals.shape[0]
+    d = np.subtract(vals, line)
+    return int(np.count_nonzero(np.abs(d, out=d) > tol2))
 
 
 def _two_off(sel: list[int], vals: list[float], line: float, tol2: float) -> bool:
