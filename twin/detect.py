@@ -319,19 +319,37 @@ class StaticMap:
         n = xy.shape[1]
         if n == 0:
             return np.zeros(0, dtype=bool)
+        nv = self.vx.shape[0]
         if self._c.shape[0]:
             bounds = self._lohi.get(tol_m)
             if bounds is None:
                 lo = np.concatenate((self.vy0, self.hx0)) - tol_m
                 hi = np.concatenate((self.vy1, self.hx1)) + tol_m
                 bounds = self._lohi[tol_m] = (lo[:, None], hi[:, None])
-            across = xy[self._across]
-            along = xy[self._along]
-            across -= self._c
-            m = np.abs(across, out=across) < tol_m
-            m &= along > bounds[0]
-            m &= along < bounds[1]
-            out = m.any(axis=0)
+            lo, hi = bounds
+            if n < 1000:
+                # All walls at once: the across / along coordinate of each point per wall.
+                across = xy[self._across]
+                along = xy[self._along]
+                across -= self._c
+                m = np.abs(across, out=across) < tol_m
+                m &= along > lo
+                m &= along < hi
+                out = m.any(axis=0)
+            else:
+                # Many points (a camera row): one orientation at a time, the x (y) row broadcast
+                # against the walls, which saves the two gathers; the same comparisons.
+                out = None
+                for k, sl in ((0, slice(0, nv)), (1, slice(nv, None))):
+                    c = self._c[sl]
+                    if c.shape[0] == 0:
+                        continue
+                    d = np.subtract(xy[k], c)
+                    m = np.abs(d, out=d) < tol_m
+                    m &= xy[1 - k] > lo[sl]
+                    m &= xy[1 - k] < hi[sl]
+                    near_k = m.any(axis=0)
+                    out = near_k if out is None else (out | near_k)
         else:
             out = np.zeros(n, dtype=bool)
         if self.oblique.shape[0]:
