@@ -33,6 +33,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from twin import detect  # noqa: E402
 from twin.detect import (  # noqa: E402
     Detection,
     DetectParams,
@@ -285,6 +286,83 @@ def test_golden_covers_the_hard_cases(now):
     assert text.count("laser/improved(") > 300 and text.count("camera/improved(") > 300
     assert "bool:True)" in text  # partial boxes
     assert "frame.improved=[]" in text  # empty frames
+
+
+# ---------------------------------------------------------------------------------------------
+# The shortcuts of the fast paths against the plain rules they replace, on random inputs beyond
+# what the seeded frames reach (parameters where gap_min > gap_max, dense rows of tiny pieces).
+
+
+def _reference_runs(xy: np.ndarray, idx: np.ndarray, ranges: np.ndarray, step_rad: float, p: DetectParams):
+    """The adaptive-gap split, vectorised over every pair (the rule `_segment_runs` shortcuts)."""
+    d = xy[:, 1:] - xy[:, :-1]
+    jump2 = d[0] * d[0] + d[1] * d[1]
+    gap = detect._gap_m(np.maximum(ranges[:-1], ranges[1:]), step_rad, p)
+    cut = (np.flatnonzero(((idx[1:] - idx[:-1]) != 1) | (jump2 > gap * gap)) + 1).tolist()
+    return [0, *cut], [*cut, xy.shape[1]]
+
+
+@pytest.mark.parametrize(
+    "params",
+    [DetectParams(), DetectParams(gap_min_m=0.5, gap_max_m=0.3), DetectParams(gap_min_m=0.0, noise_m=0.0)],
+)
+def test_segment_runs_match_the_vectorised_rule(params):
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        n = int(rng.integers(1, 80))
+        idx = np.cumsum(rng.choice([1, 1, 1, 2, 5], n))
+        ranges = rng.uniform(0.1, 12.0, n)
+        xy = np.cumsum(rng.normal(0.0, (0.02, 0.1, 0.3)[trial % 3], (2, n)), axis=1)
+        step = (detect._LASER_STEP_RAD, detect.CAMERA_FOV_RAD / 1920)[trial % 2]
+        assert detect._segment_runs(xy, idx, ranges, step, params) == _reference_runs(
+            xy, idx, ranges, step, params
+        )
+
+
+def _reference_merge(boxes, merge_m, line_tol_m, line_gap_m):
+    """Every pair tested, unions in index order (what `_merge_boxes` prunes)."""
+    parent = list(range(len(boxes)))
+
+    def find(i):
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            a, b = boxes[i], boxes[j]
+            gx = max(a[0] - b[1], b[0] - a[1], 0.0)
+            gy = max(a[2] - b[3], b[2] - a[3], 0.0)
+            if math.hypot(gx, gy) < merge_m or (
+                line_gap_m > 0.0
+                and (
+                    detect._continues(a, b, 0, line_tol_m, gy, line_gap_m)
+                    or detect._continues(a, b, 2, line_tol_m, gx, line_gap_m)
+                )
+            ):
+                parent[find(i)] = find(j)
+    groups: dict[int, list[int]] = {}
+    for i in range(len(boxes)):
+        groups.setdefault(find(i), []).append(i)
+    return list(groups.values())
+
+
+def test_merge_boxes_matches_all_pairs():
+    rng = np.random.default_rng(4)
+    for trial in range(300):
+        n = int(rng.integers(1, 60))
+        # Pieces along a few lines (thin across them), points and larger boxes, as noisy rows give.
+        x0 = rng.choice([0.0, 0.5, 3.0], n) + rng.normal(0.0, 0.02, n) + rng.uniform(0, 3.0, n) * (trial % 2)
+        y0 = rng.uniform(-2.0, 2.0, n)
+        w = rng.choice([0.0, 0.01, 0.05, 0.4], n)
+        h = rng.choice([0.0, 0.02, 0.3], n)
+        boxes = [
+            (a, a + b, c, c + d)
+            for a, b, c, d in zip(x0.tolist(), w.tolist(), y0.tolist(), h.tolist(), strict=True)
+        ]
+        merge_m, line_tol_m, line_gap_m = ((0.06, 0.06, 0.45), (0.3, 0.0, 0.0), (0.01, 0.2, 0.1))[trial % 3]
+        got = detect._merge_boxes(boxes, merge_m, line_tol_m, line_gap_m)
+        assert got == _reference_merge(boxes, merge_m, line_tol_m, line_gap_m), trial
 
 
 def main(argv: list[str] | None = None) -> int:
