@@ -350,7 +350,7 @@ def _reference_merge(boxes, merge_m, line_tol_m, line_gap_m):
 def test_merge_boxes_matches_all_pairs():
     rng = np.random.default_rng(4)
     for trial in range(300):
-        n = int(rng.integers(1, 60))
+        n = int(rng.integers(1, 60)) if trial % 4 else int(rng.integers(40, 400))  # both code paths
         # Pieces along a few lines (thin across them), points and larger boxes, as noisy rows give.
         x0 = rng.choice([0.0, 0.5, 3.0], n) + rng.normal(0.0, 0.02, n) + rng.uniform(0, 3.0, n) * (trial % 2)
         y0 = rng.uniform(-2.0, 2.0, n)
