@@ -1,6 +1,6 @@
 """Training throughput (issue #6): DDPG updates/s, env steps/s while training, full-run wall time.
 
-    .venv/bin/python benchmarks/bench_train.py [--rounds 5] [--updates 20] [--trials 2] [--max-steps 400]
+    .venv/bin/python benchmarks/bench_train.py [--rounds 5] [--updates 20] [--trials 1] [--max-steps 200]
     .venv/bin/python benchmarks/bench_train.py --full     # also RUN `darwin train --trials 100` as timed
 
 1. Levers, ms per update of the 3 x 500 actor + critic (batch 128), measured in interleaved rounds
@@ -9,8 +9,9 @@
    (`legacy_update`: fp32, Adam's per-tensor loop, the critic's weight gradients of the actor loss,
    a per-tensor Polyak loop).
 2. Training with the real loop (`edge.training.train_trials`, warm-up skipped so every due step
-   updates), alternately the old per-step fp32 baseline (legacy update on every env step) and the
-   new default (DdpgConfig(): bf16 where AMX-BF16 exists, fused Adam, `update_every`): env
+   updates), alternately the old per-step fp32 baseline (legacy update on every env step), the
+   new default (DdpgConfig(): bf16 where AMX-BF16 exists, fused Adam, one update per step) and
+   the new update every 4 steps (the ratio lever, not the default: docs/module3.md): env
    robot-steps/s and updates/s during training, and the wall time of a full 100-trial x 2,000-step
    run ESTIMATED from them (2,000 random warm-up steps at the env's rate, then the trained rate; the
    worst case: no trial ends early), with the ratio old / new.
@@ -157,7 +158,12 @@ def bench_training(scenario: str, trials: int, max_steps: int, rounds: int) -> N
     full_steps = 100 * sc.max_steps
     old_cfg = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM, update_every=1, update_dtype="float32")
     new_cfg = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM)
-    agents = {"old per-step fp32": use_legacy(filled(old_cfg)), "new default": filled(new_cfg)}
+    agents = {
+        "old per-step fp32": use_legacy(filled(old_cfg)),
+        "new default": filled(new_cfg),
+        # the ratio lever (docs/module3.md: not the default, it learns less per trial)
+        "new, update_every 4": filled(DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM, update_every=4)),
+    }
     acc = {k: [0.0, 0, 0] for k in agents}
     env_s: list[float] = []
     for r in range(rounds):
@@ -180,14 +186,15 @@ def bench_training(scenario: str, trials: int, max_steps: int, rounds: int) -> N
         ratio = agents[name].config.update_every
         minutes[name] = (warm * env_alone + (full_steps - warm) * per_step) / 60
         print(
-            f"   {name:18s} update_every {ratio}: {steps} steps, {updates} updates in {dt:.1f} s -> "
+            f"   {name:19s} update_every {ratio}: {steps} steps, {updates} updates in {dt:.1f} s -> "
             f"{steps / dt:,.0f} env steps/s, {updates / dt:,.1f} updates/s; full run "
             f"{full_steps:,} steps: {minutes[name]:.1f} min [ESTIMATE, worst case: no trial ends early]"
         )
-    old, new = minutes["old per-step fp32"], minutes["new default"]
-    print(
-        f"   full-run ratio old / new = {old / new:.1f}x; target <= 10 min: {'met' if new <= 10 else 'MISSED'}"
-    )
+    old = minutes["old per-step fp32"]
+    for name in ("new default", "new, update_every 4"):
+        new = minutes[name]
+        verdict = "met" if new <= 10 else "MISSED"
+        print(f"   full-run ratio old / {name} = {old / new:.1f}x; target <= 10 min: {verdict}")
 
 
 def run_full(scenario: str) -> None:
@@ -214,7 +221,7 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     bench_levers(args.rounds, args.updates)
-    bench_training(args.scenario, args.trials, args.max_steps, max(2, args.rounds // 2))
+    bench_training(args.scenario, args.trials, args.max_steps, max(2, (args.rounds + 1) // 2))
     if args.full:
         run_full(args.scenario)
 

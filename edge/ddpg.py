@@ -53,7 +53,9 @@ class DdpgConfig:
     buffer_size: int = 300_000
     learning_starts: int = 2_000  # random warm-up steps before the actor acts
     exploration_noise: float = 0.2  # Gaussian sigma in action units ([-1, 1])
-    update_every: int = 1  # env steps per gradient update (1 = CleanRL; 2-4 trade samples for CPU)
+    # env steps per gradient update: 1 as CleanRL and the TurtleBot3 code; 4 would make the full
+    # 100 x 2,000 run ~4x shorter but learns less per trial (docs/module3.md, "Training wall time")
+    update_every: int = 1
     # The critic learns Q of reward x reward_scale. Table 3's terms reach -200 / +100 per step, which
     # puts Q in the thousands; scaling only conditions the regression (the argmax over actions is
     # unchanged), the env's reward stays verbatim.
