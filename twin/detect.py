@@ -529,6 +529,17 @@ def _merge_boxes_many(
     return [members[s:e] for s, e in zip([0, *cuts], [*cuts, n], strict=True)]
 
 
+def _joins(a, b, merge_m: float, line_tol_m: float, line_gap_m: float) -> bool:
+    """`_merge_boxes`' rule for one pair of boxes [x0, x1, y0, y1]."""
+    gx = max(a[0] - b[1], b[0] - a[1], 0.0)
+    gy = max(a[2] - b[3], b[2] - a[3], 0.0)
+    if math.hypot(gx, gy) < merge_m:
+        return True
+    return line_gap_m > 0.0 and (
+        _continues(a, b, 0, line_tol_m, gy, line_gap_m) or _continues(a, b, 2, line_tol_m, gx, line_gap_m)
+    )
+
+
 def _merge_boxes(
     boxes: list[list[float]], merge_m: float, line_tol_m: float = 0.0, line_gap_m: float = 0.0
 ) -> list[list[int]]:
@@ -546,6 +557,8 @@ def _merge_boxes(
     n = len(boxes)
     if n >= _MERGE_NUMPY_MIN:
         return _merge_boxes_many(boxes, merge_m, line_tol_m, line_gap_m)
+    if n == 2:  # the common case (an object and one more run): one test
+        return [[0, 1]] if _joins(boxes[0], boxes[1], merge_m, line_tol_m, line_gap_m) else [[0], [1]]
     parent = list(range(n))
 
     def find(i: int) -> int:
@@ -562,15 +575,7 @@ def _merge_boxes(
             if boxes[j0][0] - x1_i >= reach:
                 break  # this box and all later ones start too far right
             i, j = (i0, j0) if i0 < j0 else (j0, i0)
-            a, b = boxes[i], boxes[j]
-            gx = max(a[0] - b[1], b[0] - a[1], 0.0)
-            gy = max(a[2] - b[3], b[2] - a[3], 0.0)
-            if math.hypot(gx, gy) < merge_m:
-                parent[find(i)] = find(j)
-            elif line_gap_m > 0.0 and (
-                _continues(a, b, 0, line_tol_m, gy, line_gap_m)
-                or _continues(a, b, 2, line_tol_m, gx, line_gap_m)
-            ):
+            if _joins(boxes[i], boxes[j], merge_m, line_tol_m, line_gap_m):
                 parent[find(i)] = find(j)
     groups: dict[int, list[int]] = {}
     for i in range(n):
