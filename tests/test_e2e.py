@@ -314,21 +314,28 @@ def test_c_a_cli_move_is_detected_triggers_once_and_the_retrained_policy_is_swap
 
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason=f"needs the shipped trained policy {SHIPPED}")
-@pytest.mark.xfail(
-    strict=True,
-    reason="known, measured with shipped policy v2 (a74f3f2): with D across r0's path the robot stops "
-    "short of it at about (0.46, -0.32) for the rest of the 900 ticks (18 triggers, 1 swap at tick 164); "
-    "with v1 the move also shadowed AP2 into a permanent outage (watchdog). The mechanics pass (the test "
-    "above); arriving around the moved shelf is Module 3's retraining to deliver",
-)
 def test_c_with_the_shipped_policy_the_robot_then_reaches_its_target_without_collision(tmp_path):
-    # until it arrives or collides; a short retraining trial, so that the swap comes within the
-    # run's wall time (lockstep ticks run much faster than one full trial trains)
-    run, moved = _run_with_move(tmp_path, 5, False, steps=900, edge_args=("--retrain-max-steps", "200"))
+    # The shipped behaviour-cloned policy parks in front of the moved shelf. The retraining
+    # (edge.retrain: planner demonstrations on the detected layout, cloning, one DDPG trial, the
+    # guard) is modelled as taking 30 ticks (--retrain-hold-ticks): the robot drives 3 s on the old
+    # weights, reaches the shelf, then the new ones take it around. The clock waits for the held
+    # tick (a job takes 8-30 s of wall time on 2 shared cores), hence the long ack timeout.
+    run, moved = _run_with_move(
+        tmp_path,
+        5,
+        False,
+        steps=900,
+        ack_timeout_s=120.0,
+        edge_args=("--retrain-max-steps", "200", "--retrain-hold-ticks", "30"),
+    )
     assert run.result.exit_code == 0, _explain(run)
     assert moved and moved[0].returncode == 0, moved
     s = run.summary
     assert s["edge"]["triggers"] == 1 and s["edge"]["retrains"] >= 1 and s["edge"]["swaps"] >= 1, s["edge"]
+    # the trigger's retraining was swapped in because it beat the serving actor in the twin
+    edge_log = (tmp_path / "logs" / "edge.log").read_text()
+    (kept,) = [line for line in edge_log.splitlines() if "retrain (trigger at tick" in line]
+    assert "new actor kept" in kept and "current_arrived=0," in kept, kept
     r0 = s["robots"]["r0"]
     assert r0["reached"] and r0["collisions"] == 0, r0
 

@@ -1,9 +1,13 @@
 """Background retraining (Sec. 4.2) with a tiny policy: jobs, queueing, failures, and the edge's
-trigger -> retrain -> atomic swap path on frames rendered by the real world model."""
+trigger -> retrain -> atomic swap path on frames rendered by the real world model; with the shipped
+policy: demonstrations on the detected layout, and the guard that keeps the serving actor when the
+retrained one is worse."""
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +15,7 @@ import torch
 
 from edge.env import DarwinEnv
 from edge.policy import Policy
-from edge.retrain import Retrainer, RetrainJob
+from edge.retrain import Retrainer, RetrainJob, RetrainSettings, not_worse, outage_risk
 from edge.service import EdgeCore, EdgeSettings
 from edge.training import new_agent, policy_meta
 from proto import keys
@@ -20,6 +24,10 @@ from proto.messages import EdgeEvent, LinkState, Uplink, float32_bin
 from proto.stamp import Stamper
 from twin.scenario import Box, Point2D, Pose2D, load_scenario
 from twin.world import World
+
+# Mechanics tests: a job still predicts, demonstrates, clones, trains and guards, but briefly.
+QUICK = RetrainSettings(predict_steps=20, demo_jitter=2, dart_noise=0.0, bc_steps=50, rollout_max_steps=150)
+SHIPPED = Path(__file__).resolve().parents[1] / "scenarios" / "policies" / "s2.pt"
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +64,9 @@ def job(s2, tick=10, trials=1, layout=None, max_steps=80) -> RetrainJob:
 def test_one_trial_on_a_detected_layout_updates_the_weights_in_the_background(s2, tiny_ckpt):
     before = Policy.load(tiny_ckpt)
     w0 = weights(before.actor.state_dict())
-    moved = (Box("T1", -1.5, 1.0, 0.56, 0.77), Box("T2", 0.8, -0.3, 0.56, 0.77))
-    rt = Retrainer(s2, tiny_ckpt, seed=3, critic_warmup_updates=0)
+    moved = (Box("T1", -1.5, 1.0, 0.56, 0.77), Box("T2", 1.0, 0.0, 0.56, 0.77))  # D across the route
+    settings = RetrainSettings(guard=False, bc_steps=50, demo_jitter=2, rollout_max_steps=150)
+    rt = Retrainer(s2, tiny_ckpt, seed=3, critic_warmup_updates=0, settings=settings)
     try:
         assert rt.copy_actor_state() is None
         rt.warm(block=True)  # the agent is loaded before any job, with the checkpoint's weights
@@ -74,7 +83,8 @@ def test_one_trial_on_a_detected_layout_updates_the_weights_in_the_background(s2
     finally:
         rt.close()
     assert res.ok, res.error
-    assert res.trials_done == 1 and res.updates > 0
+    assert res.trials_done == 1 and res.updates > 0 and res.winner == "new"
+    assert res.guard["demo_pairs"] > 0 and res.guard["bc_s"] > 0.0  # demonstrations on `moved`
     assert 0.0 < res.setup_s < res.wall_s  # building the twin env is part of the job, training the rest
     assert served > 0
     w1 = weights(res.actor_state)
@@ -86,7 +96,7 @@ def test_one_trial_on_a_detected_layout_updates_the_weights_in_the_background(s2
 
 
 def test_jobs_while_busy_queue_and_the_newest_replaces_the_waiting_one(s2, tiny_ckpt):
-    rt = Retrainer(s2, tiny_ckpt, seed=0)
+    rt = Retrainer(s2, tiny_ckpt, seed=0, settings=QUICK)
     try:
         assert rt.submit(job(s2, tick=1, max_steps=60)) == "started"
         assert rt.submit(job(s2, tick=2, max_steps=60)) == "queued"
@@ -167,7 +177,9 @@ def test_edge_trigger_retrains_on_the_detected_layout_and_swaps_between_ticks(s2
     )
     policy = Policy.load(tiny_ckpt)
     w0 = weights(policy.actor.state_dict())
-    retrainer = Retrainer(s2, tiny_ckpt, seed=1, critic_warmup_updates=0)
+    retrainer = Retrainer(
+        s2, tiny_ckpt, seed=1, critic_warmup_updates=0, settings=replace(QUICK, guard=False)
+    )
     core = EdgeCore(settings, policy=policy, boot=1, retrainer=retrainer)
     robot = Robot(s2, "rt")
     events = []
@@ -222,7 +234,7 @@ def test_safety_stop_sends_a_stop_and_schedules_a_few_trials_once_per_cooldown(s
         run="ss", scenario=s2, strategy="best", policy_path=tiny_ckpt, retrain_max_steps=30
     )
     policy = Policy.load(tiny_ckpt)
-    retrainer = Retrainer(s2, tiny_ckpt, seed=0)
+    retrainer = Retrainer(s2, tiny_ckpt, seed=0, settings=QUICK)
     core = EdgeCore(settings, policy=policy, boot=1, retrainer=retrainer)
     st = Stamper("ss", "r0", boot=1)
     aps = {a.id: Stamper("ss", a.id, boot=1) for a in s2.aps}
@@ -315,7 +327,8 @@ def test_an_actor_only_checkpoint_first_fits_its_fresh_critic_and_leaves_the_act
     path = tmp_path / "actor_only.pt"
     new_agent(env, seed=2, hidden=(16, 16), batch_size=32).export_policy(path, policy_meta(env))
     w0 = weights(Policy.load(path).actor.state_dict())
-    rt = Retrainer(s2, path, seed=0)
+    # no demonstrations (they clone the actor on purpose) and no guard: DDPG's own updates only
+    rt = Retrainer(s2, path, seed=0, settings=replace(QUICK, demos=False, guard=False))
     try:
         rt.submit(job(s2, max_steps=80))
         assert rt.wait_idle(60)
@@ -337,7 +350,7 @@ def test_retrain_hold_ticks_swaps_at_a_fixed_tick_whatever_the_training_takes(s2
             retrain_max_steps=60,
             retrain_hold_ticks=3,
         )
-        retrainer = Retrainer(s2, tiny_ckpt, seed=1)
+        retrainer = Retrainer(s2, tiny_ckpt, seed=1, settings=QUICK)
         core = EdgeCore(settings, policy=Policy.load(tiny_ckpt), boot=1, retrainer=retrainer)
         robot = Robot(s2, "hold")
         events = []
@@ -366,3 +379,83 @@ def test_retrain_hold_ticks_swaps_at_a_fixed_tick_whatever_the_training_takes(s2
     assert trigger_tick >= 12 and start_tick == trigger_tick
     assert swap_tick == start_tick + 3  # new weights serve tick start + 1 + 3
     assert second == first
+
+
+def test_outage_risk_marks_floor_where_the_likely_ap_is_in_outage():
+    # two APs on a 1 x 0.2 m strip of 5 cm cells: AP0 good west of x = 0.5 m, AP1 good east of it,
+    # and each below lambda = 10 dB on the other side
+    snr = np.zeros((20, 4, 2))
+    snr[:10, :, 0], snr[:10, :, 1] = 15.0, 5.0
+    snr[10:, :, 0], snr[10:, :, 1] = 5.0, 15.0
+    risk = outage_risk(snr, 10.5, reach_m=0.1)
+    # a robot on AP0 that crosses x = 0.5 m is in outage until it is switched, which no command
+    # can do from there: the cells within 0.1 m of the boundary are risky, the rest is not
+    assert risk[8:12].all() and not risk[:8].any() and not risk[12:].any()
+    snr[..., 1] = 10.2  # AP1 everywhere just above lambda, below the margin: all of the east side
+    assert outage_risk(snr, 10.5, reach_m=0.1)[10:].all()
+
+
+def test_the_swap_rule_is_not_worse_on_arrivals_then_collisions_then_distance_left():
+    cur = {"arrived": 2.0, "collided": 0.0, "left_m": 0.5}
+    assert not_worse({"arrived": 2.0, "collided": 0.0, "left_m": 0.5}, cur)  # a tie: the new one
+    assert not_worse({"arrived": 3.0, "collided": 0.0, "left_m": 0.9}, cur)
+    assert not not_worse({"arrived": 1.0, "collided": 0.0, "left_m": 0.0}, cur)
+    assert not not_worse({"arrived": 3.0, "collided": 1.0, "left_m": 0.0}, cur)
+    assert not not_worse({"arrived": 2.0, "collided": 0.0, "left_m": 0.7}, cur)
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason=f"needs the shipped policy {SHIPPED}")
+def test_shelf_moved_across_the_route_the_shipped_policy_retrains_to_go_around_it(s2):
+    # The layout the e2e test (c) detects after `darwin obstacle move D --x 1.0 --y 0.0`, and r0
+    # where the trigger finds it. The shipped (behaviour-cloned) actor parks in front of the shelf.
+    torch.set_num_threads(1)
+    layout = (Box("T1", -1.497, 1.009, 0.56, 0.77), Box("T3", 0.999, -0.004, 0.56, 0.77))
+    at_trigger = Pose2D(0.16, -0.03, -0.9)  # r0's odometry pose at the trigger (tick 12-14)
+    rt = Retrainer(s2, SHIPPED, seed=2)
+    try:
+        rt.submit(replace(job(s2, tick=14, layout=layout, max_steps=100), start=at_trigger))
+        assert rt.wait_idle(180)
+        (res,) = rt.poll()
+    finally:
+        rt.close()
+    assert res.ok, res.error
+    g = res.guard
+    assert g["demo_arrived"] >= 0.5 * g["demo_trials"] and g["demo_pairs"] > 1000, g
+    # from the robot's pose and where the serving actor takes it: the old actor never arrives,
+    # the retrained one always does
+    assert g["current_arrived"] == 0 and g["new_arrived"] == g["new_rollouts"] >= 3, g
+    assert g["new_collided"] == 0 and res.winner == "new"
+    assert not np.array_equal(weights(res.actor_state), weights(Policy.load(SHIPPED).actor.state_dict()))
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason=f"needs the shipped policy {SHIPPED}")
+def test_the_guard_keeps_the_serving_actor_when_the_retrained_one_is_worse(s2, monkeypatch):
+    # On S2's own layout the shipped actor arrives; a "training" that makes the actor stand still
+    # must not be swapped in: the job hands back the serving weights and the agent returns to them.
+    import edge.training
+
+    torch.set_num_threads(1)
+
+    def freeze_the_actor(agent, *args, **kwargs):
+        with torch.no_grad():
+            last = agent.actor.net[-1]
+            last.weight.zero_()
+            last.bias.zero_()
+            last.bias[0] = -5.0  # lv output tanh(-5) ~ -1: 0 m/s
+        return []
+
+    monkeypatch.setattr(edge.training, "train_trials", freeze_the_actor)
+    w0 = weights(Policy.load(SHIPPED).actor.state_dict())
+    rt = Retrainer(s2, SHIPPED, seed=0, settings=RetrainSettings(demos=False, predict_steps=30))
+    try:
+        rt.submit(job(s2, tick=3, max_steps=100))
+        assert rt.wait_idle(120)
+        (res,) = rt.poll()
+        assert res.ok, res.error
+        assert res.winner == "current" and res.guard["new_won"] == 0.0
+        assert res.guard["current_arrived"] == res.guard["current_rollouts"] >= 2
+        assert res.guard["new_arrived"] == 0
+        assert np.array_equal(weights(res.actor_state), w0)
+        assert np.array_equal(weights(rt.copy_actor_state()), w0)
+    finally:
+        rt.close()
