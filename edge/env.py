@@ -87,7 +87,7 @@ class _Robot:
     sensors_rng: np.random.Generator
     rf_rng: np.random.Generator
     odom: Odometry
-    odom_rng: np.random.Generator
+    odom_rng: _NormalsAhead  # stream(seed, "odom", rid), served in blocks (only the odometry draws it)
     prev: Decision = Decision(0.0, 0.0, 0, False, 0.0, 0.0)
     dist_m: float = 0.0
     laser_m: np.ndarray = field(default_factory=lambda: np.full(360, LASER_NORM_M))  # as the wire has it
@@ -148,6 +148,30 @@ def _wire(a: np.ndarray) -> np.ndarray:
     """Sensor arrays travel as float32 (proto.messages.Uplink); the env builds its state from the
     same rounded values the edge receives."""
     return np.asarray(a, dtype=np.float32).astype(np.float64)
+
+
+class _NormalsAhead:
+    """The standard normals of a Generator, drawn in blocks: `standard_normal()` returns exactly what
+    the Generator's own scalar calls would, in the same order (Generator.standard_normal(n) fills
+    with n scalar draws), for a stream that nothing else draws from. The odometry draws two normals
+    per robot-tick (twin.odometry.Odometry.update); a scalar Generator call costs ~1 us in the step
+    loop, a list item a tenth of that."""
+
+    __slots__ = ("_rng", "_block", "_next")
+    BLOCK = 512
+
+    def __init__(self, rng: np.random.Generator):
+        self._rng = rng
+        self._block: list[float] = []
+        self._next = 0
+
+    def standard_normal(self) -> float:
+        i = self._next
+        if i == len(self._block):
+            self._block = self._rng.standard_normal(self.BLOCK).tolist()
+            i = 0
+        self._next = i + 1
+        return self._block[i]
 
 
 class DarwinParallelEnv:
@@ -339,7 +363,7 @@ class DarwinParallelEnv:
                 sensors_rng=stream(self.stream_seed, "sensors", rid),
                 rf_rng=stream(self.stream_seed, "rf", rid),
                 odom=Odometry(self.scenario.robot_model, start),
-                odom_rng=stream(self.stream_seed, "odom", rid),
+                odom_rng=_NormalsAhead(stream(self.stream_seed, "odom", rid)),
                 prev=Decision(0.0, 0.0, assoc, False, 0.0, 0.0),
                 pose=start,
                 odom_pose=start,

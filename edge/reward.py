@@ -76,12 +76,16 @@ class RewardTerms:
     total_db: float  # f_NV + omega_w * (Omega_dB + Phi_dB): the paper's Table 5 scale
 
     def as_dict(self) -> dict[str, float]:
-        # not dataclasses.asdict: it deep-copies, and the env calls this on every step
-        d = self.__dict__
-        return {k: d[k] for k in _TERM_NAMES}
+        # not dataclasses.asdict: it deep-copies, and the env calls this on every step. A frozen
+        # instance holds exactly its fields, in field order (both __init__ and reward_terms set them
+        # so), so a copy of __dict__ is {k: getattr(self, k) for k in the fields}.
+        return self.__dict__.copy()
 
 
 _TERM_NAMES = tuple(RewardTerms.__dataclass_fields__)
+
+
+_add_reduce = np.add.reduce
 
 
 def _snr_unit_scalar(snr_db: float) -> float:
@@ -109,7 +113,7 @@ def navigation_terms(
         "progress": (prev_dist_m - dist_m) * PROGRESS_GAIN,
         "arrival": ARRIVAL_REWARD if arrived else 0.0,
         "obstacle": obstacle,
-        "laser": float(lu.sum() - lu.size),
+        "laser": float(_add_reduce(lu, axis=None) - lu.size),  # lu.sum() without its wrapper
         "linear": SLOW_PENALTY if lv_mps <= SLOW_LV_MPS else 0.0,
         "angular": TURN_PENALTY if abs(av_radps) >= TURN_AV_RADPS else 0.0,
     }

@@ -104,12 +104,8 @@ class Odometry:
         lin, ang = self.lin_noise > 0.0, self.ang_noise > 0.0
         if (lin or ang) and rng is None:
             raise ValueError("odometry noise > 0 needs a numpy.random.Generator (rng=...)")
-        if lin and ang:
-            # one call for both: standard_normal(2) draws exactly what two scalar calls draw
-            e_lin, e_ang = rng.standard_normal(2).tolist()
-        else:
-            e_lin = float(rng.standard_normal()) if lin else 0.0
-            e_ang = float(rng.standard_normal()) if ang else 0.0
+        e_lin = float(rng.standard_normal()) if lin else 0.0
+        e_ang = float(rng.standard_normal()) if ang else 0.0
         ds_m = ds * (1.0 + self.lin_noise * e_lin)
         dyaw_m = dyaw * (1.0 + self.ang_noise * e_ang) + self.yaw_drift_radps * dt_s
         half = 0.5 * dyaw_m
