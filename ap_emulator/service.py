@@ -152,7 +152,7 @@ def serve(
     inbox = runtime.Inbox()
     truth_sub = inbox.subscribe(session, keys.all_truth(run), 65536)
     world_sub = inbox.subscribe(session, keys.world(run), 256)
-    clock_sub = inbox.subscribe(session, keys.clock(run), 64)
+    clock_sub = inbox.subscribe(session, keys.clock(run), 64, wake=False)  # read with the truths
     alive_sub = inbox.liveliness(session, f"{keys.run_prefix(run)}/alive/robot/*", 1024)
     token = runtime.declare_alive(session, run, "ap", core.ap_id)
     try:

@@ -149,6 +149,8 @@ def live_run(
         rtf=rtf,
         policy=str(policy_path),
         sink=sink,
+        # the sink writes a recording (no gRPC server: no port to collide with another run's)
+        record=tmp / f"k{k}.rrd" if sink else None,
         listen=endpoint,
         run_id=f"bench{os.getpid()}k{k}{'rt' if rtf else ''}",
         log_dir=tmp / f"logs_k{k}",
@@ -329,12 +331,48 @@ class LatencyProbe:
         return np.array(lat)
 
 
+def real_time_latency(args: argparse.Namespace, tmp: Path, sink: bool) -> int:
+    """Part 2: K robots at 10 Hz; a user's run has the Rerun sink, so both are measured."""
+    sc = scenario_for(args.rt_k)
+    print(
+        f"\n== real time 10 Hz (--rtf 1), K = {args.rt_k} ({sc}), {args.rt_ticks} ticks, "
+        f"{'with the Rerun sink (--record)' if sink else 'no Rerun sink'}; load {os.getloadavg()[0]:.2f}"
+    )
+    probe = LatencyProbe()
+    try:
+        live = live_run(
+            sc, args.rt_k, args.rt_ticks, tiny_policy(sc, tmp), tmp, rtf=1.0, on_ready=probe.attach, sink=sink
+        )
+        lat = probe.latencies_ms()
+    finally:
+        probe.close()
+    if len(probe.rtt_ms):
+        rtt = np.array(probe.rtt_ms)
+        print(f"  floor: zenoh round trip to another Python process p50 {np.percentile(rtt, 50):.2f} ms")
+    if len(lat) == 0:
+        print("  no uplink/command pairs observed")
+        return 1
+    p50, p99 = np.percentile(lat, 50), np.percentile(lat, 99)
+    print(
+        f"  uplink -> command latency over {len(lat)} pairs: p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {lat.max():.2f} ms"
+    )
+    print(
+        f"  target p99 <= 10 ms: {'meets' if p99 <= 10 else 'misses'}; missed deadlines (lost ticks): {live['lost']}"
+    )
+    print(f"  {cpu_line(live['cpu_ms_per_tick'])}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=300, help="lockstep ticks per K")
     p.add_argument("--ks", default="1,4,16", help="robot counts for the lockstep figures")
     p.add_argument("--rt-k", type=int, default=16, help="robot count for the real-time latency run")
     p.add_argument("--rt-ticks", type=int, default=100, help="real-time ticks (10 Hz)")
+    p.add_argument(
+        "--rt-sink", action=argparse.BooleanOptionalAction, default=True,
+        help="also measure the real-time run with the Rerun sink (default on)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     os.environ.setdefault("CI", "true")
     # lost ticks are counted in the table; the clock's per-tick warnings would bury it
@@ -347,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
             f"  {'K':>3} {'scenario':>10} {'live ticks/s':>13} {'in-process':>11} {'live/in-process':>16}"
             f" {'lost':>5} {'launcher floor':>15}"
         )
-        for k in [int(x) for x in args.ks.split(",")]:
+        for k in [int(x) for x in args.ks.split(",") if x.strip()]:
             sc = scenario_for(k)
             policy = tiny_policy(sc, tmp)
             live = live_run(sc, k, args.steps, policy, tmp)
@@ -361,32 +399,9 @@ def main(argv: list[str] | None = None) -> int:
             if k == 4:
                 verdict = "meets" if live["ticks_per_s"] >= 200 else "misses"
                 print(f"      K = 4 target >= 200 ticks/s: {verdict} ({live['ticks_per_s']:.0f})")
-        print(
-            f"\n== real time 10 Hz (--rtf 1), K = {args.rt_k} ({scenario_for(args.rt_k)}), {args.rt_ticks} ticks"
-        )
-        probe = LatencyProbe()
-        try:
-            sc = scenario_for(args.rt_k)
-            live = live_run(
-                sc, args.rt_k, args.rt_ticks, tiny_policy(sc, tmp), tmp, rtf=1.0, on_ready=probe.attach
-            )
-            lat = probe.latencies_ms()
-        finally:
-            probe.close()
-        if len(probe.rtt_ms):
-            rtt = np.array(probe.rtt_ms)
-            print(f"  floor: zenoh round trip to another Python process p50 {np.percentile(rtt, 50):.2f} ms")
-        if len(lat) == 0:
-            print("  no uplink/command pairs observed")
-            return 1
-        p50, p99 = np.percentile(lat, 50), np.percentile(lat, 99)
-        print(
-            f"  uplink -> command latency over {len(lat)} pairs: p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {lat.max():.2f} ms"
-        )
-        print(
-            f"  target p99 <= 10 ms: {'meets' if p99 <= 10 else 'misses'}; missed deadlines (lost ticks): {live['lost']}"
-        )
-        print(f"  {cpu_line(live['cpu_ms_per_tick'])}")
+        for sink in [False, True] if args.rt_sink else [False]:
+            if real_time_latency(args, tmp, sink) != 0:
+                return 1
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     return 0
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import threading
 import time
 from collections import deque
@@ -78,6 +79,10 @@ MISSED_DEADLINES_BEFORE_ABSENT = 2
 MAX_TWIN_BACKLOG_TICKS = 20  # ticks of frames waiting for Modules 1-2 before the oldest are shed
 # Longest block on the inbox with nothing arriving: bounds how late a stop signal is seen.
 MAX_WAIT_S = 0.1
+# The edge's main thread is busy most of a K = 16 tick (Modules 1-3). zenoh's receive thread runs
+# the inbox callbacks and needs the GIL for each sample: at the default 5 ms switch interval a busy
+# main thread lets in about one sample per 5 ms (a K = 16 tick brings ~150 uplinks and link states).
+SWITCH_INTERVAL_S = 0.0005
 
 
 @dataclass
@@ -116,10 +121,12 @@ class EdgeSettings:
     safety_retrain_cooldown_ticks: int = 50
     retrain_max_steps: int | None = None  # per retraining trial; None: the scenario's max_steps
     twin_event_every: int = 1  # publish the twin instance every N ticks (similarity: every tick)
-    # False (default): each robot is served as soon as its frame is in, one (1, N) actor pass each,
-    # bit-identical to single-robot inference. True: the tick's robots are served together at the
-    # tick's close with one batched pass (cheaper per frame for large K; bits differ ~1e-9 with
-    # the batch's size, and every robot waits for the slowest).
+    # Either way each robot is served as soon as its frame and link states are in, and every robot
+    # that is ready at that moment is served in the same call, before any twin work. False
+    # (default): one (1, N) actor pass per robot, bit-identical to single-robot inference (lockstep
+    # reproduces the env). True: one batched pass for the robots ready together (16 robots of the
+    # 3 x 500 actor: ~0.3 ms instead of ~3 ms; bits differ ~1e-9 with the batch's size). `darwin up
+    # --rtf` turns it on: in real time the robots' frames come in a burst and nothing is replayed.
     batch_inference: bool = False
     # None (default): retraining runs in wall-clock time beside the run and swaps when it is done.
     # N: it is modelled as taking N ticks: a job started between ticks t and t + 1 swaps in right
@@ -383,6 +390,13 @@ class EdgeCore:
         served = self._served_for(tick)
         return [rid for rid, r in self.robots.items() if not r.dead and rid not in served]
 
+    def awaits_links(self, tick: int, live_aps: tuple[str, ...] | list[str]) -> bool:
+        """Some unserved robot has its uplink of `tick` in but not every live AP's link state."""
+        return any(
+            self.gate.has_uplink(rid, tick) and not self.gate.has_links(rid, tick, live_aps)
+            for rid in self.unserved(tick)
+        )
+
     def ready_robots(self, tick: int, live_aps: tuple[str, ...] | list[str]) -> list[str]:
         """Unserved robots whose uplink of `tick` and every live AP's link state have arrived."""
         return [
@@ -624,7 +638,7 @@ class EdgeCore:
             )
             rows.append((res, laser, snr, r))
         if self.policy is not None:
-            if self.settings.batch_inference:
+            if self.settings.batch_inference and len(states) > 1:
                 raw = np.atleast_2d(self.policy.raw(np.stack(states)))
             else:
                 # one (1, N) pass per robot: bit-identical to a single robot's `Policy.raw(obs)`,
@@ -990,7 +1004,11 @@ class EdgeService:
             "clock": inbox.subscribe(self.session, keys.clock(run), 4096),
             # sensor frames and link states keep the newest (a ring): the oldest are dropped
             "uplink": inbox.subscribe(self.session, keys.all_uplink(run), 64 * n_robots),
-            "link": inbox.subscribe(self.session, keys.all_links(run), 64 * n_robots * max(core.n_aps, 1)),
+            # link states (K x M a tick) wake the loop only while a frame waits for them (below);
+            # otherwise the next clock or uplink drains them
+            "link": inbox.subscribe(
+                self.session, keys.all_links(run), 64 * n_robots * max(core.n_aps, 1), wake=False
+            ),
         }
         alive_robots = inbox.liveliness(self.session, f"{keys.run_prefix(run)}/alive/robot/*")
         alive_aps = inbox.liveliness(self.session, f"{keys.run_prefix(run)}/alive/ap/*")
@@ -999,6 +1017,8 @@ class EdgeService:
         clocks: list[Clock] = []
         current: Clock | None = None
         deadline = 0.0
+        switch_s = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch_s, SWITCH_INTERVAL_S))
         try:
             self.out("edge ready")
             while not self.stop.is_set():
@@ -1057,11 +1077,10 @@ class EdgeService:
                 if current is not None:
                     t = current.h.tick
                     aps = tuple(a for a in core.ap_ids if a in self.live_aps)
-                    if not core.settings.batch_inference:
-                        ready = core.ready_robots(t, aps)
-                        if ready:  # serve each robot as soon as its frame and link states are in
-                            self.publish(core.serve_robots(t, ready))
-                            got = True
+                    ready = core.ready_robots(t, aps)
+                    if ready:  # serve each robot as soon as its frame and link states are in
+                        self.publish(core.serve_robots(t, ready))
+                        got = True
                     done = core.complete(t, aps)
                     newer = bool(clocks)
                     late = time.monotonic() >= deadline
@@ -1081,6 +1100,10 @@ class EdgeService:
                     out, _ = core.twin_step()
                     self.publish(out)
                     got = True
+                link_ch = subs["link"]
+                link_ch.wake = current is not None and core.awaits_links(current.h.tick, aps)
+                if link_ch.wake and len(link_ch):
+                    got = True  # arrived before it could wake us: drain it now
                 if not got:
                     # nothing to do: block until a frame arrives, or the open tick's deadline; a
                     # finished retraining (real time) is picked up by the next wake-up
@@ -1096,6 +1119,7 @@ class EdgeService:
                 )
             except Exception:  # noqa: BLE001 - the session may already be closing
                 pass
+            sys.setswitchinterval(switch_s)
             token.undeclare()
             if dropped := inbox.dropped():
                 log.warning("inbox overflow, oldest dropped: %s", dropped)

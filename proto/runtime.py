@@ -152,14 +152,20 @@ class InboxChannel:
     holds `size` items, a new one drops the oldest and counts it in `dropped`, as a zenoh
     RingChannel does: zenoh's thread never blocks on a slow reader. `try_recv()` and
     `undeclare()` match a channel subscriber's, so `drain()` serves both.
+
+    `wake` (may be changed at any time): whether an arrival wakes the loop. A channel the loop
+    needs only when something else wakes it (the world keeper's truth poses, the launcher's link
+    states for the summary, every stream of the Rerun sink, which drains on a period) is quiet:
+    each wake-up of a Python loop costs CPU, and a K = 16 run brings ~1,000 samples a tick.
     """
 
-    def __init__(self, inbox: Inbox, name: str, size: int) -> None:
+    def __init__(self, inbox: Inbox, name: str, size: int, wake: bool = True) -> None:
         if size < 1:
             raise ValueError(f"inbox channel {name}: size must be >= 1, got {size}")
         self.name = name
         self.size = size
         self.dropped = 0
+        self.wake = wake
         self._queue: deque[Any] = deque(maxlen=size)
         self._wake = inbox._event
         self._entity: Any = None
@@ -169,7 +175,8 @@ class InboxChannel:
         if len(self._queue) == self.size:
             self.dropped += 1
         self._queue.append(item)
-        self._wake.set()
+        if self.wake:
+            self._wake.set()
 
     def try_recv(self) -> Any:
         try:
@@ -217,13 +224,15 @@ class Inbox:
         self._event = threading.Event()
         self.channels: list[InboxChannel] = []
 
-    def _channel(self, name: str, size: int) -> InboxChannel:
-        ch = InboxChannel(self, name, size)
+    def _channel(self, name: str, size: int, wake: bool = True) -> InboxChannel:
+        ch = InboxChannel(self, name, size, wake)
         self.channels.append(ch)
         return ch
 
-    def subscribe(self, session: zenoh.Session, key: str, size: int = 4096) -> InboxChannel:
-        ch = self._channel(key, size)
+    def subscribe(
+        self, session: zenoh.Session, key: str, size: int = 4096, *, wake: bool = True
+    ) -> InboxChannel:
+        ch = self._channel(key, size, wake)
         ch._entity = session.declare_subscriber(key, _handler(ch))
         return ch
 

@@ -81,7 +81,9 @@ class RobotAgent:
         self.ack_pub = self._own(runtime.reliable_publisher(session, keys.ack(run, "robot", rid)))
         inbox = self.inbox
         self.cmd_sub = inbox.subscribe(session, keys.cmd(run, rid), 1024)
-        self.truth_sub = inbox.subscribe(session, keys.all_truth(run), 4096)
+        # the other robots' truth is needed in the peer wait only (do_tick makes it wake there);
+        # between ticks it queues quietly and is drained with the next clock
+        self.truth_sub = inbox.subscribe(session, keys.all_truth(run), 4096, wake=False)
         self.world_sub = inbox.subscribe(session, keys.world(run), 256)
         self.clock_sub = inbox.subscribe(session, keys.clock(run), 1024) if cfg.rtf is None else None
         self.alive_sub = inbox.liveliness(session, f"{keys.run_prefix(run)}/alive/robot/*", 1024)
@@ -226,15 +228,19 @@ class RobotAgent:
         self.truth_pub.put(encode(RobotTruth(h=self.stamper.header(tick, "truth"), **truth)))
         # Sensing sees the other robots where they are in this tick: wait (bounded) for their truth.
         deadline = time.monotonic() + peer_wait_s
-        while not self.stop.is_set():
-            self.pump()
-            waiting = [r for r in self.alive if self.core.other_ticks.get(r, -1) < tick]
-            left_s = deadline - time.monotonic()
-            if not waiting or left_s <= 0:
-                if waiting:
-                    self.core.counters.add("peer_truth_late")
-                break
-            self.inbox.wait(min(left_s, _MAX_WAIT_S))
+        self.truth_sub.wake = True
+        try:
+            while not self.stop.is_set():
+                self.pump()
+                waiting = [r for r in self.alive if self.core.other_ticks.get(r, -1) < tick]
+                left_s = deadline - time.monotonic()
+                if not waiting or left_s <= 0:
+                    if waiting:
+                        self.core.counters.add("peer_truth_late")
+                    break
+                self.inbox.wait(min(left_s, _MAX_WAIT_S))
+        finally:
+            self.truth_sub.wake = False
         up = self.core.sense()
         self.uplink_pub.put(encode(Uplink(h=self.stamper.header(tick, "uplink"), **up)))
         self.ack_pub.put(encode(Ack(h=self.stamper.header(tick, "ack"), role="robot", ident=rid)))

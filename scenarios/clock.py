@@ -285,7 +285,15 @@ class ZenohClockTransport:
     malformed frame is counted and logged, never fatal.
     """
 
-    def __init__(self, session, run: str, extra_keys: Iterable[str] = (), *, boot: int | None = None):
+    def __init__(
+        self,
+        session,
+        run: str,
+        extra_keys: Iterable[str] = (),
+        *,
+        boot: int | None = None,
+        wake_on_acks: bool = True,
+    ):
         from proto import runtime
 
         self.run = run
@@ -293,7 +301,13 @@ class ZenohClockTransport:
         self.publisher = runtime.reliable_publisher(session, keys.clock(run))
         wanted = [keys.all_acks(run), keys.all_truth(run), *extra_keys]
         self.inbox = runtime.Inbox()
-        self.subscribers = [self.inbox.subscribe(session, k, 65536) for k in dict.fromkeys(wanted)]
+        # Only acks wake the lockstep wait (and none in real time, whose wait ends at the due time):
+        # truth, link states and events queue quietly and are drained with them (a wake-up per
+        # sample cost the launcher ~1,000 wake-ups a tick at K = 16).
+        self.subscribers = [
+            self.inbox.subscribe(session, k, 65536, wake=wake_on_acks and k == keys.all_acks(run))
+            for k in dict.fromkeys(wanted)
+        ]
         self.malformed = runtime.Counters()
 
     def wait(self, timeout_s: float) -> None:
@@ -369,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = runtime.stop_on_signals()
     robot_ids = [r.id for r in sc.robots]
     with runtime.open_session(runtime.options_from_args(args)) as session:
-        transport = ZenohClockTransport(session, args.run)
+        transport = ZenohClockTransport(session, args.run, wake_on_acks=args.rtf is None)
         runner = ClockRunner(
             cfg,
             parties_for(robot_ids, [a.id for a in sc.aps], not args.no_edge),

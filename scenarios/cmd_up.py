@@ -146,6 +146,11 @@ def build_specs(
     if policy and policy.lower() != "none":
         policy = str(Path(policy).resolve())
     edge = list(common) + (["--policy", policy] if policy else []) + list(cfg.edge_args)
+    if cfg.rtf is not None and "--batch-inference" not in edge:
+        # real time: the robots' frames come in a burst; one batched actor pass serves the robots
+        # that are ready together (~10x cheaper for 16 robots). Lockstep keeps the per-robot passes
+        # that reproduce the in-process env bit for bit (edge.service.EdgeSettings.batch_inference).
+        edge.append("--batch-inference")
     specs.append(ChildSpec("edge", "edge", python_argv("edge", *edge)))
     if cfg.sink and sink_available():
         # The sink has no randomness, so no --seed. With a recording and no viewer it only writes
@@ -271,7 +276,7 @@ def run_up(
     result = UpResult(0, run_id, endpoint, summary=summary)
     try:
         extra = [keys.all_links(run_id), keys.edge_event(run_id), keys.world(run_id), *hooks.extra_keys]
-        transport = ZenohClockTransport(session, run_id, extra)
+        transport = ZenohClockTransport(session, run_id, extra, wake_on_acks=cfg.rtf is None)
         child_specs = specs if specs is not None else build_specs(cfg, sc, scenario_path, run_id, endpoint)
         if cfg.record is not None and not any(s.role == "sink" for s in child_specs):
             out("darwin up: no Rerun sink (scenarios/rerun_sink.py is missing): nothing is recorded")

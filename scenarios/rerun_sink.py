@@ -52,6 +52,7 @@ SKIPPED_KINDS = ("alive", "ack", "world_op")  # liveliness and lockstep plumbing
 GAP_KINDS = ("clock", "truth", "uplink", "cmd", "link", "assoc", "edge_event")
 RING_SIZE = 1 << 14  # K = 16 robots, 2 APs: ~70 small frames a tick, so > 200 ticks of slack
 UPLINK_RING_SIZE = 1 << 12  # ~9.4 kB each: at most ~40 MB queued
+POLL_S = 0.02  # the main loop drains every stream this often (they do not wake it)
 DRAIN_S = 2.0  # on stop; with the final flush the sink exits well inside the launcher's 5 s grace
 
 
@@ -399,15 +400,17 @@ class Sink:
         prefix = keys.run_prefix(run)
         # Uplinks (~9 kB each) get their own ring so that a burst of sensor frames can never push
         # a world layout or an edge event out of the other ones.
+        # Every stream is quiet (no wake-up per sample, ~1,000 a tick at K = 16): the loop drains
+        # them every POLL_S, in batches.
         self.inbox = inbox = runtime.Inbox()
         self.subs = [
-            inbox.subscribe(session, keys.all_uplink(run), UPLINK_RING_SIZE),
-            inbox.subscribe(session, keys.all_truth(run), RING_SIZE),
-            inbox.subscribe(session, f"{prefix}/robot/*/cmd", RING_SIZE),
-            inbox.subscribe(session, keys.all_links(run), RING_SIZE),
-            inbox.subscribe(session, f"{prefix}/edge/**", RING_SIZE),
-            inbox.subscribe(session, keys.clock(run), 1024),
-            inbox.subscribe(session, keys.world(run), 1024),
+            inbox.subscribe(session, keys.all_uplink(run), UPLINK_RING_SIZE, wake=False),
+            inbox.subscribe(session, keys.all_truth(run), RING_SIZE, wake=False),
+            inbox.subscribe(session, f"{prefix}/robot/*/cmd", RING_SIZE, wake=False),
+            inbox.subscribe(session, keys.all_links(run), RING_SIZE, wake=False),
+            inbox.subscribe(session, f"{prefix}/edge/**", RING_SIZE, wake=False),
+            inbox.subscribe(session, keys.clock(run), 1024, wake=False),
+            inbox.subscribe(session, keys.world(run), 1024, wake=False),
         ]
 
     def fetch_layout(self, timeout_s: float = 1.0) -> None:
@@ -461,9 +464,9 @@ def main_config(cfg: SinkConfig, stop: threading.Event, log) -> int:
                 while not stop.is_set():
                     if sink.poll() == 0:
                         logger.flush_due()  # idle: draw what is buffered without waiting for more
-                        # block until frames arrive; the timeout bounds a stop's and the buffered
-                        # rows' lateness (viz.FLUSH_WALL_S is 0.1 s)
-                        sink.wait(0.02)
+                        # the streams are quiet: drain every POLL_S (bounds a stop's and the
+                        # buffered rows' lateness; viz.FLUSH_WALL_S is 0.1 s)
+                        sink.wait(POLL_S)
                     if time.monotonic() - last_flush > 2.0:
                         logger.flush_buffers()
                         rec.flush(timeout_sec=1.0)  # an .rrd on disk is at most ~2 s behind

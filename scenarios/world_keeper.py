@@ -97,8 +97,9 @@ def serve(session: zenoh.Session, keeper: WorldKeeper, run: str, stop, log, read
     inbox = runtime.Inbox()
     layout_q = inbox.queryable(session, world_key, 256)
     op_q = inbox.queryable(session, keys.world_op(run), 256)
-    truth_sub = inbox.subscribe(session, keys.all_truth(run), 1024)  # only the newest pose matters
-    clock_sub = inbox.subscribe(session, keys.clock(run), 16)
+    # poses and the tick matter only when an op comes: they queue quietly (no wake-up per sample)
+    truth_sub = inbox.subscribe(session, keys.all_truth(run), 1024, wake=False)
+    clock_sub = inbox.subscribe(session, keys.clock(run), 16, wake=False)
     token = runtime.declare_alive(session, run, "world", "world")
     try:
         publisher.put(encode(keeper.layout_msg("scenario")))
