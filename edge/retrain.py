@@ -362,6 +362,8 @@ class Retrainer:
                 agent.actor.load_state_dict(serving.state_dict())
                 agent.actor_target.load_state_dict(serving.state_dict())
         values["new_won"] = float(winner == "new")
+        values["serving_fp"] = _fingerprint(serving)  # which weights were compared (logs, tests)
+        values["handed_fp"] = _fingerprint(agent.actor)
         log.info(
             "retrain (%s at tick %d, robot %s at %s): %s actor kept; %s",
             job.cause,
@@ -434,6 +436,12 @@ def _free(env: Any, start: Pose2D, clearance_m: float = 0.15) -> bool:
         if math.hypot(dx, dy) < clearance_m:
             return False
     return True
+
+
+def _fingerprint(actor: torch.nn.Module) -> float:
+    """A number that tells two actors' weights apart (the sum of |w| of the first layer)."""
+    with torch.no_grad():
+        return float(next(actor.parameters()).abs().sum())
 
 
 def _act_fn(actor: torch.nn.Module) -> Callable[[np.ndarray], np.ndarray]:

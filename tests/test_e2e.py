@@ -319,14 +319,16 @@ def test_c_with_the_shipped_policy_the_robot_then_reaches_its_target_without_col
     # (edge.retrain: planner demonstrations on the detected layout, cloning, one DDPG trial, the
     # guard) is modelled as taking 30 ticks (--retrain-hold-ticks): the robot drives 3 s on the old
     # weights, reaches the shelf, then the new ones take it around. The clock waits for the held
-    # tick (a job takes 8-30 s of wall time on 2 shared cores), hence the long ack timeout.
+    # tick (a job takes 8-40 s of wall time on 2 shared cores), hence the long ack timeout. Trials
+    # of 60 steps keep the run short (the cloning, not the trial, moves the actor: the first 200
+    # DDPG updates fit the critic only).
     run, moved = _run_with_move(
         tmp_path,
         5,
         False,
         steps=900,
         ack_timeout_s=120.0,
-        edge_args=("--retrain-max-steps", "200", "--retrain-hold-ticks", "30"),
+        edge_args=("--retrain-max-steps", "60", "--retrain-hold-ticks", "30"),
     )
     assert run.result.exit_code == 0, _explain(run)
     assert moved and moved[0].returncode == 0, moved
