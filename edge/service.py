@@ -503,7 +503,7 @@ class EdgeCore:
         detected, the twin instance D_t and Module 2. Ticks are folded in strictly in order, each
         with the other robots' poses as they were when the tick closed, so the twin and the trigger
         are the same whatever the wall-clock interleaving with serving. Returns the events and
-        whether more work is waiting. The service runs one slice between two polls, so a frame
+        whether more work is waiting. The service runs one slice per pass of its loop, so a frame
         that arrives is served within one detection's time, not after a whole tick's twin."""
         if not self.twin_pending():
             return [], False
@@ -1094,7 +1094,7 @@ class EdgeService:
                         self.publish(core.serve_tick(t, timed_out=timed_out).publish)
                         current = None
                         got = True
-                # one slice of twin work (one frame's Module 1, or D_t + Module 2) per poll, so a
+                # one slice of twin work (one frame's Module 1, or D_t + Module 2) per pass, so a
                 # robot's frame that arrives meanwhile is served after at most one detection
                 if core.twin_pending():
                     out, _ = core.twin_step()

@@ -157,6 +157,7 @@ class InboxChannel:
     needs only when something else wakes it (the world keeper's truth poses, the launcher's link
     states for the summary, every stream of the Rerun sink, which drains on a period) is quiet:
     each wake-up of a Python loop costs CPU, and a K = 16 run brings ~1,000 samples a tick.
+    `wake_at`: wake only once this many items are queued (a robot waiting for N peers' truth).
     """
 
     def __init__(self, inbox: Inbox, name: str, size: int, wake: bool = True) -> None:
@@ -166,6 +167,7 @@ class InboxChannel:
         self.size = size
         self.dropped = 0
         self.wake = wake
+        self.wake_at = 1
         self._queue: deque[Any] = deque(maxlen=size)
         self._wake = inbox._event
         self._entity: Any = None
@@ -175,7 +177,7 @@ class InboxChannel:
         if len(self._queue) == self.size:
             self.dropped += 1
         self._queue.append(item)
-        if self.wake:
+        if self.wake and len(self._queue) >= self.wake_at:
             self._wake.set()
 
     def try_recv(self) -> Any:

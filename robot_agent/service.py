@@ -228,7 +228,8 @@ class RobotAgent:
         self.truth_pub.put(encode(RobotTruth(h=self.stamper.header(tick, "truth"), **truth)))
         # Sensing sees the other robots where they are in this tick: wait (bounded) for their truth.
         deadline = time.monotonic() + peer_wait_s
-        self.truth_sub.wake = True
+        truth_sub = self.truth_sub
+        truth_sub.wake = True
         try:
             while not self.stop.is_set():
                 self.pump()
@@ -238,9 +239,12 @@ class RobotAgent:
                     if waiting:
                         self.core.counters.add("peer_truth_late")
                     break
-                self.inbox.wait(min(left_s, _MAX_WAIT_S))
+                # one wake-up when the truths still missing may all be in, not one per peer
+                truth_sub.wake_at = len(waiting)
+                if len(truth_sub) < truth_sub.wake_at:
+                    self.inbox.wait(min(left_s, _MAX_WAIT_S))
         finally:
-            self.truth_sub.wake = False
+            truth_sub.wake, truth_sub.wake_at = False, 1
         up = self.core.sense()
         self.uplink_pub.put(encode(Uplink(h=self.stamper.header(tick, "uplink"), **up)))
         self.ack_pub.put(encode(Ack(h=self.stamper.header(tick, "ack"), role="robot", ident=rid)))
