@@ -944,14 +944,19 @@ def _median_list(v: list[float]) -> float:
 
 
 def _median(v: np.ndarray) -> float:
-    """np.median without its dispatch overhead (10x on the few dozen points of a face); NaN if empty."""
+    """np.median without its dispatch overhead (10x on the few dozen points of a face); NaN if empty.
+
+    Partitions v in place: pass a temporary (a masked gather is one).
+    """
     n = v.shape[0]
     if n == 0:
         return math.nan
-    part = np.partition(v, n // 2)
+    h = n // 2
     if n % 2:
-        return float(part[n // 2])
-    return 0.5 * (float(part[n // 2]) + float(part[: n // 2].max()))
+        v.partition(h)
+        return float(v[h])
+    v.partition((h - 1, h))  # the two middle values: the same as the max of the lower half
+    return 0.5 * (float(v[h]) + float(v[h - 1]))
 
 
 def _count_off(vals: np.ndarray, line: float, tol2: float) -> int:
