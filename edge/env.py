@@ -484,7 +484,7 @@ class DarwinParallelEnv:
         results = self.world.step(commands, self.dt_s)
         self._tick += 1
         obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
-        target_radius_m = self._target_radius_m
+        target_radius_m, tick = self._target_radius_m, self._tick
         for rid in active:
             r = self._robots[rid]
             d, decided = pre[rid]
@@ -498,6 +498,9 @@ class DarwinParallelEnv:
             r.dist_m = dist_m = math.hypot(target.x_m - pose.x_m, target.y_m - pose.y_m)
             arrived = dist_m < target_radius_m
             collided = bool(res.collided)
+            handover = bool(link.handover)
+            snr_list = r.snr_list_db
+            lv, av = d.lv_mps, d.av_radps
             ob = self._state(r)
             terms_ = reward_terms(
                 prev_dist_m=prev_dist,
@@ -507,45 +510,46 @@ class DarwinParallelEnv:
                 # the 16 pooled values of the state, range / 3.5 m in [0, 1] (Table 3 "laser"),
                 # float32 (reward_terms takes them as float64)
                 laser_unit=ob[SLICE_LASER],
-                lv_mps=d.lv_mps,
-                av_radps=d.av_radps,
+                lv_mps=lv,
+                av_radps=av,
                 # Python floats: the same values as float(snr_db[i]) and float(snr_db.max()) (the
                 # replayed SNR is finite, and both take the first of equal values)
-                assoc_snr_db=r.snr_list_db[link.assoc],
-                max_snr_db=max(r.snr_list_db),
-                handover=bool(link.handover),
+                assoc_snr_db=snr_list[link.assoc],
+                max_snr_db=max(snr_list),
+                handover=handover,
                 omega=self.omega,
                 kappa=self.kappa,
             )
-            r.steps += 1
+            r.steps = steps = r.steps + 1
             terminated = arrived or collided
-            truncated = (not terminated) and r.steps >= self.max_steps
+            truncated = (not terminated) and steps >= self.max_steps
             obs[rid] = ob
             rewards[rid] = float(terms_.total)
             terms[rid] = terminated
             truncs[rid] = truncated
+            outage, in_handover = bool(link.outage), bool(link.in_handover)
             infos[rid] = {
                 "reward_terms": terms_.as_dict(),
                 "arrived": arrived,
                 "collided": collided,
                 "assoc": int(link.assoc),
-                "outage": bool(link.outage),
-                "in_handover": bool(link.in_handover),
-                "handover": bool(link.handover),
+                "outage": outage,
+                "in_handover": in_handover,
+                "handover": handover,
                 "decided": decided,  # the edge got this tick's frame and sent a command
                 "stopped_by_watchdog": r.stopped_by_watchdog,
-                "link_usable": bool(link.usable),  # the link of the new tick
+                "link_usable": not (outage or in_handover),  # the link of the new tick (LinkStatus.usable)
                 "safety_stop": d.safety_stop,
                 "proposed_lv_mps": d.proposed_lv_mps,
                 "proposed_av_radps": d.proposed_av_radps,
-                "lv_mps": d.lv_mps,
-                "av_radps": d.av_radps,
-                "snr_db": list(r.snr_list_db),
+                "lv_mps": lv,
+                "av_radps": av,
+                "snr_db": list(snr_list),
                 "dist_m": dist_m,
                 "pose": {"x_m": pose.x_m, "y_m": pose.y_m, "yaw_rad": pose.yaw_rad},  # pose_dict, inline
                 "odom_pose": {"x_m": odom.x_m, "y_m": odom.y_m, "yaw_rad": odom.yaw_rad},
-                "steps": r.steps,
-                "tick": self._tick,
+                "steps": steps,
+                "tick": tick,
             }
             if terminated or truncated:
                 r.done = True

@@ -107,22 +107,28 @@ def stop_needed(
         # a few dozen returns (the usual case near one obstacle, ~35-45 at a wall): the same IEEE
         # products and sums in Python floats, cheaper than numpy's per-call cost on small arrays
         # (measured: 50 returns 6.6 us in floats, 7.2 us in numpy)
-        after2 = now2 = math.inf
+        after2 = math.inf
         cos, sin = _COS_LIST, _SIN_LIST
-        for k, r in zip(hit.tolist(), scan[hit].tolist(), strict=True):
-            hx = r * cos[k]
-            hy = r * sin[k]
-            px = hx - dx
-            py = hy - dy
+        rays, ranges = hit.tolist(), scan[hit].tolist()
+        for k, r in zip(rays, ranges, strict=True):
+            px = r * cos[k] - dx
+            py = r * sin[k] - dy
             d2 = px * px + py * py
             if d2 < after2:
                 after2 = d2
-            d2 = hx * hx + hy * hy
-            if d2 < now2:
-                now2 = d2
         after = math.sqrt(after2)
         if after >= distance_m:
             return False
+        decided = _clearly_nearer(after, nearest_m)
+        if decided is not None:
+            return decided
+        now2 = math.inf
+        for k, r in zip(rays, ranges, strict=True):
+            hx = r * cos[k]
+            hy = r * sin[k]
+            d2 = hx * hx + hy * hy
+            if d2 < now2:
+                now2 = d2
         return after < math.sqrt(now2)
     # rows x, y of the returns (the same products as scan * cos, scan * sin), then the same
     # px * px + py * py per return; math.sqrt and np.sqrt both round correctly
@@ -132,8 +138,26 @@ def stop_needed(
     after = math.sqrt((p[0] + p[1]).min())
     if after >= distance_m:
         return False
+    decided = _clearly_nearer(after, nearest_m)
+    if decided is not None:
+        return decided
     hxy *= hxy
     return after < math.sqrt((hxy[0] + hxy[1]).min())
+
+
+def _clearly_nearer(after_m: float, nearest_m: float) -> bool | None:
+    """`after < now` without computing now, where now = sqrt(min over the returns of hx^2 + hy^2),
+    hx, hy = r cos, r sin: the computed hx^2 + hy^2 of a return at range r is r^2 within ~1e-15
+    (a few roundings, cos^2 + sin^2 = 1 within a few ulp), so now lies within 1e-15 of the
+    nearest range. Outside a 1e-9 band around it the answer is certain (and the same as computing
+    now); None: inside the band, or a negative or NaN range (|r| is not r), compute now."""
+    if not nearest_m >= 0.0:
+        return None
+    if after_m < nearest_m * (1.0 - 1e-9):
+        return True
+    if after_m > nearest_m * (1.0 + 1e-9):
+        return False
+    return None
 
 
 def apply_link_rule(prev: Command, new: Command, link_usable: bool) -> Command:
