@@ -1,16 +1,21 @@
-"""Env throughput without learning: robot-steps per second on one core (target >= 5,000).
+"""Env throughput without learning: robot-steps per second on one core (target >= 5,000; issue 6
+asks for a margin: >= 5,500 on an idle machine).
 
-    .venv/bin/python benchmarks/bench_env.py [--scenario s2] [--steps 5000] [--robots 1]
+    .venv/bin/python benchmarks/bench_env.py [--scenario s2] [--steps 5000] [--robots 1] [--repeats 3]
 
 Random actions; trials restart when they end. Prints figures, asserts nothing. The baseline,
-measured in the same run, is the twin alone doing the same work (World.sense + World.step + SNR
-replay for the same robot-steps), so the ratio shows what the env adds (state, reward, link rules,
-odometry, safety stop) independently of how loaded the machine is.
+measured in the same run and alternated with the env run (`--repeats` times each, best and median
+reported, with the load average: the machine is shared), is the twin alone doing the same work on
+the same trajectories: World.step with the commands the env sent, World.sense and the SNR replay
+for every robot-step, after the same resets. The ratio env / twin therefore shows what the env adds
+(state, reward, link rules, odometry, safety stop, info) independently of how loaded the machine is.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import time
 
 import numpy as np
@@ -21,6 +26,7 @@ def main() -> None:
     p.add_argument("--scenario", default="s2")
     p.add_argument("--steps", type=int, default=5000, help="robot-steps to time")
     p.add_argument("--robots", type=int, default=1)
+    p.add_argument("--repeats", type=int, default=3, help="env and twin runs, alternated")
     args = p.parse_args()
     import torch
 
@@ -33,50 +39,86 @@ def main() -> None:
     t0 = time.perf_counter()
     env = DarwinParallelEnv(sc, config=EnvConfig(), robot_ids=ids)
     build_s = time.perf_counter() - t0
-    rng = np.random.default_rng(0)
     t0 = time.perf_counter()
     env.reset(seed=0)
     reset_s = time.perf_counter() - t0
+    rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (args.steps + 16, env.act_dim)).astype(np.float32)
-    n = 0
-    resets = 0
-    t0 = time.perf_counter()
-    while n < args.steps:
-        if not env.agents:
-            env.reset()
-            resets += 1
-        acts = {rid: actions[n + i] for i, rid in enumerate(env.agents)}
-        env.step(acts)
-        n += len(acts)
-    dt = time.perf_counter() - t0
-
-    # baseline: the twin alone, same robot count, straight-ish random driving
     world, radio = env.world, env.radio
-    env.reset(seed=1)
-    srng, rrng = np.random.default_rng(2), np.random.default_rng(3)
-    m = 0
-    t1 = time.perf_counter()
-    while m < args.steps:
-        res = world.step({rid: (0.1, float(actions[m, 1])) for rid in ids}, env.dt_s)
-        for rid in ids:
-            world.sense(rid, srng)
-            pose = res[rid].pose
-            radio.snr_db(pose.x_m, pose.y_m, rrng)
-        m += len(ids)
-        if m % 400 == 0:
-            env.reset()
-    base_dt = time.perf_counter() - t1
+
+    # what the twin did in the env run: ("reset", {rid: (start pose, target)}) or ("step", commands)
+    log: list[tuple[str, dict]] = []
+    world_step = world.step
+
+    def logged_step(commands, dt_s):
+        log.append(("step", commands))
+        return world_step(commands, dt_s)
+
+    def log_reset() -> None:
+        log.append(("reset", {rid: (world.robot_pose(rid), world.robot_target(rid)) for rid in ids}))
+
+    def run_env() -> tuple[float, int, int]:
+        log.clear()
+        world.step = logged_step  # one list append per tick: ~0.1% of a step
+        env.reset(seed=0)
+        log_reset()
+        n = resets = 0
+        t0 = time.perf_counter()
+        while n < args.steps:
+            if not env.agents:
+                env.reset()
+                log_reset()
+                resets += 1
+            acts = {rid: actions[n + i] for i, rid in enumerate(env.agents)}
+            env.step(acts)
+            n += len(acts)
+        dt = time.perf_counter() - t0
+        del world.step
+        return dt, n, resets
+
+    def run_twin() -> tuple[float, int]:
+        srng, rrng = np.random.default_rng(2), np.random.default_rng(3)
+        m = 0
+        t1 = time.perf_counter()
+        for kind, v in log:
+            if kind == "reset":
+                for rid, (pose, target) in v.items():
+                    world.remove_robot(rid)
+                    world.add_robot(rid, pose, target=target)
+                continue
+            res = world.step(v, env.dt_s)
+            for rid in v:
+                world.sense(rid, srng)
+                pose = res[rid].pose
+                radio.snr_db(pose.x_m, pose.y_m, rrng)
+            m += len(v)
+        return time.perf_counter() - t1, m
+
+    env_us, twin_us = [], []
+    loads = []
+    for _ in range(args.repeats):
+        loads.append(os.getloadavg()[0])
+        dt, n, resets = run_env()
+        env_us.append(dt / n * 1e6)
+        base_dt, m = run_twin()
+        twin_us.append(base_dt / m * 1e6)
+    ratios = [e / t for e, t in zip(env_us, twin_us, strict=True)]
+    med_env, med_twin = statistics.median(env_us), statistics.median(twin_us)
     print(
         f"scenario {sc.name}, {args.robots} robot(s), camera {world.camera_columns} columns: "
-        f"build {build_s * 1e3:.1f} ms, reset {reset_s * 1e3:.2f} ms"
+        f"build {build_s * 1e3:.1f} ms, reset {reset_s * 1e3:.2f} ms; "
+        f"load average {min(loads):.2f}-{max(loads):.2f} (2 cores shared: compare ratios)"
     )
     print(
-        f"env:      {n} robot-steps in {dt:.2f} s (incl. {resets} resets): {n / dt:,.0f} robot-steps/s "
-        f"({dt / n * 1e6:.0f} us per robot-step; target >= 5,000/s)"
+        f"env:      {n} robot-steps x {args.repeats} (incl. {resets} resets): "
+        f"{1e6 / med_env:,.0f} robot-steps/s median, {1e6 / min(env_us):,.0f} best "
+        f"({med_env:.0f} us per robot-step median; target >= 5,000/s, 5,500 idle)"
     )
     print(
-        f"baseline: twin alone (World.step + World.sense + SNR replay): {m / base_dt:,.0f} robot-steps/s "
-        f"({base_dt / m * 1e6:.0f} us); env / twin cost ratio {dt / n / (base_dt / m):.2f}"
+        f"baseline: twin alone on the env's trajectories (World.step + World.sense + SNR replay): "
+        f"{1e6 / med_twin:,.0f} robot-steps/s median ({med_twin:.0f} us); env / twin cost ratio "
+        f"{statistics.median(ratios):.2f} median, {min(ratios):.2f} best; env adds "
+        f"{med_env - med_twin:.0f} us per robot-step"
     )
 
 
