@@ -9,6 +9,10 @@ reported, with the load average: the machine is shared), is the twin alone doing
 the same trajectories: World.step with the commands the env sent, World.sense and the SNR replay
 for every robot-step, after the same resets. The ratio env / twin therefore shows what the env adds
 (state, reward, link rules, odometry, safety stop, info) independently of how loaded the machine is.
+
+On a loaded machine whole-run times swing by 2x; the "chunk-min" line is steadier: both runs are
+timed in chunks of CHUNK ticks (the same ticks in both), and each chunk's fastest repeat is kept,
+which drops the time lost to other processes (a best-case figure, close to an idle machine's).
 """
 
 from __future__ import annotations
@@ -20,13 +24,15 @@ import time
 
 import numpy as np
 
+CHUNK = 10  # ticks per timed chunk (~2 ms: short enough that most chunks run unpreempted)
+
 
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--scenario", default="s2")
     p.add_argument("--steps", type=int, default=5000, help="robot-steps to time")
     p.add_argument("--robots", type=int, default=1)
-    p.add_argument("--repeats", type=int, default=3, help="env and twin runs, alternated")
+    p.add_argument("--repeats", type=int, default=5, help="env and twin runs, alternated")
     args = p.parse_args()
     import torch
 
@@ -57,13 +63,15 @@ def main() -> None:
     def log_reset() -> None:
         log.append(("reset", {rid: (world.robot_pose(rid), world.robot_target(rid)) for rid in ids}))
 
-    def run_env() -> tuple[float, int, int]:
+    pc = time.perf_counter
+
+    def run_env(chunks: list[float]) -> tuple[float, int, int]:
         log.clear()
         world.step = logged_step  # one list append per tick: ~0.1% of a step
         env.reset(seed=0)
         log_reset()
-        n = resets = 0
-        t0 = time.perf_counter()
+        n = resets = ticks = 0
+        t0 = tc = pc()
         while n < args.steps:
             if not env.agents:
                 env.reset()
@@ -72,14 +80,18 @@ def main() -> None:
             acts = {rid: actions[n + i] for i, rid in enumerate(env.agents)}
             env.step(acts)
             n += len(acts)
-        dt = time.perf_counter() - t0
+            ticks += 1
+            if ticks % CHUNK == 0:
+                chunks.append(pc() - tc)
+                tc = pc()
+        dt = pc() - t0
         del world.step
         return dt, n, resets
 
-    def run_twin() -> tuple[float, int]:
+    def run_twin(chunks: list[float]) -> tuple[float, int]:
         srng, rrng = np.random.default_rng(2), np.random.default_rng(3)
-        m = 0
-        t1 = time.perf_counter()
+        m = ticks = 0
+        t1 = tc = pc()
         for kind, v in log:
             if kind == "reset":
                 for rid, (pose, target) in v.items():
@@ -92,16 +104,29 @@ def main() -> None:
                 pose = res[rid].pose
                 radio.snr_db(pose.x_m, pose.y_m, rrng)
             m += len(v)
-        return time.perf_counter() - t1, m
+            ticks += 1
+            if ticks % CHUNK == 0:
+                chunks.append(pc() - tc)
+                tc = pc()
+        return pc() - t1, m
 
     env_us, twin_us = [], []
+    env_chunks: list[list[float]] = []
+    twin_chunks: list[list[float]] = []
     loads = []
     for _ in range(args.repeats):
         loads.append(os.getloadavg()[0])
-        dt, n, resets = run_env()
+        env_chunks.append([])
+        dt, n, resets = run_env(env_chunks[-1])
         env_us.append(dt / n * 1e6)
-        base_dt, m = run_twin()
+        twin_chunks.append([])
+        base_dt, m = run_twin(twin_chunks[-1])
         twin_us.append(base_dt / m * 1e6)
+    # each chunk's fastest repeat (the chunks hold the same ticks in every repeat and in both runs)
+    n_chunks = min(len(c) for c in env_chunks + twin_chunks)
+    env_min = sum(min(c[i] for c in env_chunks) for i in range(n_chunks))
+    twin_min = sum(min(c[i] for c in twin_chunks) for i in range(n_chunks))
+    chunk_steps = n_chunks * CHUNK * args.robots
     ratios = [e / t for e, t in zip(env_us, twin_us, strict=True)]
     med_env, med_twin = statistics.median(env_us), statistics.median(twin_us)
     print(
@@ -119,6 +144,12 @@ def main() -> None:
         f"{1e6 / med_twin:,.0f} robot-steps/s median ({med_twin:.0f} us); env / twin cost ratio "
         f"{statistics.median(ratios):.2f} median, {min(ratios):.2f} best; env adds "
         f"{med_env - med_twin:.0f} us per robot-step"
+    )
+    print(
+        f"chunk-min ({n_chunks} chunks of {CHUNK} ticks, fastest of {args.repeats}): env "
+        f"{chunk_steps / env_min:,.0f} robot-steps/s ({env_min / chunk_steps * 1e6:.0f} us), twin "
+        f"{chunk_steps / twin_min:,.0f} ({twin_min / chunk_steps * 1e6:.0f} us); env / twin {env_min / twin_min:.2f}, "
+        f"env adds {(env_min - twin_min) / chunk_steps * 1e6:.0f} us per robot-step"
     )
 
 
