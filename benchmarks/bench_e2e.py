@@ -84,11 +84,13 @@ def in_process_ticks_per_s(scenario: str, k: int, steps: int, policy_path: Path)
 
 
 class CpuSampler:
-    """CPU seconds of every child, by role, read from /proc/<pid>/stat while the run goes (a child
-    is reaped at the end, so its last sample stands). Linux only; elsewhere it reports nothing."""
+    """CPU seconds of every child, by role, read from /proc/<pid>/stat every 0.1 s while the run
+    goes; `at(t)` is the last sample taken by monotonic time t (the clock's end: the children's
+    start-up and shut-down are not counted). Linux only; elsewhere it reports nothing."""
 
     def __init__(self) -> None:
         self.cpu_s: dict[str, float] = {}
+        self.history: list[tuple[float, dict[str, float]]] = []
         self.roles: dict[str, str] = {}
         self._pids: dict[str, int] = {}
         self._stop = threading.Event()
@@ -109,6 +111,7 @@ class CpuSampler:
             except (OSError, IndexError):
                 continue
             self.cpu_s[name] = (int(fields[11]) + int(fields[12])) * self._tick_s  # utime + stime
+        self.history.append((time.monotonic(), dict(self.cpu_s)))
 
     def _loop(self) -> None:
         while not self._stop.wait(0.1):
@@ -117,6 +120,10 @@ class CpuSampler:
     def mark(self) -> dict[str, float]:
         self._read()
         return dict(self.cpu_s)
+
+    def at(self, t: float) -> dict[str, float]:
+        before = [cpu for when, cpu in self.history if when <= t]
+        return before[-1] if before else dict(self.cpu_s)
 
     def close(self) -> None:
         self._stop.set()
@@ -166,6 +173,7 @@ def live_run(
             on_ready(launcher, endpoint, run_id)
         cpu.attach(launcher)
         marks["start"] = cpu.mark()
+        marks["t0"] = {"s": time.monotonic()}
 
     try:
         result = run_up(
@@ -180,8 +188,9 @@ def live_run(
     if result.exit_code != 0 or result.clock is None:
         raise RuntimeError(f"K={k}: darwin up failed: {result.error} (logs in {cfg.log_dir})")
     lost = sum(len(t) for t in result.clock.lost.values())
-    # CPU per tick by role, start-up excluded (children's CPU up to their exit, after the stop)
-    by_role = cpu.by_role(marks.get("start", {}), cpu.cpu_s)
+    # CPU per tick by role while the clock ran (the clock starts right after on_ready)
+    end = cpu.at(marks["t0"]["s"] + result.clock.wall_s) if "t0" in marks else cpu.cpu_s
+    by_role = cpu.by_role(marks.get("start", {}), end)
     by_role["launcher"] = float(result.summary.clock.get("launcher_cpu_s", 0.0)) if result.summary else 0.0
     ticks = max(result.clock.ticks, 1)
     cpu_ms = {role: 1e3 * t / ticks for role, t in sorted(by_role.items())}
