@@ -2,16 +2,27 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import pickle
 
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
 from edge.ddpg import DdpgAgent, DdpgConfig
-from edge.env import DarwinEnv, DarwinParallelEnv, EnvConfig
-from edge.policy import Policy, decide, encode_action
-from edge.safety import STOP, Command, apply_link_rule, executed_command, safety_stop
+from edge.env import DarwinEnv, DarwinParallelEnv, EnvConfig, _NormalsAhead
+from edge.policy import Decision, Policy, decide, encode_action, new_decision
+from edge.safety import (
+    STOP,
+    Command,
+    apply_link_rule,
+    executed_command,
+    laser_clearance_m,
+    predict_displacement,
+    safety_stop,
+    stop_needed,
+)
 from edge.state import build_state
 from twin.link import LinkTracker
 from twin.scenario import Point2D, Pose2D, load_scenario
@@ -315,3 +326,43 @@ def test_outage_repeats_the_last_command_until_the_robots_watchdog_stops_it(s2) 
         stopped = i["tick"] - last >= core.watchdog_ticks
         assert i["stopped_by_watchdog"] == stopped, i["tick"]
         assert i["lv_mps"] == (0.0 if stopped else pytest.approx(0.22)), i["tick"]
+
+
+def test_safety_stop_is_its_definition_on_fuzzed_scans() -> None:
+    """The fast safety stop (returns in reach only, Python floats, the 'closer than now' shortcut)
+    answers as its definition: clearance after the move < 25 cm and < the clearance now."""
+    rng = np.random.default_rng(8)
+    ang = np.deg2rad(np.arange(360))
+    for i in range(600):
+        scan = np.full(360, 3.5)
+        if i % 3 == 0:  # a wall at some bearing, 0.15-0.4 m away
+            c = np.cos(ang - rng.uniform(-np.pi, np.pi))
+            scan = np.where(c > 0.05, rng.uniform(0.15, 0.4) / np.maximum(c, 0.05), 3.5)
+        elif i % 3 == 1:  # a post, some returns at equal ranges
+            k, w = int(rng.integers(360)), int(rng.integers(1, 70))
+            scan[np.arange(k, k + w) % 360] = rng.choice([0.26, rng.uniform(0.12, 0.4)], w)
+        else:
+            scan = rng.uniform(0.12, 3.5, 360)
+        if i % 7 == 0:
+            scan[rng.integers(360)] = rng.choice([0.0, -0.2])  # odd values must not change the answer
+        scan = np.minimum(scan, 3.5).astype(np.float32).astype(np.float64)
+        lv, av = float(rng.uniform(0.0, 0.22)), float(rng.choice([0.0, rng.uniform(-2.84, 2.84)]))
+        dx, dy, _ = predict_displacement(lv, av, 0.1)
+        after = laser_clearance_m(scan, dx, dy)
+        expect = (dx, dy) != (0.0, 0.0) and after < 0.25 and after < laser_clearance_m(scan)
+        assert safety_stop(scan, Command(lv, av), 0.1) == expect, i
+        assert stop_needed(scan, lv, av, 0.1, nearest_m=float(scan.min())) == expect, i
+
+
+def test_fast_builders_match_the_plain_ones() -> None:
+    """What the env builds per step without a frozen __init__ or a scalar Generator call is what the
+    plain calls give: the same Decision (equal, same pickle, still frozen), the same normals."""
+    d = new_decision(0.1, -0.2, 1, True, 0.2, -0.2)
+    plain = Decision(0.1, -0.2, 1, True, 0.2, -0.2)
+    assert d == plain and pickle.dumps(d) == pickle.dumps(plain)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        d.lv_mps = 0.0  # type: ignore[misc]
+    ahead, own = _NormalsAhead(stream(3, "odom", "r0")), stream(3, "odom", "r0")
+    assert [ahead.standard_normal() for _ in range(1100)] == [
+        float(own.standard_normal()) for _ in range(1100)
+    ]
