@@ -490,45 +490,51 @@ def _trip(rid: str, start: Pose2D, target: Point2D) -> dict[str, Any]:
     return {"starts": {rid: start}, "targets": {rid: target}}
 
 
+MAX_PLAN_CELLS = 20_000  # the demonstration planner's grid, at most (S2 at 5 cm: 6,000)
+
+
 class LayoutPlanner:
     """`edge.training`'s A* on the detected layout, with more room around boxes and a cost on floor
     where the robot's likely AP is in outage (module docstring, step 2)."""
 
     def __init__(self, core: Any, settings: RetrainSettings):
-        from edge.training import occupancy
+        from edge.training import GRID_CELL_M, occupancy
 
         m = settings.planner_inflate_m
         grown = tuple(
             Box(b.id, b.cx_m, b.cy_m, b.w_m + 2 * m, b.h_m + 2 * m, b.height_m) for b in core.layout
         )
-        self.free, self.xs, self.ys = occupancy(core.scenario, grown)
+        fm = core.scenario.map
+        area_m2 = (fm.x_max_m - fm.x_min_m) * (fm.y_max_m - fm.y_min_m)
+        # occupancy() holds (segments x cells) arrays: 5 cm cells on the 50 x 30 m warehouse would
+        # be 600k cells x 164 segments (GBs) inside the live edge; coarser cells there instead
+        self.cell_m = max(GRID_CELL_M, math.sqrt(area_m2 / MAX_PLAN_CELLS))
+        self.free, self.xs, self.ys = occupancy(core.scenario, grown, self.cell_m)
         snr = np.array([[core.radio.mean_snr_db(x, y) for y in self.ys] for x in self.xs])  # (nx, ny, M)
         self.cost = 1.0 + settings.rf_risk_cost * outage_risk(
-            snr, core.outage_db + settings.rf_margin_db, settings.rf_reach_m
+            snr, core.outage_db + settings.rf_margin_db, settings.rf_reach_m, self.cell_m
         )
 
     def plan(self, start: Pose2D, target: Point2D) -> np.ndarray | None:
         """Waypoints (N, 2) from `start` to `target`, or None when the grid has no path."""
-        from edge.training import GRID_CELL_M, astar, nearest_free
+        from edge.training import astar, nearest_free
 
         try:
             s = nearest_free(self.free, self.xs, self.ys, start.x_m, start.y_m)
             t = nearest_free(self.free, self.xs, self.ys, target.x_m, target.y_m)
         except ValueError:
             return None
-        cells = astar(self.free, self.cost, s, t, GRID_CELL_M)
+        cells = astar(self.free, self.cost, s, t, self.cell_m)
         if cells is None:
             return None
         return np.array([[self.xs[i], self.ys[j]] for i, j in cells] + [[target.x_m, target.y_m]])
 
 
-def outage_risk(snr_db: np.ndarray, threshold_db: float, reach_m: float) -> np.ndarray:
+def outage_risk(snr_db: np.ndarray, threshold_db: float, reach_m: float, cell_m: float) -> np.ndarray:
     """(nx, ny) cells of the planner's grid where the AP the robot is likely associated with (the
     best one at some cell within `reach_m`, best-SNR allocation, Eq. 8) reads below `threshold_db`.
     A robot that drives into such a cell on that AP is in outage and cannot be switched."""
-    from edge.training import GRID_CELL_M
-
-    n = int(round(reach_m / GRID_CELL_M))
+    n = int(round(reach_m / cell_m))
     best = snr_db.argmax(axis=-1)
     risk = snr_db.max(axis=-1) < threshold_db
     nx, ny = best.shape

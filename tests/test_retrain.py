@@ -387,12 +387,12 @@ def test_outage_risk_marks_floor_where_the_likely_ap_is_in_outage():
     snr = np.zeros((20, 4, 2))
     snr[:10, :, 0], snr[:10, :, 1] = 15.0, 5.0
     snr[10:, :, 0], snr[10:, :, 1] = 5.0, 15.0
-    risk = outage_risk(snr, 10.5, reach_m=0.1)
+    risk = outage_risk(snr, 10.5, reach_m=0.1, cell_m=0.05)
     # a robot on AP0 that crosses x = 0.5 m is in outage until it is switched, which no command
     # can do from there: the cells within 0.1 m of the boundary are risky, the rest is not
     assert risk[8:12].all() and not risk[:8].any() and not risk[12:].any()
     snr[..., 1] = 10.2  # AP1 everywhere just above lambda, below the margin: all of the east side
-    assert outage_risk(snr, 10.5, reach_m=0.1)[10:].all()
+    assert outage_risk(snr, 10.5, reach_m=0.1, cell_m=0.05)[10:].all()
 
 
 def test_the_swap_rule_is_not_worse_on_arrivals_then_collisions_then_distance_left():
