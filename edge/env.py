@@ -39,7 +39,16 @@ import numpy as np
 
 from edge.policy import Decision, action_size, command_from_action, new_decision
 from edge.reward import reward_terms
-from edge.state import LASER_NORM_M, SLICE_LASER, build_state, pool_camera, state_bounds, state_size
+from edge.state import (
+    CAMERA_BINS,
+    LASER_NORM_M,
+    SLICE_LASER,
+    build_state,
+    camera_bin_starts,
+    pool_camera,
+    state_bounds,
+    state_size,
+)
 from edge.strategies import STRATEGIES, ap_distances_m, choose_ap, closest_ap
 from twin.link import LinkStatus, LinkTracker, boot_ap_index
 from twin.odometry import Odometry
@@ -141,6 +150,7 @@ def _configured(scenario: Scenario, layout: tuple[Box, ...] | None, cfg: EnvConf
 
 
 _min_reduce = np.minimum.reduce  # a.min() without its Python wrapper
+_max_reduceat = np.maximum.reduceat
 _isfinite = math.isfinite
 
 
@@ -219,6 +229,11 @@ class DarwinParallelEnv:
         self.np_random = np.random.default_rng(sc.seed)
         self.stream_seed = sc.seed
         self.world = World(sc, obstacles=self.layout)
+        # the camera row's bin starts (edge.state.pool_camera), once per env
+        self._camera_columns = self.world.camera_columns
+        self._camera_bin_starts = (
+            camera_bin_starts(self._camera_columns) if self._camera_columns >= CAMERA_BINS else None
+        )
         # The measurement campaign belongs to the scenario file's layout; a different (detected or
         # perturbed) layout changes the map through the propagation model (twin.replay).
         self.radio = RadioTwin(scenario, stream(sc.seed, "rf", "map"))
@@ -392,7 +407,11 @@ class DarwinParallelEnv:
         r.laser_m = laser = _wire(laser)
         r.laser_nearest_m = float(_min_reduce(laser, axis=None))
         r.camera_raw_m = camera
-        r.camera_bins_m = _wire(pool_camera(camera))
+        starts = self._camera_bin_starts
+        if camera.shape == (self._camera_columns,) and starts is not None:
+            r.camera_bins_m = _wire(_max_reduceat(camera, starts))  # pool_camera, its checks done
+        else:
+            r.camera_bins_m = _wire(pool_camera(camera))
         if moved:
             r.odom_pose = r.odom.update(pose, self.dt_s, r.odom_rng).pose
         r.snr_db = snr = np.asarray(self.radio.snr_db(pose.x_m, pose.y_m, r.rf_rng), dtype=np.float64)

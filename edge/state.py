@@ -80,6 +80,11 @@ def pool_laser(laser_m: np.ndarray) -> np.ndarray:
 _CAMERA_STARTS: dict[tuple[int, int], np.ndarray] = {}
 
 
+def camera_bin_starts(width: int, bins: int = CAMERA_BINS) -> np.ndarray:
+    """The first column of each of `bins` camera bins over `width` columns (pool_camera's)."""
+    return _camera_starts(width, bins)
+
+
 def _camera_starts(width: int, bins: int) -> np.ndarray:
     starts = _CAMERA_STARTS.get((width, bins))
     if starts is None:
@@ -140,7 +145,9 @@ def build_state(
     map_diagonal_m: float,
 ) -> np.ndarray:
     """The Sec. 4.3.1 state vector (see the module docstring for the layout and normalisation)."""
-    snr = np.asarray(snr_db, dtype=np.float64).ravel()
+    snr = np.asarray(snr_db, dtype=np.float64)
+    if snr.ndim != 1:
+        snr = snr.ravel()
     scan = np.asarray(laser_m, dtype=np.float64)
     if scan.shape != (LASER_RAYS,):
         raise ValueError(f"laser must have {LASER_RAYS} rays, got shape {scan.shape}")

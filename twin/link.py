@@ -112,7 +112,7 @@ class LinkTracker:
         snr = np.array(snr_db, dtype=float)  # a copy: the status must not change under the caller
         if snr.shape != (self._n_ap,):
             raise ValueError(f"snr_db has shape {snr.shape}; expected ({self._n_ap},)")
-        snr.flags.writeable = False
+        snr.setflags(write=False)  # flags.writeable = False without building a flags object
         switched = self._assoc is not None and assoc_index != self._assoc
         if switched:
             self._until = tick + self._block_ticks[assoc_index]
