@@ -158,5 +158,5 @@ def reward_terms(
     nav["phi_db"] = phi_db
     nav["total_db"] = f_nv + omega * (omega_db + phi_db)
     terms = object.__new__(RewardTerms)
-    terms.__dict__.update(nav)
+    object.__setattr__(terms, "__dict__", nav)  # nav is this function's own dict: no copy needed
     return terms
