@@ -43,6 +43,8 @@ from proto import keys, runtime  # noqa: E402
 from scenarios.cmd_up import Hooks, UpConfig, run_up  # noqa: E402
 from scenarios.launcher import PopenFactory  # noqa: E402
 
+WARM_UP_TICKS = 5
+
 
 def scenario_for(k: int) -> str:
     """S2 (the paper's floor, 5 m x 3 m) holds up to 8 robots; more go to the 50 m x 30 m warehouse."""
@@ -330,14 +332,16 @@ class LatencyProbe:
         if self.session is not None:
             self.session.close()
 
-    def latencies_ms(self) -> np.ndarray:
+    def latencies_ms(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ticks, latency ms) of every uplink whose command arrived."""
         with self.lock:
-            lat = [
-                (self.cmd[(r, t + 1)] - t0) / 1e6
+            pairs = [
+                (t, (self.cmd[(r, t + 1)] - t0) / 1e6)
                 for (r, t), t0 in self.uplink.items()
                 if (r, t + 1) in self.cmd
             ]
-        return np.array(lat)
+        arr = np.array(pairs, dtype=np.float64).reshape(-1, 2)
+        return arr[:, 0], arr[:, 1]
 
 
 def real_time_latency(args: argparse.Namespace, tmp: Path, sink: bool) -> int:
@@ -352,7 +356,7 @@ def real_time_latency(args: argparse.Namespace, tmp: Path, sink: bool) -> int:
         live = live_run(
             sc, args.rt_k, args.rt_ticks, tiny_policy(sc, tmp), tmp, rtf=1.0, on_ready=probe.attach, sink=sink
         )
-        lat = probe.latencies_ms()
+        ticks, lat = probe.latencies_ms()
     finally:
         probe.close()
     if len(probe.rtt_ms):
@@ -365,6 +369,14 @@ def real_time_latency(args: argparse.Namespace, tmp: Path, sink: bool) -> int:
     print(
         f"  uplink -> command latency over {len(lat)} pairs: p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {lat.max():.2f} ms"
     )
+    # the first ticks pay each process's first-call costs (torch, numpy, pymunk): shown apart
+    warm = lat[ticks >= WARM_UP_TICKS]
+    if len(warm):
+        print(
+            f"  after the first {WARM_UP_TICKS} ticks ({len(warm)} pairs): p50 {np.percentile(warm, 50):.2f} ms, "
+            f"p99 {np.percentile(warm, 99):.2f} ms; ticks with the 5 worst: "
+            f"{sorted({int(t) for t in ticks[np.argsort(lat)[-5:]]})}"
+        )
     print(
         f"  target p99 <= 10 ms: {'meets' if p99 <= 10 else 'misses'}; missed deadlines (lost ticks): {live['lost']}"
     )
