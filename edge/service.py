@@ -879,8 +879,10 @@ class EdgeCore:
                 tick,
                 "swap",
                 job.robot_id,
-                f"policy v{self.policy_version} in use from tick {tick + 1} (retrained after {job.cause} at tick {job.tick})",
-                values={**values, "swap_tick": tick, "version": self.policy_version},
+                f"policy v{self.policy_version} in use from tick {tick + 1} (retrained after {job.cause} at tick {job.tick}; "
+                f"{res.winner} actor kept: new {res.guard.get('new_arrived', 0):.0f} vs serving "
+                f"{res.guard.get('current_arrived', 0):.0f} arrivals of {res.guard.get('new_rollouts', 0):.0f} twin rollouts)",
+                values={**values, **res.guard, "swap_tick": tick, "version": self.policy_version},
             )
         )
         return pub
