@@ -96,11 +96,14 @@ def stop_needed(
         nearest_m = float(np.minimum.reduce(scan, axis=None))  # scan.min() without its wrapper
     if nearest_m >= reach_m + 1e-9:
         return False
+    limit_m = min(max_range_m - 1e-9, reach_m + 1e-6)  # the returns the geometry below looks at
+    if _stop_certain(scan, dx, dy, distance_m, nearest_m, limit_m):
+        return True
     # laser_clearance_m after the move and now, over the returns nearer than reach_m (+ 1e-6 for
     # rounding) only: a farther return is at least distance_m from the centre after the move, so it
     # can neither bring `after` below distance_m nor be the nearest return now; the minima (and so
     # the answer) are the same as over every return
-    hit = (scan < min(max_range_m - 1e-9, reach_m + 1e-6)).ravel().nonzero()[0]  # np.flatnonzero
+    hit = (scan < limit_m).ravel().nonzero()[0]  # np.flatnonzero
     if not hit.size:
         return False  # inf >= distance_m
     if hit.size <= _FEW_RETURNS:
@@ -143,6 +146,28 @@ def stop_needed(
         return decided
     hxy *= hxy
     return after < math.sqrt((hxy[0] + hxy[1]).min())
+
+
+def _stop_certain(
+    scan: np.ndarray, dx: float, dy: float, distance_m: float, nearest_m: float, limit_m: float
+) -> bool:
+    """True if the nearest return already proves the stop:
+    its clearance after the move, computed as the full check computes every return's, bounds the
+    minimum over the returns (`after`) from above, so if it is below both distance_m and
+    nearest_m (1 - 1e-9) (which `now` exceeds, see _clearly_nearer), after < distance_m and
+    after < now hold. The usual stop (driving at a wall) ends here without the loop over the
+    returns; False means "not proven", and the full check decides."""
+    if not nearest_m >= 0.0 or scan.shape != (360,):
+        return False
+    bound_m = min(distance_m, nearest_m * (1.0 - 1e-9))
+    k = int(scan.argmin())  # the nearest return: the one a move towards the obstacle closes on
+    r = float(scan[k])
+    if r < limit_m:
+        px = r * _COS_LIST[k] - dx
+        py = r * _SIN_LIST[k] - dy
+        if math.sqrt(px * px + py * py) < bound_m:
+            return True
+    return False
 
 
 def _clearly_nearer(after_m: float, nearest_m: float) -> bool | None:
