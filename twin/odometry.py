@@ -43,6 +43,9 @@ class OdomReading:
     imu_ax_mps2: float  # forward acceleration
 
 
+_new, _set = object.__new__, object.__setattr__
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -119,4 +122,14 @@ class Odometry:
         av = dyaw_m / dt_s
         ax = (lv - self._lv_mps) / dt_s
         self._lv_mps = lv
-        return OdomReading(self.estimate, lv, av, av, ax)
+        # OdomReading(self.estimate, lv, av, av, ax), built as its frozen __init__ would (the same
+        # fields in order: equal, same pickle) without one object.__setattr__ per field (per tick)
+        pose = _new(Pose2D)
+        _set(pose, "__dict__", {"x_m": self._x, "y_m": self._y, "yaw_rad": self._yaw})
+        reading = _new(OdomReading)
+        _set(
+            reading,
+            "__dict__",
+            {"pose": pose, "lv_mps": lv, "av_radps": av, "imu_wz_radps": av, "imu_ax_mps2": ax},
+        )
+        return reading
