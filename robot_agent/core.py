@@ -17,7 +17,13 @@ Command rules (Sec. 4.3.5 and issue 4):
 - `Command.stop` (safety stop, Sec. 4.2, or edge shutdown) applies a zero linear velocity and the
   command's own turn (0 for a full stop); a later command resumes;
 - watchdog: when no command has been received for cmd_timeout_s of sim time the robot stops
-  (`stopped_by_watchdog` in the truth) until a new command arrives.
+  (`stopped_by_watchdog` in the truth) until a new command arrives;
+- roaming (`twin.link.RoamRule`, [rf] roam_after_s, 0 = off): the radio measures, once per tick it
+  reports, the SNR vector the APs draw for that tick (its own copy of the replay stream
+  `stream(seed, "rf", rid)` on its own `RadioTwin`, kept on the world keeper's layout as the APs'
+  is); after roam_after_s of consecutive outage on its AP it re-associates by itself to the
+  strongest AP that is not in outage, from the next tick on (counted as `roams`). A command applied
+  on that tick wins: the edge's AP choice is kept whenever it can be delivered.
 """
 
 from __future__ import annotations
@@ -28,8 +34,9 @@ from dataclasses import dataclass, field
 from proto.messages import Command, Header, RobotTruth, Uplink, float32_bin
 from proto.stamp import Freshness
 from twin.layout import from_wire
-from twin.link import boot_ap_ids
+from twin.link import RoamRule, boot_ap_ids, boot_ap_index
 from twin.odometry import Odometry, OdomReading
+from twin.replay import RadioTwin
 from twin.scenario import Box, Pose2D, Scenario
 from twin.seeds import stream
 from twin.world import World
@@ -84,8 +91,22 @@ class RobotCore:
         self.lv_mps = 0.0  # the command in force
         self.av_radps = 0.0
         self.cmd_seq = 0
-        self.ap_id = boot_ap_ids(scenario)[robot_id]
         self._ap_ids = frozenset(a.id for a in scenario.aps)
+        self._ap_order = tuple(a.id for a in scenario.aps)
+        # Roaming needs the radio map the APs replay (twin.replay.RadioTwin of the scenario seed's
+        # "rf"/"map" stream, as ap_emulator.core builds it) and the robot's own "rf" stream.
+        self.roam = RoamRule.for_scenario(scenario)
+        self.radio: RadioTwin | None = None
+        self.roam_to: str | None = None  # the AP the radio roams to on the next tick, if any
+        self.roams = 0
+        self.heard_snr_db: list[float] | None = None  # the SNR vector the radio heard on the last tick
+        if self.roam.enabled and scenario.aps:
+            self.radio = RadioTwin(scenario, stream(scenario.seed, "rf", "map"))
+            self.rng_rf = stream(self.seed, "rf", robot_id)
+            start = self.spec.start
+            self.ap_id = self._ap_order[boot_ap_index(self.radio.mean_snr_db(start.x_m, start.y_m))]
+        else:
+            self.ap_id = boot_ap_ids(scenario)[robot_id]
         self.tick: int | None = None  # last tick processed
         self.last_cmd_tick: int | None = None  # tick at which the newest command was received
         self.stopped_by_watchdog = False
@@ -141,6 +162,8 @@ class RobotCore:
                 self.world.add_obstacle(b)
             elif (o.cx_m, o.cy_m) != (b.cx_m, b.cy_m):
                 self.world.move_obstacle(bid, b.cx_m, b.cy_m)
+        if self.radio is not None and tuple(boxes) != self.radio.obstacles:
+            self.radio.set_obstacles(boxes)  # the shadows the APs' replay uses (ap_emulator.core)
         self.layout_revision = revision
         return True
 
@@ -199,6 +222,8 @@ class RobotCore:
             self._apply_commands(tick)
         self.tick = tick
         pose = self.world.robot_pose(self.rid)
+        if self.radio is not None:
+            self._measure_link(pose)
         lv, av = (0.0, 0.0) if self.collided else self.world.clip_command(self.lv_mps, self.av_radps)
         return {
             "robot_id": self.rid,
@@ -228,11 +253,25 @@ class RobotCore:
             # a stop (Sec. 4.2 safety stop) zeroes the linear velocity and keeps the turn the
             # edge sends, so a robot stopped at a wall can turn away (edge.policy.Decision)
             self.lv_mps, self.av_radps = (0.0, cmd.av_radps) if cmd.stop else (cmd.lv_mps, cmd.av_radps)
-        elif self.last_cmd_tick is not None and t - self.last_cmd_tick >= self.watchdog_ticks:
+            self.roam_to = None  # the edge's AP choice wins
+            return
+        if self.roam_to is not None:
+            self.ap_id, self.roam_to = self.roam_to, None  # the radio roams (twin.link.RoamRule)
+            self.roams += 1
+            self.counters.add("roams")
+        if self.last_cmd_tick is not None and t - self.last_cmd_tick >= self.watchdog_ticks:
             if not self.stopped_by_watchdog:
                 self.stopped_by_watchdog = True
                 self.counters.add("watchdog_stops")
             self.lv_mps, self.av_radps = 0.0, 0.0
+
+    def _measure_link(self, pose: Pose2D) -> None:
+        """The radio hears this tick's beacons: the SNR vector every AP draws for the truth at `pose`
+        (one draw of the robot's "rf" stream per reported tick, as each AP makes), then the roam rule."""
+        assert self.radio is not None
+        self.heard_snr_db = snr_db = self.radio.snr_db(pose.x_m, pose.y_m, self.rng_rf).tolist()
+        to = self.roam.observe(self._ap_order.index(self.ap_id), snr_db)
+        self.roam_to = None if to is None else self._ap_order[to]
 
     def sense(self) -> dict:
         """Laser, camera (float32 on the wire), odometry and IMU for the current tick: Uplink fields."""

@@ -14,6 +14,8 @@ Definitions:
   with an associated link state (Tables 5, 6 "outage ratio").
 - share per AP: fraction of truth ticks associated with each AP (Table 5 "time on each AP").
 - handovers: changes of the radio's AP between consecutive truth ticks.
+- roams: those of the handovers the radio made by itself (client-side roaming, twin.link.RoamRule):
+  the AP changed while the applied command (`cmd_seq`) did not, so no command carried the switch.
 - time to adapt, per change of the true layout after the start: tick of the change (world keeper
   revision), of detection (first `trigger` at or after it) and of the swap (first `swap` at or
   after the detection).
@@ -40,6 +42,7 @@ class RobotSummary:
     final_xy_m: tuple[float, float] | None = None
     ap_ticks: dict[str, int] = field(default_factory=dict)
     handovers: int = 0
+    roams: int = 0
     link_ticks: int = 0
     outage_ticks: int = 0
     outage_tick_list: list[int] = field(default_factory=list)
@@ -50,6 +53,7 @@ class RobotSummary:
     lost_ticks: list[int] = field(default_factory=list)  # ticks the clock closed without its ack
     _collided: bool = False
     _ap: str = ""
+    _cmd_seq: int = 0
     _link_seen: set[int] = field(default_factory=set)
 
     @property
@@ -73,6 +77,7 @@ class RobotSummary:
             if total
             else {},
             "handovers": self.handovers,
+            "roams": self.roams,
             "frames_dropped": sum(self.dropped.values()),
             "frames_dropped_by_reason": dict(sorted(self.dropped.items())),
             "frames_delayed": self.delayed,
@@ -153,7 +158,9 @@ class RunSummary:
             r.ap_ticks[t.ap_id] = r.ap_ticks.get(t.ap_id, 0) + 1
             if r._ap and t.ap_id != r._ap:
                 r.handovers += 1
+                r.roams += t.cmd_seq == r._cmd_seq  # no new command applied: the radio roamed
             r._ap = t.ap_id
+        r._cmd_seq = t.cmd_seq
 
     def on_link(self, s: LinkState) -> None:
         if not s.associated:
@@ -264,7 +271,7 @@ class RunSummary:
             f"run {self.run} ({self.scenario}): {d['clock'].get('ticks', '?')} ticks in "
             f"{d['clock'].get('wall_s', '?')} s ({d['clock'].get('ticks_per_s', '?')}/s), "
             f"{d['clock'].get('stop_reason', '')}",
-            f"  {'robot':<8}{'reached':>8}{'steps':>7}{'coll':>6}{'outage':>8}{'HOs':>5}"
+            f"  {'robot':<8}{'reached':>8}{'steps':>7}{'coll':>6}{'outage':>8}{'HOs':>5}{'roams':>6}"
             f"{'dropped':>9}{'delayed':>9}  share per AP",
         ]
         for rid, r in d["robots"].items():
@@ -272,7 +279,7 @@ class RunSummary:
             status = "LOST" if r["lost"] else ("yes" if r["reached"] else "no")
             lines.append(
                 f"  {rid:<8}{status:>8}{r['steps']:>7}{r['collisions']:>6}{r['outage_ratio']:>8.1%}"
-                f"{r['handovers']:>5}{r['frames_dropped']:>9}{r['frames_delayed']:>9}  {share}"
+                f"{r['handovers']:>5}{r['roams']:>6}{r['frames_dropped']:>9}{r['frames_delayed']:>9}  {share}"
             )
         for rid, r in self.robots.items():
             if r.link_ticks and r.outage_ticks == r.link_ticks:

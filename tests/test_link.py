@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twin.link import LinkTracker, handover_ticks, in_outage
+from twin.link import LinkTracker, RoamRule, handover_ticks, in_outage, roam_ticks
 from twin.scenario import ApSpec
 
 LAMBDA_DB = 10.0
@@ -130,3 +130,55 @@ def test_default_delay_gives_two_ticks_at_the_default_period() -> None:
     tracker.step(0, snr, 0)
     usable = [tracker.step(t, snr, 1).usable for t in range(1, 5)]
     assert usable == [False, False, True, True]
+
+
+# -- client-side roaming (RoamRule) -----------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("roam_after_s", "dt_s", "ticks"), [(1.0, 0.1, 10), (0.0, 0.1, 0), (0.05, 0.1, 1), (0.3, 0.1, 3)]
+)
+def test_roam_ticks_is_ceil_and_zero_is_off(roam_after_s: float, dt_s: float, ticks: int) -> None:
+    assert roam_ticks(roam_after_s, dt_s) == ticks
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf")])
+def test_roam_ticks_rejects_bad_delays(bad: float) -> None:
+    with pytest.raises(ValueError, match="roam_after_s"):
+        roam_ticks(bad, 0.1)
+
+
+def test_roam_rule_tick_by_tick() -> None:
+    """Three outage ticks on AP0 with roam_after_ticks = 3 -> roam to the strongest AP (AP2)."""
+    rule = RoamRule(3, LAMBDA_DB)
+    assert rule.observe(0, [9.0, 12.0, 15.0]) is None  # outage 1
+    assert rule.observe(0, [12.0, 12.0, 15.0]) is None  # a good tick restarts the count
+    assert rule.observe(0, [9.0, 12.0, 15.0]) is None  # 1
+    assert rule.observe(0, [9.0, 12.0, 15.0]) is None  # 2
+    assert rule.observe(0, [9.0, 14.0, 11.0]) == 1  # 3: the strongest of *this* tick
+    # the radio is on AP1 now: the count starts again there
+    assert rule.observe(1, [9.0, 9.5, 9.9]) is None and rule.outage_ticks == 1
+
+
+def test_roam_rule_stays_while_every_ap_is_in_outage_and_keeps_counting() -> None:
+    rule = RoamRule(2, LAMBDA_DB)
+    assert rule.observe(0, [5.0, 9.0]) is None
+    assert rule.observe(0, [5.0, 9.9]) is None  # count 2, but AP1 is in outage too: stay
+    assert rule.observe(0, [5.0, 9.0]) is None and rule.outage_ticks == 3
+    assert rule.observe(0, [5.0, 10.0]) == 1  # lambda itself is not outage (Eq. 12: SNR < lambda)
+
+
+def test_roam_rule_off_never_roams() -> None:
+    rule = RoamRule(0, LAMBDA_DB)
+    assert not rule.enabled
+    assert all(rule.observe(0, [-50.0, 40.0]) is None for _ in range(100))
+
+
+def test_roam_rule_from_scenario_and_bad_arguments() -> None:
+    from twin.scenario import load_scenario
+
+    rule = RoamRule.for_scenario(load_scenario("s2"))
+    assert rule.roam_after_ticks == 10 and rule.outage_db == 10.0
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="roam_after_ticks"):
+            RoamRule(bad, LAMBDA_DB)

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -16,10 +17,10 @@ from proto import keys, runtime
 from proto.codec import decode, encode
 from proto.messages import Ack, Clock, Command, Header, Obstacle, RobotTruth, Uplink, WorldOp, WorldOpReply
 from proto.stamp import Stamper
-from robot_agent.core import RobotCore
+from robot_agent.core import RobotCore, truth_msg
 from tests.helpers import REPO, free_port
 from twin.link import boot_ap_ids
-from twin.scenario import load_scenario, with_robot_count
+from twin.scenario import Pose2D, load_scenario, with_robot_count
 
 RUN = "rat"
 
@@ -107,6 +108,83 @@ def test_core_watchdog_stop_and_layout_updates():
     core.set_layout(3, [moved])
     assert [b.id for b in core.world.obstacles()] == ["X"]
     assert core.world.laser("r0", None, noiseless=True)[0] == pytest.approx(1.4 - xs[-1], abs=1e-9)
+
+
+# A robot parked at (1.0, -1.0) in S2: every campaign sample of ap2 there is below lambda = 10 dB
+# (mean 9.4 dB), every one of ap1 above it (mean 14.7 dB); the boot AP there is ap1 (the strongest).
+PARKED = Pose2D(1.0, -1.0, 0.0)
+
+
+def _parked_scenario(roam_after_s: float | None = None):
+    sc = load_scenario("s2")
+    sc = replace(sc, robots=(replace(sc.robots[0], start=PARKED),))
+    return sc if roam_after_s is None else replace(sc, rf=replace(sc.rf, roam_after_s=roam_after_s))
+
+
+def test_core_parked_in_an_outage_roams_to_the_strongest_ap():
+    """The edge moves the robot onto ap2 (in outage there) and nothing reaches it any more: after
+    roam_after_s = 1 s (10 ticks of outage: ticks 1..10) its radio re-associates with ap1 on tick 11
+    by itself. With roam_after_s = 0 it stays on ap2 for good (today's behaviour, issue 7)."""
+    edge = Stamper(RUN, "edge", boot=1)
+    core = RobotCore(_parked_scenario(), "r0", RUN)
+    assert core.roam.roam_after_ticks == 10
+    assert core.step_to(0)["ap_id"] == "ap1"  # boot: the strongest beacon
+    core.offer_command(_cmd(edge, 1, 0.0, 0.0, ap="ap2"))
+    aps = [core.step_to(t)["ap_id"] for t in range(1, 30)]
+    assert aps[:10] == ["ap2"] * 10 and aps[10:] == ["ap1"] * 19, aps
+    assert core.roams == 1 and core.counters.get("roams") == 1
+    # a command that reaches the robot still sets the AP: back onto ap2, and the count restarts
+    core.offer_command(_cmd(edge, 30, 0.0, 0.0, ap="ap2"))
+    aps = [core.step_to(t)["ap_id"] for t in range(30, 45)]
+    assert aps[:10] == ["ap2"] * 10 and aps[10:] == ["ap1"] * 5, aps
+    assert core.roams == 2
+
+    off = RobotCore(_parked_scenario(0.0), "r0", RUN)
+    assert off.radio is None  # no map, no draws: bit-identical to the robot without roaming
+    off.step_to(0)
+    off.offer_command(_cmd(edge, 1, 0.0, 0.0, ap="ap2"))
+    assert {off.step_to(t)["ap_id"] for t in range(1, 60)} == {"ap2"} and off.roams == 0
+
+
+def test_core_a_due_command_wins_over_a_pending_roam():
+    edge = Stamper(RUN, "edge", boot=1)
+    core = RobotCore(_parked_scenario(), "r0", RUN)
+    core.step_to(0)
+    core.offer_command(_cmd(edge, 1, 0.0, 0.0, ap="ap2"))
+    for t in range(1, 11):
+        core.step_to(t)
+    assert core.roam_to == "ap1"  # decided on tick 10, for tick 11
+    core.offer_command(_cmd(edge, 11, 0.0, 0.0, ap="ap2"))
+    assert core.step_to(11)["ap_id"] == "ap2" and core.roams == 0
+
+
+def test_core_hears_what_the_aps_draw_also_after_a_world_update():
+    """The robot's radio draws the SNR vector each AP draws for its truth (same "rf" stream, same
+    map), and follows WorldLayout revisions as ap_emulator.core does (RadioTwin.set_obstacles)."""
+    from ap_emulator.core import ApCore
+    from proto.messages import WorldLayout
+
+    sc = _parked_scenario()
+    core = RobotCore(sc, "r0", RUN)
+    ap = ApCore(sc, "ap1", RUN, Stamper(RUN, "ap-ap1", boot=1))
+    robot = Stamper(RUN, "robot-r0", boot=1)
+    heard = []
+    before_db = core.radio.mean_map_db.copy()
+    moved = [_wire(b) for b in sc.obstacles]
+    moved[-1] = Obstacle(id=moved[-1].id, cx_m=1.0, cy_m=0.0, w_m=0.56, h_m=0.77)  # a shelf moved
+    for t in range(12):
+        if t == 6:
+            assert core.set_layout(2, moved)
+            layout = WorldLayout(h=Stamper(RUN, "world", boot=1).header(t, "world"), revision=2,
+                                 obstacles=moved)  # fmt: skip
+            assert ap.handle_world(layout)
+        fields = core.step_to(t)
+        heard.append(core.heard_snr_db)
+        link = ap.handle_truth(truth_msg(robot.header(t, "truth"), fields), now_s=0.0)
+        assert link is not None and link.snr_db == heard[-1][0], (t, link.snr_db, heard[-1])
+    assert len(heard) == 12
+    assert np.array_equal(core.radio.mean_map_db, ap.radio.mean_map_db)
+    assert not np.array_equal(core.radio.mean_map_db, before_db)  # the move did change the shadows
 
 
 def _wire(b):

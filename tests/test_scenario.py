@@ -63,6 +63,14 @@ def test_minimal_file_gets_paper_defaults():
     assert s.dt_s == 0.1 and s.max_steps == 2000
     assert s.robot_model.radius_m == 0.105 and s.robot_model.lv_max_mps == 0.22
     assert s.rf.outage_db == 10.0 and s.reward.omega == 1.0 and s.ap_strategy == "best"
+    assert s.rf.roam_after_s == 1.0  # client-side roaming after 10 ticks of outage (twin.link.RoamRule)
+
+
+def test_roam_after_s_parses_and_zero_turns_roaming_off():
+    s = parse_scenario(MINIMAL.replace("[scenario]", "[rf]\nroam_after_s = 0\n[scenario]", 1))
+    assert s.rf.roam_after_s == 0.0
+    s = parse_scenario(MINIMAL.replace("[scenario]", "[rf]\nroam_after_s = 2.5\n[scenario]", 1))
+    assert s.rf.roam_after_s == 2.5
 
 
 BROKEN = [
@@ -92,6 +100,8 @@ BROKEN = [
         "allowed ['closest', 'best', 'learned']",
     ),
     ("rf.outage_db", "[scenario]", "[rf]\noutage_db = 1000\n[scenario]", "allowed range [-50.0, 100.0]"),
+    ("rf.roam_after_s", "[scenario]", "[rf]\nroam_after_s = -1\n[scenario]", "allowed range [0.0, 3600.0]"),
+    ("rf.roam_after_s", "[scenario]", '[rf]\nroam_after_s = "1s"\n[scenario]', "expected a number"),
     ("robot.lv_max_mps", "[scenario]", "[robot]\nlv_max_mps = -1\n[scenario]", "allowed range"),
     (
         "obstacles[0]",

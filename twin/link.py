@@ -135,6 +135,96 @@ class LinkTracker:
             raise ValueError(f"assoc index {assoc_index!r} out of range for {self._n_ap} APs")
 
 
+def roam_ticks(roam_after_s: float, dt_s: float) -> int:
+    """Ticks of consecutive outage after which the radio roams: ceil(roam_after_s / dt_s), 0 = never.
+
+    Float noise is absorbed as in `handover_ticks` (1.0 / 0.1 -> 10). A positive delay shorter than
+    one tick still needs one tick of outage (the radio cannot roam before it measured a bad link).
+    """
+    if dt_s <= 0:
+        raise ValueError(f"dt_s must be positive, got {dt_s}")
+    if not math.isfinite(roam_after_s) or roam_after_s < 0:
+        raise ValueError(f"roam_after_s must be a finite number >= 0, got {roam_after_s}")
+    if roam_after_s == 0:
+        return 0
+    return max(1, math.ceil(roam_after_s / dt_s - 1e-9))
+
+
+class RoamRule:
+    """Client-side roaming of one robot's radio (issue 7), the same rule in the robot and the env.
+
+    An 802.11 station re-associates by itself after a few beacon intervals with a bad link; without
+    this a robot whose AP is in outage (Eq. 12) can never be moved off it (the edge's command, which
+    carries the AP, cannot reach it). Tick order, per tick t of the robot:
+
+    1. the radio's association for t is fixed first: the AP of a command applied at t (the edge's
+       choice wins when it can be delivered), else the roam decided at t - 1, else the previous one;
+    2. the robot moves; the SNR vector of tick t is drawn at its true pose from the replay stream
+       `twin.seeds.stream(seed, "rf", rid)`, the very draw every AP makes for tick t (the station
+       hears the beacons the APs' links are made of: same seed, same numbers);
+    3. `observe(assoc_t, snr_t)` counts consecutive ticks on which the associated AP is in outage
+       (SNR < lambda, Eq. 12); a change of association restarts the count. When the count reaches
+       `roam_after_ticks` it returns the AP with the highest SNR of tick t if that AP is not in
+       outage (ties: the first), which becomes the association of tick t + 1 (step 1) and starts a
+       normal handover there (`LinkTracker`); if every AP is in outage it returns None, and the
+       count goes on, so the radio tries again on the next tick.
+
+    `roam_after_ticks == 0` turns roaming off: `observe` always returns None (the paper's literal
+    Sec. 4.3.5: an outage only holds the last action). Pure and deterministic: equal inputs give
+    equal decisions, which is what keeps the live robot and `edge.env` identical.
+    """
+
+    __slots__ = ("roam_after_ticks", "outage_db", "_assoc", "_count")
+
+    def __init__(self, roam_after_ticks: int, outage_db: float):
+        if type(roam_after_ticks) is not int or roam_after_ticks < 0:
+            raise ValueError(f"roam_after_ticks must be an int >= 0, got {roam_after_ticks!r}")
+        self.roam_after_ticks = roam_after_ticks
+        self.outage_db = float(outage_db)
+        self._assoc: int | None = None
+        self._count = 0
+
+    @classmethod
+    def for_scenario(cls, scenario, outage_db: float | None = None) -> RoamRule:
+        """The rule of the scenario's radio ([rf] roam_after_s and lambda, unless `outage_db` is given)."""
+        rf = scenario.rf
+        return cls(
+            roam_ticks(rf.roam_after_s, scenario.dt_s), rf.outage_db if outage_db is None else outage_db
+        )
+
+    @property
+    def enabled(self) -> bool:
+        return self.roam_after_ticks > 0
+
+    @property
+    def outage_ticks(self) -> int:
+        """Consecutive outage ticks counted on the current association."""
+        return self._count
+
+    def reset(self) -> None:
+        self._assoc = None
+        self._count = 0
+
+    def observe(self, assoc_index: int, snr_db: Sequence[float]) -> int | None:
+        """Tick t's association and SNR per AP -> the AP to roam to from tick t + 1, or None."""
+        if not self.roam_after_ticks:
+            return None
+        if assoc_index != self._assoc:
+            self._assoc = assoc_index
+            self._count = 0
+        lam = self.outage_db
+        if not snr_db[assoc_index] < lam:  # Eq. 12, as in_outage()
+            self._count = 0
+            return None
+        self._count += 1
+        if self._count < self.roam_after_ticks:
+            return None
+        best = max(range(len(snr_db)), key=snr_db.__getitem__)  # argmax, ties: the first
+        if snr_db[best] < lam:
+            return None  # every AP is in outage: stay, keep counting, try again next tick
+        return best
+
+
 def boot_ap_index(mean_snr_db: np.ndarray) -> int:
     """The AP a robot's radio associates with when it starts: the strongest one (ties: the first).
 

@@ -144,6 +144,11 @@ class RfSpec:
     data: Path | None = None  # measurement CSV; None means the propagation model computes the map
     grid_spacing_m: float = 0.5  # Sec. 5.1: 0.5 m measurement grid
     outage_db: float = 10.0  # lambda, Sec. 5.5 (Table 6 default row)
+    # Client-side roaming (twin.link.RoamRule): after this long with the associated AP in outage the
+    # robot's radio re-associates by itself to the strongest AP it hears, as an 802.11 station does
+    # after a few bad beacon intervals. 0 = off: the paper's literal Sec. 4.3.5, where an outage
+    # only holds the last action (and a robot parked in a dead zone stays there).
+    roam_after_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -468,7 +473,7 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: Path | None = 
         r.fail("robots", "at least one robot is required")
     _unique(r, "robots", [rb.id for rb in robots])
 
-    rf_doc = r.table(doc, "rf", "", {"data", "grid_spacing_m", "outage_db"})
+    rf_doc = r.table(doc, "rf", "", {"data", "grid_spacing_m", "outage_db", "roam_after_s"})
     data = rf_doc.get("data")
     data_path: Path | None = None
     if data is not None:
@@ -482,6 +487,7 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: Path | None = 
         data=data_path,
         grid_spacing_m=r.number(rf_doc, "grid_spacing_m", "rf", 0.5, 0.01, 100.0),
         outage_db=r.number(rf_doc, "outage_db", "rf", 10.0, -50.0, 100.0),
+        roam_after_s=r.number(rf_doc, "roam_after_s", "rf", RfSpec.roam_after_s, 0.0, 3600.0),
     )
     rw_doc = r.table(doc, "reward", "", {"omega", "kappa"})
     reward = RewardSpec(
