@@ -12,7 +12,9 @@ its true pose, the link status of tick t for its current association):
    handover running), the edge decides: `edge.policy.command_from_action` decodes the action
    (lv, av, AP by the strategy: closest / best (Eq. 8) / learned) and applies the 25 cm safety stop;
    otherwise the uplink never reaches the edge and no command is sent: the robot repeats its previous
-   command, AP included (Sec. 4.3.5);
+   command, AP included (Sec. 4.3.5), unless its radio roams (`twin.link.RoamRule`, [rf]
+   roam_after_s: after that long in outage it switches itself to the strongest AP not in outage of
+   tick t, exactly as robot_agent.core does; `info["roamed"]`);
 2. the world moves every robot by one dt with what it executes (tick t + 1);
 3. the robot senses (laser then camera noise from stream(seed, "sensors", rid)), the world is cast
    to float32 as the wire does, odometry integrates (stream(seed, "odom", rid)), the AP side draws
@@ -50,7 +52,7 @@ from edge.state import (
     state_size,
 )
 from edge.strategies import STRATEGIES, ap_distances_m, choose_ap, closest_ap
-from twin.link import LinkStatus, LinkTracker, boot_ap_index
+from twin.link import LinkStatus, LinkTracker, RoamRule, boot_ap_index, roam_ticks
 from twin.odometry import Odometry
 from twin.replay import RadioTwin
 from twin.scenario import Box, Point2D, Pose2D, RfSpec, Scenario
@@ -86,6 +88,9 @@ class EnvConfig:
     # from the APs' link reports even when the robot is unreachable; that is how best-SNR
     # allocation gets a robot out of an outage (Sec. 4.3.2, Fig. 11a).
     assoc_control: str = "robot"
+    # Client-side roaming after this long in outage (twin.link.RoamRule); None -> the scenario's
+    # [rf] roam_after_s (default 1 s); 0 = off (the paper's literal Sec. 4.3.5).
+    roam_after_s: float | None = None
 
 
 @dataclass
@@ -109,6 +114,8 @@ class _Robot:
     snr_db: np.ndarray = field(default_factory=lambda: np.zeros(0))
     snr_list_db: list[float] = field(default_factory=list)  # snr_db.tolist()
     link: LinkStatus | None = None
+    roam: RoamRule | None = None  # the radio's roaming rule (None: roaming off)
+    roam_to: int | None = None  # the AP the radio switches to on the next tick (RoamRule.observe)
     pose: Pose2D = Pose2D(0.0, 0.0, 0.0)  # true pose (reward, arrival, RF)
     odom_pose: Pose2D = Pose2D(0.0, 0.0, 0.0)  # what the robot reports (state)
     steps: int = 0
@@ -125,6 +132,9 @@ class _Robot:
 def _configured(scenario: Scenario, layout: tuple[Box, ...] | None, cfg: EnvConfig) -> Scenario:
     sc = scenario if layout is None else scenario.with_obstacles(tuple(layout))
     rf = sc.rf if cfg.outage_db is None else replace(sc.rf, outage_db=float(cfg.outage_db))
+    if cfg.roam_after_s is not None:
+        rf = replace(rf, roam_after_s=float(cfg.roam_after_s))
+    roam_ticks(rf.roam_after_s, sc.dt_s)  # a bad value fails here, naming roam_after_s
     reward = replace(
         sc.reward,
         omega=sc.reward.omega if cfg.omega is None else float(cfg.omega),
@@ -142,7 +152,7 @@ def _configured(scenario: Scenario, layout: tuple[Box, ...] | None, cfg: EnvConf
         raise ValueError(f"max_steps must be at least 1, got {max_steps}")
     return replace(
         sc,
-        rf=RfSpec(rf.data, rf.grid_spacing_m, rf.outage_db),
+        rf=RfSpec(rf.data, rf.grid_spacing_m, rf.outage_db, rf.roam_after_s),
         reward=reward,
         ap_strategy=strategy,
         max_steps=max_steps,
@@ -213,6 +223,8 @@ class DarwinParallelEnv:
         self.max_steps = sc.max_steps
         # the robot's command watchdog in ticks (robot_agent.core.RobotCore.watchdog_ticks)
         self.watchdog_ticks = max(1, math.ceil(sc.robot_model.cmd_timeout_s / sc.dt_s - 1e-9))
+        # the radio's roaming delay in ticks (robot_agent.core.RobotCore.roam), 0 = off
+        self.roam_after_ticks = roam_ticks(sc.rf.roam_after_s, sc.dt_s)
         rm = sc.robot_model
         self.lv_max_mps, self.av_max_radps = rm.lv_max_mps, rm.av_max_radps
         self.map_diagonal_m = math.hypot(sc.map.x_max_m - sc.map.x_min_m, sc.map.y_max_m - sc.map.y_min_m)
@@ -380,6 +392,7 @@ class DarwinParallelEnv:
                 odom=Odometry(self.scenario.robot_model, start),
                 odom_rng=_NormalsAhead(stream(self.stream_seed, "odom", rid)),
                 prev=Decision(0.0, 0.0, assoc, False, 0.0, 0.0),
+                roam=RoamRule(self.roam_after_ticks, self.outage_db) if self.roam_after_ticks else None,
                 pose=start,
                 odom_pose=start,
             )
@@ -416,7 +429,9 @@ class DarwinParallelEnv:
             r.odom_pose = r.odom.update(pose, self.dt_s, r.odom_rng).pose
         r.snr_db = snr = np.asarray(self.radio.snr_db(pose.x_m, pose.y_m, r.rf_rng), dtype=np.float64)
         r.snr_list_db = snr.tolist()
-        r.link = r.tracker.step(self._tick, snr, r.prev.ap_index)
+        r.link = link = r.tracker.step(self._tick, snr, r.prev.ap_index)
+        if r.roam is not None:  # the radio hears this tick's SNR (robot_agent.core._measure_link)
+            r.roam_to = r.roam.observe(link.assoc, r.snr_list_db)
 
     def _state(self, r: _Robot) -> np.ndarray:
         p = r.odom_pose
@@ -447,7 +462,7 @@ class DarwinParallelEnv:
             raise ValueError(f"step() needs an action for at least one live agent ({self.agents})")
         shape = self._act_shape
         commands: dict[str, tuple[float, float]] = {}
-        pre: dict[str, tuple[Decision, bool]] = {}
+        pre: dict[str, tuple[Decision, bool, bool]] = {}
         for rid in active:
             r = self._robots[rid]
             a = np.asarray(actions[rid], dtype=np.float64)
@@ -457,6 +472,7 @@ class DarwinParallelEnv:
             link = r.link
             assert link is not None
             usable = link.usable
+            roamed = False  # a roam needs an outage (RoamRule), so a usable link never roams
             if usable:
                 p = r.odom_pose
                 d = command_from_action(
@@ -493,12 +509,14 @@ class DarwinParallelEnv:
                         dist_m=ap_distances_m(p.x_m, p.y_m, self.ap_xy_m),
                         ap_logits=r.snr_db,
                     )
+                elif r.roam_to is not None:  # the radio roams by itself (robot_agent.core)
+                    ap, roamed = r.roam_to, True
                 d = new_decision(lv, av, ap, False, q.proposed_lv_mps, q.proposed_av_radps)
             if usable:
                 r.last_cmd_tick = self._tick
                 r.stopped_by_watchdog = False
             commands[rid] = (d.lv_mps, d.av_radps)
-            pre[rid] = (d, usable)
+            pre[rid] = (d, usable, roamed)
         # robots that are done (PettingZoo removes them from `agents`) stay parked where they are
         results = self.world.step(commands, self.dt_s)
         self._tick += 1
@@ -506,7 +524,7 @@ class DarwinParallelEnv:
         target_radius_m, tick = self._target_radius_m, self._tick
         for rid in active:
             r = self._robots[rid]
-            d, decided = pre[rid]
+            d, decided, roamed = pre[rid]
             res = results[rid]
             r.prev = d
             self._sense(r, res.pose, True)
@@ -555,6 +573,7 @@ class DarwinParallelEnv:
                 "outage": outage,
                 "in_handover": in_handover,
                 "handover": handover,
+                "roamed": roamed,  # the radio switched to d's AP by itself (twin.link.RoamRule)
                 "decided": decided,  # the edge got this tick's frame and sent a command
                 "stopped_by_watchdog": r.stopped_by_watchdog,
                 "link_usable": not (outage or in_handover),  # the link of the new tick (LinkStatus.usable)

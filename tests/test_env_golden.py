@@ -7,7 +7,10 @@ twin/odometry.py and twin/link.py must not move a single bit (issue 6): the live
 on S1-S4 (strategies closest / best / learned, K = 1 and 2, outages and handovers at lambda = 15 dB,
 edge-side association, noiseless sensors, a moved layout, fixed starts, `DarwinEnv`, actions out of
 [-1, 1]) and compares a SHA-256 of every step's pickled (obs, reward, terminated, truncated, info)
-with the digests in tests/env_golden.json. A second set of cases calls the shared pure functions
+with the digests in tests/env_golden.json. Client-side roaming (twin.link.RoamRule) came later: the
+cases it would change are pinned to roam_after_s = 0 (ROAMING_OFF) and `roaming_cases()` were added
+to the record on their own (the old digests untouched); a step's `info["roamed"]` is hashed only
+when True, so a step without a roam keeps its recorded bytes. A second set of cases calls the shared pure functions
 (build_state, command_from_action, safety_stop, reward_terms, pool_laser, pool_camera,
 target_error) on fuzzed float32 (as the edge receives them) and float64 inputs.
 
@@ -60,6 +63,7 @@ EVENTS = (
     "collided",
     "arrived",
     "truncated",
+    "roamed",
 )
 
 
@@ -87,7 +91,75 @@ class EpisodeCase:
     starts: tuple[tuple[float, float, float], ...] = ()
 
 
+# Client-side roaming (twin.link.RoamRule, [rf] roam_after_s, default 1 s) came after this record.
+# These cases roam with the default, so they are pinned to roam_after_s = 0 (the paper's literal
+# Sec. 4.3.5, the env as recorded); the other cases of the record run with the default and roam on
+# no step, so they also check that roaming that does not fire moves no bit. ROAMING_CASES below
+# record roaming itself.
+ROAMING_OFF = frozenset(
+    {
+        "s1-closest",
+        "s1-learned",
+        "s2-best",
+        "s2-learned",
+        "s3-closest",
+        "s3-learned",
+        "s4-best",
+        "s4-learned",
+        "s1-best-k2",
+        "s2-learned-k2",
+        "s2-learned-outage15",
+        "s4-learned-noiseless-closest-start",
+        "s1-closest-fixed-starts",
+        "s3-learned-goto-outage15-k2",
+        "s1-closest-goto-outage12",
+        "s2-best-goto-outage-bursts-k2",
+        "s4-closest-outage-bursts",
+        "s3-learned-gym-float64-clipped",
+    }
+)
+
+
+def roaming_cases() -> list[EpisodeCase]:
+    """Roaming on (explicitly 1 s, 10 ticks) where robots park in outages and roam."""
+    on = 1.0
+    return [
+        EpisodeCase("s3-learned-roam", "s3", EnvConfig(strategy="learned", roam_after_s=on), seed=201),
+        EpisodeCase(
+            "s2-learned-outage15-roam-k2",
+            "s2",
+            EnvConfig(strategy="learned", outage_db=15.0, roam_after_s=on),
+            robots=2,
+            seed=202,
+        ),
+        EpisodeCase(
+            "s1-closest-goto-outage12-roam",
+            "s1",
+            EnvConfig(strategy="closest", outage_db=12.0, roam_after_s=on),
+            actions="goto",
+            trials=4,
+            seed=203,
+        ),
+        EpisodeCase(
+            "s4-learned-gym-roam-0.3s",
+            "s4",
+            EnvConfig(strategy="learned", outage_db=12.0, roam_after_s=0.3),
+            gym=True,
+            seed=204,
+        ),
+    ]
+
+
 def episode_cases() -> list[EpisodeCase]:
+    cases = [
+        replace(c, config=replace(c.config, roam_after_s=0.0)) if c.name in ROAMING_OFF else c
+        for c in _recorded_cases()
+    ]
+    assert ROAMING_OFF <= {c.name for c in cases}
+    return cases + roaming_cases()
+
+
+def _recorded_cases() -> list[EpisodeCase]:
     cases = []
     for sc in ("s1", "s2", "s3", "s4"):
         for strategy in ("closest", "best", "learned"):
@@ -197,7 +269,25 @@ def episode_cases() -> list[EpisodeCase]:
 
 
 def _step_bytes(out: tuple) -> bytes:
-    return pickle.dumps(out, protocol=PICKLE_PROTOCOL)
+    return pickle.dumps(_without_false_roamed(out), protocol=PICKLE_PROTOCOL)
+
+
+def _without_false_roamed(out: tuple) -> tuple:
+    """A step's outputs without `info["roamed"]` where it is False: the record predates that key
+    (client-side roaming, twin.link.RoamRule), and a step without a roam must keep its old bytes;
+    a True one (the cases with roaming on) is recorded."""
+    if len(out) != 5:
+        return out  # reset: (obs, infos)
+    info = out[4]
+    if "roamed" in info:  # DarwinEnv: one info dict
+        return (*out[:4], _drop_false_roamed(info))
+    return (*out[:4], {rid: _drop_false_roamed(i) for rid, i in info.items()})
+
+
+def _drop_false_roamed(info: dict[str, Any]) -> dict[str, Any]:
+    if info.get("roamed", True):
+        return info
+    return {k: v for k, v in info.items() if k != "roamed"}
 
 
 class _TwinTap:
@@ -241,6 +331,8 @@ def _events(info: dict[str, Any], truncated: bool) -> Iterator[str]:
         yield "watchdog"
     if truncated:
         yield "truncated"
+    if info.get("roamed"):
+        yield "roamed"
 
 
 def run_episode_case(case: EpisodeCase, on_step: Callable[[bytes], None] | None = None) -> dict[str, Any]:
