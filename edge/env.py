@@ -83,7 +83,7 @@ class EnvConfig:
     initial_ap: str = "best"  # twin.link.boot_ap_index, as the live radio
     # Who switches the AP. "robot": the robot's radio takes the ap_id of the last command it
     # applied (docs/architecture.md), so a robot in outage cannot be moved to another AP (nothing
-    # reaches it). "edge": the AP allocation is network-side (the edge tells the APs, as
+    # reaches it) unless its radio roams by itself (roam_after_s below). "edge": the AP allocation is network-side (the edge tells the APs, as
     # darwin/<run>/edge/assoc/<rid> suggests), so with closest/best the edge reassigns every tick
     # from the APs' link reports even when the robot is unreachable; that is how best-SNR
     # allocation gets a robot out of an outage (Sec. 4.3.2, Fig. 11a).
