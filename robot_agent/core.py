@@ -24,6 +24,10 @@ Command rules (Sec. 4.3.5 and issue 4):
   is); after roam_after_s of consecutive outage on its AP it re-associates by itself to the
   strongest AP that is not in outage, from the next tick on (counted as `roams`). A command applied
   on that tick wins: the edge's AP choice is kept whenever it can be delivered.
+  The draws equal the APs' as long as both saw every tick alike: a restarted robot process starts
+  its stream afresh while the APs go on, and a world update applied between the robot's tick and
+  the APs' handling of its truth shifts one tick; the robot then hears other samples of the same
+  map, and the rule stays sound (it only picks which AP to try).
 """
 
 from __future__ import annotations
