@@ -165,11 +165,10 @@ def _runs(ticks: set[int]) -> list[int]:
 def _s2_across_the_dead_zone(tmp_path):
     """S2 with r0 driving from (-1.5, 0) to (1.5, 0): through the cell at (-0.5, 0) where both APs
     are below lambda = 10 dB (9.3 / 9.8 dB, Fig. 7's dead zone; outage, Eq. 12), then into cells
-    where AP2 is best (a handover). The watchdog is 5 s instead of 1 s, so that the robot keeps its
-    last command through the 2.3 s of outage (Sec. 4.3.5) instead of stopping inside it."""
+    where AP2 is best (a handover). S2's watchdog (5 s) is longer than the 2.3 s of outage, so the
+    robot keeps its last command through it (Sec. 4.3.5) instead of stopping inside it."""
     text = (REPO / "scenarios" / "s2.toml").read_text()
     swaps = {
-        "cmd_timeout_s = 1.0": "cmd_timeout_s = 5.0",
         "start = { x_m = 0.0, y_m = 0.0, yaw_rad = 0.0 }": "start = { x_m = -1.5, y_m = 0.0, yaw_rad = 0.0 }",
         "target = { x_m = 2.0, y_m = 0.0 }": "target = { x_m = 1.5, y_m = 0.0 }",
         'data = "rf/s2.csv"': f'data = "{REPO / "scenarios" / "rf" / "s2.csv"}"',
@@ -233,7 +232,18 @@ SHIPPED = REPO / "scenarios" / "policies" / "s2.pt"
 MOVE_D_ACROSS = ["move", "D", "--x", "1.0", "--y", "0.0"]  # across r0's path (0, 0) -> (2, 0)
 
 
-def _run_with_move(tmp_path, move_at_tick: int, stop_after_swap: bool, **cfg_kw) -> tuple[Run, list]:
+def _s2_without_roaming(tmp_path):
+    """S2 with client-side roaming off ([rf] roam_after_s = 0, twin.link.RoamRule), as a file."""
+    text = (REPO / "scenarios" / "s2.toml").read_text()
+    text = text.replace('data = "rf/s2.csv"', f'data = "{REPO / "scenarios" / "rf" / "s2.csv"}"')
+    path = tmp_path / "s2_no_roaming.toml"
+    path.write_text(text.replace("[rf]\n", "[rf]\nroam_after_s = 0.0\n", 1))
+    return path
+
+
+def _run_with_move(
+    tmp_path, move_at_tick: int, stop_after_swap: bool, scenario: str = "s2", **cfg_kw
+) -> tuple[Run, list]:
     endpoint: dict[str, str] = {}
     moved: list[subprocess.CompletedProcess] = []
 
@@ -277,7 +287,7 @@ def _run_with_move(tmp_path, move_at_tick: int, stop_after_swap: bool, **cfg_kw)
 
     run = live(
         tmp_path,
-        scenario="s2",
+        scenario=scenario,
         on_ready=on_ready,
         on_message=tap,
         stop_when=stop_when if stop_after_swap else None,
@@ -290,10 +300,14 @@ def test_c_a_cli_move_is_detected_triggers_once_and_the_retrained_policy_is_swap
     # The mechanics, with a small untrained actor (retraining is one short trial in the twin):
     # the move is seen by the world keeper, the edge's twin notices it from the robot's sensors
     # alone, the trigger fires once, the policy retrains in the background and is swapped in.
+    # Roaming off: the untrained actor parks r0 at (0.3-0.5, 0) in front of D, where AP2 is in outage
+    # and AP1 in outage 2 ticks in 3; with roaming its radio joins AP1 and the frames that then pass
+    # make Module 2 fire again (6 triggers for one move, measured), which is not what this checks.
     run, moved = _run_with_move(
         tmp_path,
         5,
         True,
+        scenario=str(_s2_without_roaming(tmp_path)),
         policy=str(tiny_policy),
         steps=4000,  # an upper bound: the run ends 30 ticks after the swap
         stop_when_done=False,

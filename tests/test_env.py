@@ -307,7 +307,8 @@ def test_edge_side_association_moves_an_unreachable_robot_off_an_outaged_ap(s1) 
 
 def test_outage_repeats_the_last_command_until_the_robots_watchdog_stops_it(s2) -> None:
     """As robot_agent.core: without a command for cmd_timeout_s (10 ticks at dt 0.1 s) the robot
-    stops; until then it repeats its last command (Sec. 4.3.5)."""
+    stops; until then it repeats its last command (Sec. 4.3.5). (S2's own watchdog is 5 s; 1 s here.)"""
+    s2 = dataclasses.replace(s2, robot_model=dataclasses.replace(s2.robot_model, cmd_timeout_s=1.0))
     env = DarwinEnv(s2)
     env.reset(seed=0, options={"start": Pose2D(0.0, 0.0, 0.0), "target": Point2D(2.0, 0.0)})
     core = env.core

@@ -335,9 +335,15 @@ def _events(info: dict[str, Any], truncated: bool) -> Iterator[str]:
         yield "roamed"
 
 
+GOLDEN_CMD_TIMEOUT_S = 1.0
+
+
 def run_episode_case(case: EpisodeCase, on_step: Callable[[bytes], None] | None = None) -> dict[str, Any]:
     """Runs one case; returns its env digest, twin digest, step count and event counts."""
     sc = load_scenario(case.scenario)
+    # the record was written when S1-S4 had a 1 s watchdog (now 5 s, so an outage holds the last
+    # command through a dead zone, Sec. 4.3.5): the cases keep the watchdog they were recorded with
+    sc = replace(sc, robot_model=replace(sc.robot_model, cmd_timeout_s=GOLDEN_CMD_TIMEOUT_S))
     if case.robots != len(sc.robots):
         sc = with_robot_count(sc, case.robots)
     layout = None

@@ -25,6 +25,27 @@ from twin.scenario import Pose2D, load_scenario, with_robot_count
 RUN = "rat"
 
 
+def _s2_watchdog_1s() -> str:
+    """S2 with a 1 s watchdog (10 ticks): S2 ships 5 s (longer than its dead-zone crossing, Sec.
+    4.3.5); these tests count watchdog and staleness ticks at 1 s. A file, so processes read it too."""
+    import tempfile
+    from pathlib import Path
+
+    text = (REPO / "scenarios" / "s2.toml").read_text()
+    for old, new in (
+        ("cmd_timeout_s = 5.0", "cmd_timeout_s = 1.0"),
+        ('data = "rf/s2.csv"', f'data = "{REPO / "scenarios" / "rf" / "s2.csv"}"'),
+    ):
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    path = Path(tempfile.gettempdir()) / "darwin_test_s2_watchdog_1s.toml"
+    path.write_text(text)
+    return str(path)
+
+
+S2 = _s2_watchdog_1s()
+
+
 def _cmd(
     stamper: Stamper, for_tick: int, lv: float, av: float, ap: str = "ap2", stop: bool = False, rid="r0"
 ):
@@ -43,7 +64,7 @@ def _cmd(
 
 
 def test_core_applies_the_newest_due_command_and_holds_future_ones():
-    core = RobotCore(load_scenario("s2"), "r0", RUN)
+    core = RobotCore(load_scenario(S2), "r0", RUN)
     edge = Stamper(RUN, "edge", boot=1)
     assert core.step_to(0)["x_m"] == 0.0  # the first tick is the start: no step
     assert core.offer_command(_cmd(edge, 1, 0.1, 0.0)) is None
@@ -75,7 +96,7 @@ def test_core_applies_the_newest_due_command_and_holds_future_ones():
 def test_core_stop_command_zeroes_lv_and_keeps_the_turn():
     """Sec. 4.2 safety stop as the edge sends it (edge.policy.Decision): lv 0, the turn kept, so a
     robot stopped at a wall can turn away; the env (edge/env.py) executes the same command."""
-    core = RobotCore(load_scenario("s2"), "r0", RUN)
+    core = RobotCore(load_scenario(S2), "r0", RUN)
     edge = Stamper(RUN, "edge", boot=1)
     core.step_to(0)
     assert core.offer_command(_cmd(edge, 1, 0.2, 0.5, stop=True)) is None
@@ -85,7 +106,7 @@ def test_core_stop_command_zeroes_lv_and_keeps_the_turn():
 
 
 def test_core_watchdog_stop_and_layout_updates():
-    sc = load_scenario("s2")
+    sc = load_scenario(S2)
     core = RobotCore(sc, "r0", RUN)
     edge = Stamper(RUN, "edge", boot=1)
     core.step_to(0)
@@ -116,7 +137,7 @@ PARKED = Pose2D(1.0, -1.0, 0.0)
 
 
 def _parked_scenario(roam_after_s: float | None = None):
-    sc = load_scenario("s2")
+    sc = load_scenario(S2)
     sc = replace(sc, robots=(replace(sc.robots[0], start=PARKED),))
     return sc if roam_after_s is None else replace(sc, rf=replace(sc.rf, roam_after_s=roam_after_s))
 
@@ -192,7 +213,7 @@ def _wire(b):
 
 
 def test_core_sees_other_robots_from_their_truth():
-    core = RobotCore(load_scenario("s2"), "r0", RUN)
+    core = RobotCore(load_scenario(S2), "r0", RUN)
     core.step_to(0)
     other = Stamper(RUN, "r1", boot=1)
     t = RobotTruth(h=other.header(0, "truth"), robot_id="r1", x_m=1.0, y_m=0.0, yaw_rad=0.0, lv_mps=0.0,
@@ -262,7 +283,7 @@ def router(children):
 
 def _robot(children, endpoint, *extra):
     proc = children.python(
-        "-m", "robot_agent", "--scenario", "s2", "--robot", "r0", "--run", RUN, "--connect", endpoint,
+        "-m", "robot_agent", "--scenario", S2, "--robot", "r0", "--run", RUN, "--connect", endpoint,
         "--world-timeout", "0.3", *extra,
     )  # fmt: skip
     children.wait_for_line(proc, "robot r0 ready")
@@ -276,7 +297,7 @@ def test_robot_process_follows_clock_and_commands_over_zenoh(children, router):
         try:
             time.sleep(0.3)
             assert side.truth.try_recv() is None, "published before any clock"
-            sc = load_scenario("s2")
+            sc = load_scenario(S2)
             truth, up = side.tick(0)
             assert (truth.x_m, truth.y_m, truth.yaw_rad) == (0.0, 0.0, 0.0)
             # the radio starts on the strongest AP at the start (S2 origin: ap1 13.3 dB, ap2 16.5 dB)
@@ -350,15 +371,15 @@ def test_bad_arguments_are_named_and_exit_2(capsys):
     from robot_agent.__main__ import main
 
     # Refused before any session or signal handler exists, so they can run in this process.
-    assert main(["--scenario", "s2", "--robot", "r9", "--run", RUN]) == 2
+    assert main(["--scenario", S2, "--robot", "r9", "--run", RUN]) == 2
     assert "no robot 'r9'" in capsys.readouterr().err
     assert main(["--scenario", "nope", "--robot", "r0"]) == 2
     assert "nope" in capsys.readouterr().err
-    assert main(["--scenario", "s2", "--robot", "r0", "--rtf", "-1"]) == 2
+    assert main(["--scenario", S2, "--robot", "r0", "--rtf", "-1"]) == 2
     assert "--rtf must be in (0, 1e4]" in capsys.readouterr().err
     # No router on this port: the cause is named, exit 2.
     res = subprocess.run(
-        [sys.executable, "-m", "robot_agent", "--scenario", "s2", "--robot", "r0", "--run", RUN,
+        [sys.executable, "-m", "robot_agent", "--scenario", S2, "--robot", "r0", "--run", RUN,
          "--connect", f"tcp/127.0.0.1:{free_port()}"],
         cwd=REPO, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
@@ -386,7 +407,7 @@ def test_two_robots_see_each_other_and_follow_the_world_keeper(children, router)
         sides = [ScriptedSide(session, rid) for rid in ("r0", "r1")]
         try:
             time.sleep(0.5)  # liveliness of each robot reaches the other
-            r1_start = with_robot_count(load_scenario("s2"), 2).robot("r1").start
+            r1_start = with_robot_count(load_scenario(S2), 2).robot("r1").start
             bearing = math.degrees(math.atan2(r1_start.y_m, r1_start.x_m)) % 360
             ray = round(bearing)
             for t in range(3):
