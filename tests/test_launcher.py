@@ -447,15 +447,16 @@ def test_a_remote_robot_that_never_joins_is_named(tmp_path, stand_in):
     run_id = f"rn{os.getpid()}"
     cfg = UpConfig(
         scenario="s1", robots=2, steps=8, sink=False, listen=endpoint, run_id=run_id, remote_robots=("r1",),
-        log_dir=tmp_path / "logs", ready_timeout_s=1.5, grace_s=3.0,
+        log_dir=tmp_path / "logs", ready_timeout_s=6.0, grace_s=3.0,
     )  # fmt: skip
+    # 6 s, not 1.5: the local children must be ready within it too (at load 10 the world keeper was not)
     specs = [s for s in _stand_in_specs(cfg, stand_in, endpoint, run_id) if s.name != "robot r1"]
     lines: list[str] = []
     result = run_up(
         cfg, factory=PopenFactory(log_dir=cfg.log_dir, cwd=REPO), specs=specs, out=lines.append,
         install_signals=False,
     )  # fmt: skip
-    assert result.exit_code == 1 and "remote robot(s) r1 did not join within 1.5 s" in result.error
+    assert result.exit_code == 1 and "remote robot(s) r1 did not join within 6 s" in result.error
     assert f"--run {run_id} --connect {endpoint}" in result.error
     assert all(rc is not None for rc in result.returncodes.values())
 
