@@ -2,19 +2,27 @@
 
 from __future__ import annotations
 
+import argparse
+import hashlib
+import json
 import math
-from dataclasses import replace
+import sys
+from dataclasses import fields, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from scenarios.experiments.fig9 import loop_pose, move_trials, static_run
-from twin.detect import Detection, StaticMap, walls_array
-from twin.geometry import scene_segments
-from twin.scenario import load_scenario
-from twin.sensors import SensorRig, scan
-from twin.similarity import DEFAULT_TOLERANCE, Trigger, iou
-from twin.twin_instance import RobotFrame, TwinInstance, observe, update
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from scenarios.experiments.fig9 import loop_pose, move_trials, static_run  # noqa: E402
+from twin.detect import Detection, StaticMap, params_for, walls_array  # noqa: E402
+from twin.geometry import scene_segments  # noqa: E402
+from twin.scenario import Box, load_scenario, with_robot_count  # noqa: E402
+from twin.seeds import stream  # noqa: E402
+from twin.sensors import SensorRig, scan  # noqa: E402
+from twin.similarity import DEFAULT_TOLERANCE, Trigger, compare, iou, similarity  # noqa: E402
+from twin.twin_instance import LaserView, RobotFrame, TrackerParams, TwinInstance, observe, update  # noqa: E402
 
 S2 = load_scenario("s2")
 WALLS = StaticMap(walls_array(S2.map.all_walls()))
@@ -169,3 +177,214 @@ def test_partial_detections_confirm_presence_but_never_shape_or_start_a_track():
         before.h_m,
     )
     assert after.last_seen_tick == 1 and after.confidence > before.confidence and after.hits == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# Golden record (issue 7): the twin instance D_t and Module 2 bit for bit, so that speed work on
+# `update` and the trigger cannot move a single float. Seeded runs in S1-S4 and the warehouse with
+# 16 robots (robots walking, an obstacle moved, one removed, one added, noisy float32 frames,
+# odometry off the truth), plus synthetic detections and laser views that reach the rare branches
+# (partial boxes, groups of new detections, rays along the axes where the slab test divides by 0).
+# Each case hashes its inputs apart from its outputs (every float as float.hex with its type), so
+# a change of twin.sensors or twin.detect is told apart from a change of the tracker. Regenerate
+# only at a commit whose tracker and trigger are known good:
+#
+#     .venv/bin/python tests/test_twin_instance.py --write [--dump /tmp/twin_golden.txt]
+
+TWIN_GOLDEN_PATH = Path(__file__).resolve().parent / "twin_golden.json"
+GOLDEN_RUNS = {"s1": (2, 50), "s2": (3, 60), "s3": (2, 50), "s4": (2, 50), "warehouse": (16, 30)}
+
+
+def _num(v: object) -> str:
+    if isinstance(v, float):
+        return f"{type(v).__name__}:{float(v).hex()}"
+    return f"{type(v).__name__}:{v}"
+
+
+def _instance_text(inst: TwinInstance) -> str:
+    rows = [f"{t.id}(" + ",".join(_num(getattr(t, f.name)) for f in fields(t)) + ")" for t in inst.tracks]
+    return f"D{_num(inst.tick)},{_num(inst.next_id)}[" + ";".join(rows) + "]"
+
+
+def _trigger_text(trig: Trigger, ev) -> str:
+    vals = (trig.last_s_previous, trig.last_s_reference, trig.last_worst_iou)
+    text = "S(" + ",".join(_num(v) for v in vals) + ")"
+    if ev is not None:
+        text += "E(" + ",".join(_num(getattr(ev, f.name)) for f in fields(ev)) + ")"
+    return text
+
+
+def _triggers() -> list[Trigger]:
+    return [
+        Trigger(cooldown_ticks=3, settle_ticks=2),  # as the edge runs it, roughly
+        Trigger(0.95, form="pooled", per_obstacle_iou=None),
+        Trigger(0.2, form="literal", per_obstacle_iou=0.9, cooldown_ticks=1),
+    ]
+
+
+def _step_triggers(triggers: list[Trigger], inst: TwinInstance, prev: TwinInstance) -> list[str]:
+    out = []
+    for k, trig in enumerate(triggers):
+        ev = trig.update(inst)
+        if ev is not None and k == 0:
+            trig.rebase(inst.confirmed())  # a deployed retrain, as the edge does
+        out.append(_trigger_text(trig, ev))
+    old, new = prev.confirmed(), inst.confirmed()
+    changes = compare(old, new)
+    out.append(
+        "C["
+        + ";".join(f"{c.id}:{c.kind}:{_num(c.intersection_m2)}:{_num(c.union_m2)}" for c in changes)
+        + "]"
+    )
+    out.append(
+        "F(" + ",".join(_num(similarity(old, new, form)) for form in ("mean", "pooled", "literal")) + ")"
+    )
+    return out
+
+
+def _free_xy(sc, boxes, x_m: float, y_m: float, margin_m: float = 0.2) -> bool:
+    if not sc.map.contains(x_m, y_m, margin_m):
+        return False
+    return all(
+        abs(x_m - b.cx_m) >= b.w_m / 2 + margin_m or abs(y_m - b.cy_m) >= b.h_m / 2 + margin_m for b in boxes
+    )
+
+
+def _nearest_box(boxes, x_m: float, y_m: float) -> int:
+    return int(np.argmin([math.hypot(b.cx_m - x_m, b.cy_m - y_m) for b in boxes]))
+
+
+def _scenario_run(name: str) -> tuple[str, str]:
+    """(input text, output text) of a seeded live-like run: K robots walking, the scene changing."""
+    k, ticks = GOLDEN_RUNS[name]
+    sc = with_robot_count(load_scenario(name), k)
+    sm = StaticMap(walls_array(sc.map.all_walls()))
+    dparams = params_for(sc)
+    rig = SensorRig(sc.robot_model.camera_columns)
+    rng = stream(7, "twin-golden", name)
+    boxes = list(sc.obstacles)
+    poses = [[r.start.x_m, r.start.y_m, r.start.yaw_rad] for r in sc.robots]
+    inst = prev = TwinInstance()
+    triggers = _triggers()
+    inputs, outputs = [], []
+    for tick in range(ticks):
+        if tick == ticks // 4 and boxes:  # move the shelf nearest robot 0 by 25 cm
+            j = _nearest_box(boxes, *poses[0][:2])
+            boxes[j] = replace(boxes[j], cx_m=boxes[j].cx_m + 0.25)
+        if tick == ticks // 2 and boxes:  # remove the one nearest the last robot
+            del boxes[_nearest_box(boxes, *poses[-1][:2])]
+        if tick == 3 * ticks // 4:  # a new box 1.2 m ahead of robot 0, if the floor is free there
+            x, y, yaw = poses[0]
+            bx, by = x + 1.2 * math.cos(yaw), y + 1.2 * math.sin(yaw)
+            if _free_xy(sc, boxes, bx, by, 0.5):
+                boxes.append(Box("NEW", bx, by, 0.4, 0.5, 0.88))
+        for p in poses:  # a random walk on free floor
+            for _ in range(20):
+                yaw = p[2] + float(rng.normal(0.0, 0.3))
+                step_m = float(rng.uniform(0.0, 0.12))
+                x, y = p[0] + step_m * math.cos(yaw), p[1] + step_m * math.sin(yaw)
+                if _free_xy(sc, boxes, x, y) and all(
+                    math.hypot(x - q[0], y - q[1]) > 0.3 for q in poses if q is not p
+                ):
+                    p[:] = [x, y, yaw]
+                    break
+            else:
+                p[2] += 0.5
+        segs = scene_segments(sc.map.all_walls(), tuple(boxes))
+        circles = np.array([(p[0], p[1], 0.105) for p in poses])
+        frames = []
+        for i, p in enumerate(poses):
+            laser, cam = scan(*p, segs, np.delete(circles, i, axis=0), rig, laser_noise_m=0.01,
+                              camera_noise_m=0.01, rng=rng)  # fmt: skip
+            laser = laser.astype(np.float32).astype(np.float64)  # the wire carries float32
+            cam = cam.astype(np.float32).astype(np.float64) if tick % 7 != 3 else None
+            ox, oy, oyaw = (np.array(p) + rng.normal(0.0, 0.01, 3)).tolist()  # odometry, not truth
+            frames.append(RobotFrame(f"r{i}", ox, oy, oyaw, laser, cam))
+            inputs.append(_num(ox) + _num(oy) + _num(oyaw) + hashlib.sha256(laser.tobytes()).hexdigest())
+            inputs.append("none" if cam is None else hashlib.sha256(cam.tobytes()).hexdigest())
+        prev = inst
+        inst, dets = observe(inst, frames, tick, sm, detect_params=dparams)
+        inputs.append(";".join(",".join(_num(getattr(d, f.name)) for f in fields(d)) for d in dets))
+        outputs.append(_instance_text(inst))
+        outputs.extend(_step_triggers(triggers, inst, prev))
+    return "\n".join(inputs), "\n".join(outputs)
+
+
+def _synthetic_run(seed: int, params: TrackerParams) -> tuple[str, str]:
+    """Random detections around 12 boxes (noise, partial boxes, ghosts, boxes that vanish) and
+    random laser views, some along the axes (yaw 0 and pi/2: rays where the slab test divides by 0)."""
+    rng = stream(seed, "twin-golden", "synthetic")
+    truth = rng.uniform([-4.0, -4.0, 0.2, 0.2], [4.0, 4.0, 1.2, 1.2], (12, 4))
+    inst = prev = TwinInstance()
+    triggers = _triggers()
+    inputs, outputs = [], []
+    for tick in range(160):
+        if tick % 40 == 20:
+            truth[int(rng.integers(12)), :2] += rng.normal(0.0, 0.3, 2)  # a move
+        alive = np.ones(12, dtype=bool)
+        alive[int(rng.integers(12))] = tick < 80  # one box gone in the second half
+        dets = []
+        for j in np.flatnonzero(alive & (rng.uniform(size=12) < 0.6)):
+            for _ in range(int(rng.integers(1, 4))):  # seen by several robots or sensors
+                cx, cy, w, h = (truth[j] + rng.normal(0.0, [0.03, 0.03, 0.05, 0.05])).tolist()
+                partial = bool(rng.uniform() < 0.15)
+                dets.append(Detection(cx, cy, abs(w), abs(h), "camera" if partial else "laser", "improved",
+                                      1.0, 10, partial=partial))  # fmt: skip
+        for _ in range(int(rng.integers(0, 3))):  # ghosts, sometimes in pairs
+            cx, cy = rng.uniform(-5.0, 5.0, 2).tolist()
+            dets.append(Detection(cx, cy, 0.3, 0.3, "laser", "paper", 1.0, 5))
+            if rng.uniform() < 0.5:
+                dets.append(Detection(cx + 0.1, cy, 0.3, 0.3, "laser", "paper", 1.0, 5))
+        views = []
+        for v in range(int(rng.integers(0, 4))):
+            x, y = rng.uniform(-5.0, 5.0, 2).tolist()
+            yaw = (0.0, math.pi / 2, float(rng.uniform(-math.pi, math.pi)))[v % 3]
+            ranges = np.where(rng.uniform(size=360) < 0.5, 3.5, rng.uniform(0.05, 3.5, 360))
+            views.append(LaserView(x, y, yaw, ranges))
+            inputs.append(_num(x) + _num(y) + _num(yaw) + hashlib.sha256(ranges.tobytes()).hexdigest())
+        inputs.append(";".join(",".join(_num(getattr(d, f.name)) for f in fields(d)) for d in dets))
+        prev, inst = inst, update(inst, dets, tick, views=views, params=params)
+        outputs.append(_instance_text(inst))
+        outputs.extend(_step_triggers(triggers, inst, prev))
+    return "\n".join(inputs), "\n".join(outputs)
+
+
+def golden_runs() -> dict[str, tuple[str, str]]:
+    out = {name: _scenario_run(name) for name in GOLDEN_RUNS}
+    out["synthetic/default"] = _synthetic_run(1, TrackerParams())
+    out["synthetic/tuned"] = _synthetic_run(2, TrackerParams(gain=0.3, min_pass_rays=1, pass_margin_m=0.0))
+    return out
+
+
+def _digest(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def test_twin_and_trigger_outputs_bit_identical():
+    golden = json.loads(TWIN_GOLDEN_PATH.read_text(encoding="utf-8"))["cases"]
+    now = golden_runs()
+    assert sorted(now) == sorted(golden), "the set of golden cases changed: regenerate (see above)"
+    moved_inputs = [k for k, (inp, _) in now.items() if _digest(inp) != golden[k][0]]
+    assert not moved_inputs, f"new inputs in {moved_inputs} (sensors, detection or scenarios changed)"
+    moved = [k for k, (_, out) in now.items() if _digest(out) != golden[k][1]]
+    assert not moved, f"the twin instance or the trigger changed in {moved}"
+    text = "\n".join(out for _, out in now.values())
+    assert "E(" in text and ":vanished:" in text and ":appeared:" in text  # the record exercises events
+
+
+def _main() -> None:
+    p = argparse.ArgumentParser(description="write or dump the twin golden record")
+    p.add_argument("--write", action="store_true")
+    p.add_argument("--dump", type=Path)
+    args = p.parse_args()
+    now = golden_runs()
+    if args.dump:
+        args.dump.write_text("\n".join(f"== {k}\n{inp}\n-- out\n{out}" for k, (inp, out) in now.items()))
+    if args.write:
+        cases = {k: [_digest(inp), _digest(out)] for k, (inp, out) in now.items()}
+        TWIN_GOLDEN_PATH.write_text(json.dumps({"cases": cases}, indent=1, sort_keys=True) + "\n")
+        print(f"wrote {len(cases)} cases to {TWIN_GOLDEN_PATH}")
+
+
+if __name__ == "__main__":
+    _main()
