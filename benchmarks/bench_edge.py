@@ -13,6 +13,13 @@ static and Module 2 never fires: these are steady-state figures, without retrain
 
 Baselines measured in the same run: the control period (dt = 0.1 s, the budget of one tick at
 10 Hz), and decoding the K uplink frames (`proto.codec.decode`, work the edge cannot avoid).
+
+Second table (issue 7): the edge's D_t slice alone, `twin.twin_instance.update` then Module 2
+(`Trigger.step` on the confirmed tracks), on K robots walking from their starts toward their
+targets (noisy float32 frames, detections made once beforehand), the code as it is against
+`update` as it was before the issue-7 change (loaded from git at BEFORE_COMMIT), run alternately
+tick by tick in the same process; both D_t sequences are compared float for float. During this slice a frame
+that arrives waits (docs/architecture.md, step 4).
 Prints figures; asserts nothing.
 """
 
@@ -24,6 +31,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -103,6 +112,111 @@ def bench(
     }
 
 
+# ---------------------------------------------------------------------------------------------
+# The D_t update before issue 7, to measure against: a slab test of every track against every
+# laser view, however far, and one small IoU call per pair of new detections. It is the module
+# as committed at BEFORE_COMMIT, loaded from git (the exact old code, not a copy to keep in step).
+
+BEFORE_COMMIT = "84fae42"
+
+
+def load_module_at(commit: str, path: str, name: str):
+    """The module `path` as it was at `commit` (None, with the reason, if git cannot give it)."""
+    import subprocess
+    import types
+
+    repo = Path(__file__).resolve().parent.parent
+    try:
+        src = subprocess.run(
+            ["git", "-C", str(repo), "show", f"{commit}:{path}"], capture_output=True, text=True, check=True
+        ).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        return None, f"git show {commit}:{path} failed: {getattr(exc, 'stderr', '') or exc}"
+    module = types.ModuleType(name)
+    module.__file__ = f"{commit}:{path}"
+    sys.modules[name] = module  # dataclasses look their module up while the class is built
+    exec(compile(src, module.__file__, "exec"), module.__dict__)  # noqa: S102 - our own history
+    return module, ""
+
+
+def walking_detections(sc_name: str, k: int, ticks: int) -> list[tuple[list, list]]:
+    """Per tick: every robot's detections (as the edge makes them) and laser views, K robots
+    walking 0.05 m a tick from their starts toward their targets, turning 0.05 rad a tick."""
+    from twin import twin_instance as tm
+    from twin.detect import StaticMap, detect_frame, params_for, walls_array
+    from twin.geometry import scene_segments
+    from twin.scenario import load_scenario, with_robot_count
+    from twin.sensors import PreparedSegments, SensorRig, scan
+
+    sc = with_robot_count(load_scenario(sc_name), k)
+    segs = PreparedSegments(scene_segments(sc.map.all_walls(), sc.obstacles))
+    rig = SensorRig(sc.robot_model.camera_columns)
+    walls, dparams = StaticMap(walls_array(sc.map.all_walls())), params_for(sc)
+    rng = np.random.default_rng(0)
+    out = []
+    for tick in range(ticks):
+        poses = []
+        for r in sc.robots:
+            frac = min(
+                1.0, 0.05 * tick / max(1e-9, np.hypot(r.target.x_m - r.start.x_m, r.target.y_m - r.start.y_m))
+            )
+            poses.append((r.start.x_m + frac * (r.target.x_m - r.start.x_m),
+                          r.start.y_m + frac * (r.target.y_m - r.start.y_m), r.start.yaw_rad + 0.05 * tick))  # fmt: skip
+        circles = np.array([(x, y, 0.105) for x, y, _ in poses])
+        dets, views = [], []
+        for i, pose in enumerate(poses):
+            others = np.delete(circles, i, axis=0)
+            laser, cam = scan(*pose, segs, others, rig, laser_noise_m=0.01, camera_noise_m=0.01, rng=rng)
+            laser, cam = (a.astype(np.float32).astype(np.float64) for a in (laser, cam))  # the wire's f32
+            dets.extend(detect_frame(*pose, laser, cam, walls, params=dparams, exclude_circles=others))
+            views.append(tm.LaserView(*pose, laser))
+        out.append((dets, views))
+    return out
+
+
+def _as_rows(inst) -> list[tuple]:
+    """Every field of every track, floats as float.hex with their type (np.float64 or float)."""
+    rows = [(inst.tick, inst.next_id)]
+    for t in inst.tracks:
+        rows.append(
+            tuple(v.hex() + type(v).__name__ if isinstance(v, float) else v for v in vars(t).values())
+        )
+    return rows
+
+
+def bench_twin_slice(sc_name: str, k: int, ticks: int) -> dict[str, float]:
+    """The D_t slice (update + Module 2), the code now and the module at BEFORE_COMMIT, alternately."""
+    from twin import twin_instance as tm
+    from twin.similarity import Trigger
+
+    old, why = load_module_at(BEFORE_COMMIT, "twin/twin_instance.py", "twin_instance_before")
+    if old is None:
+        return {"skipped": why}
+    inputs = walking_detections(sc_name, k, ticks)
+    state = {"now": (tm.TwinInstance(), Trigger()), "before": (old.TwinInstance(), Trigger())}
+    fns = {"now": tm.update, "before": old.update}
+    spent = {"now": [], "before": []}
+    identical = True
+    for tick, (dets, views) in enumerate(inputs):
+        order = ("now", "before") if tick % 2 else ("before", "now")
+        for name in order:
+            inst, trig = state[name]
+            t0 = time.perf_counter()
+            inst = fns[name](inst, dets, tick, views=views)
+            trig.step(tick, inst.confirmed())
+            spent[name].append(time.perf_counter() - t0)
+            state[name] = (inst, trig)
+        identical &= _as_rows(state["now"][0]) == _as_rows(state["before"][0])
+    warm = min(5, ticks // 4)
+    res = {f"{n}_ms": 1e3 * float(np.median(v[warm:])) for n, v in spent.items()}
+    res.update({f"{n}_tick0_ms": 1e3 * v[0] for n, v in spent.items()})
+    res.update({f"{n}_max_ms": 1e3 * max(v[warm:]) for n, v in spent.items()})
+    res["identical"] = identical
+    res["tracks"] = len(state["now"][0].tracks)
+    res["dets"] = float(np.mean([len(d) for d, _ in inputs]))
+    return res
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="warehouse")
@@ -110,6 +224,7 @@ def main() -> None:
     p.add_argument("--ticks", type=int, default=60)
     p.add_argument("--policy")
     p.add_argument("--batch", action="store_true", help="one batched actor pass per tick (--batch-inference)")
+    p.add_argument("--twin-ticks", type=int, default=40, help="ticks of the D_t slice table (0: skip it)")
     args = p.parse_args()
     import torch
 
@@ -148,6 +263,26 @@ def main() -> None:
         "M2 = similarity + trigger + events; M3 = array decode + build_state + actor + strategy + "
         "safety stop + commands. Uplink-to-command work is gate + M3: the twin (M1, M2) runs after the ack"
     )
+    if args.twin_ticks > 0:
+        print(
+            f"\nD_t slice (twin_instance.update + Trigger.step), robots walking, {args.twin_ticks} ticks; "
+            f"now vs update at {BEFORE_COMMIT}, alternating in this run; load {os.getloadavg()[0]:.1f}"
+        )
+        print(
+            f"{'K':>3} {'dets':>6} {'tracks':>6} {'before':>9} {'now':>9} {'ratio':>7} {'tick0 b/n':>13} {'max b/n':>13} identical"
+        )
+        print(f"{'':>3} {'/tick':>6} {'':>6} {'ms':>9} {'ms':>9} {'':>7} {'ms':>13} {'ms':>13}")
+        for k in args.robots:
+            r = bench_twin_slice(args.scenario, k, args.twin_ticks)
+            if "skipped" in r:
+                print(f"  skipped: {r['skipped']}")
+                break
+            print(
+                f"{k:>3} {r['dets']:6.1f} {r['tracks']:>6} {r['before_ms']:9.3f} {r['now_ms']:9.3f} "
+                f"{r['before_ms'] / max(r['now_ms'], 1e-9):6.1f}x {r['before_tick0_ms']:6.2f}/{r['now_tick0_ms']:<6.2f} "
+                f"{r['before_max_ms']:6.2f}/{r['now_max_ms']:<6.2f} {'yes' if r['identical'] else 'NO'}"
+            )
+        print("  (median per tick after the first 5; tick 0 apart: it starts every track)")
 
 
 if __name__ == "__main__":

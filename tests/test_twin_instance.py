@@ -22,7 +22,17 @@ from twin.scenario import Box, load_scenario, with_robot_count  # noqa: E402
 from twin.seeds import stream  # noqa: E402
 from twin.sensors import SensorRig, scan  # noqa: E402
 from twin.similarity import DEFAULT_TOLERANCE, Trigger, compare, iou, similarity  # noqa: E402
-from twin.twin_instance import LaserView, RobotFrame, TrackerParams, TwinInstance, observe, update  # noqa: E402
+from twin.twin_instance import (  # noqa: E402
+    LaserView,
+    RobotFrame,
+    TrackedObstacle,
+    TrackerParams,
+    TwinInstance,
+    _free_space_evidence,
+    _pass_through_counts,
+    observe,
+    update,
+)
 
 S2 = load_scenario("s2")
 WALLS = StaticMap(walls_array(S2.map.all_walls()))
@@ -370,6 +380,34 @@ def test_twin_and_trigger_outputs_bit_identical():
     assert not moved, f"the twin instance or the trigger changed in {moved}"
     text = "\n".join(out for _, out in now.values())
     assert "E(" in text and ":vanished:" in text and ":appeared:" in text  # the record exercises events
+
+
+def test_free_space_evidence_matches_the_full_slab_test():
+    """The cut by distance and the early exit against every track in every view, on random
+    scenes beyond the seeded runs: far and near tracks, thin and zero cores, axis-aligned rays,
+    long ranges, NaN ranges."""
+    rng = np.random.default_rng(11)
+    for trial in range(300):
+        n = int(rng.integers(1, 30))
+        tracks = [
+            replace(TrackedObstacle("T", 0.0, 0.0, 0.0, 0.0, 0.5, 0, 0, 1, "laser"),
+                    cx_m=float(x), cy_m=float(y), w_m=float(w), h_m=float(h))
+            for x, y, w, h in rng.uniform([-8, -8, 0.0, 0.0], [8, 8, 1.5, 1.5], (n, 4))
+        ]  # fmt: skip
+        views = []
+        for v in range(int(rng.integers(1, 5))):
+            yaw = (0.0, math.pi / 2, -math.pi, float(rng.uniform(-4, 4)))[v % 4]
+            ranges = rng.uniform(0.0, (3.5, 12.0)[trial % 2], 360)
+            if trial % 17 == 0:
+                ranges[int(rng.integers(360))] = np.nan
+            views.append(LaserView(*rng.uniform(-6, 6, 2).tolist(), yaw, ranges))
+        params = TrackerParams(
+            min_pass_rays=int(rng.integers(1, 4)), pass_margin_m=float(rng.choice([0.0, 0.1]))
+        )
+        candidates = sorted(rng.choice(n, int(rng.integers(0, n + 1)), replace=False).tolist())
+        full = [_pass_through_counts(tracks, v, params) for v in views]
+        want = {i for i in candidates if any(c[i] >= params.min_pass_rays for c in full)}
+        assert _free_space_evidence(tracks, candidates, views, params) == want
 
 
 def _main() -> None:

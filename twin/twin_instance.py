@@ -102,15 +102,32 @@ class TwinInstance:
         )
 
 
+def _core_half_extents(b: np.ndarray, p: TrackerParams) -> tuple[np.ndarray, np.ndarray]:
+    """Half extents of each track's core (its box shrunk by `pass_margin_m`, at most a quarter)."""
+    shrink = np.minimum(p.pass_margin_m, 0.25 * np.minimum(b[:, 2], b[:, 3]))
+    return b[:, 2] / 2 - shrink, b[:, 3] / 2 - shrink
+
+
 def _pass_through_counts(tracks: Sequence[TrackedObstacle], view: LaserView, p: TrackerParams) -> np.ndarray:
     """Per track: rays of `view` that crossed its core and hit nothing before entering it (slab test)."""
     if not tracks:
         return np.zeros(0, dtype=np.int64)
     b = box_array(tracks)
-    shrink = np.minimum(p.pass_margin_m, 0.25 * np.minimum(b[:, 2], b[:, 3]))
-    hx, hy = b[:, 2] / 2 - shrink, b[:, 3] / 2 - shrink
+    hx, hy = _core_half_extents(b, p)
+    counts = _crossing_counts(b, hx, hy, view, *_ray_directions(view))
+    return np.where((hx > 0) & (hy > 0), counts, 0)
+
+
+def _ray_directions(view: LaserView) -> tuple[np.ndarray, np.ndarray]:
     ang = view.yaw_rad + np.arange(LASER_RAYS) * _LASER_STEP_RAD
-    dx, dy = np.cos(ang), np.sin(ang)
+    return np.cos(ang), np.sin(ang)
+
+
+def _crossing_counts(
+    b: np.ndarray, hx: np.ndarray, hy: np.ndarray, view: LaserView, dx: np.ndarray, dy: np.ndarray
+) -> np.ndarray:
+    """The slab test of `_pass_through_counts` on the rows of `b` (any subset: element by element,
+    so a row's count does not depend on which other rows are computed with it)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_x = np.where(np.abs(dx) > 1e-12, 1.0 / dx, np.inf)
         inv_y = np.where(np.abs(dy) > 1e-12, 1.0 / dy, np.inf)
@@ -124,8 +141,43 @@ def _pass_through_counts(tracks: Sequence[TrackedObstacle], view: LaserView, p: 
     t_out = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
     ranges = np.asarray(view.ranges_m, dtype=np.float64)[None, :]
     crossed = (t_out > t_in) & (t_in > 0.0) & (ranges > t_in)
-    counts = np.count_nonzero(crossed, axis=1)
-    return np.where((hx > 0) & (hy > 0), counts, 0)
+    return np.count_nonzero(crossed, axis=1)
+
+
+def _free_space_evidence(
+    tracks: Sequence[TrackedObstacle], candidates: Sequence[int], views: Sequence[LaserView], p: TrackerParams
+) -> set[int]:
+    """The candidate tracks that some view looked through (>= `min_pass_rays` rays crossed the
+    core with nothing hit before it): exactly `_pass_through_counts(...)[i] >= min_pass_rays` for
+    some view, computed only where it can be true.
+
+    Only tracks without a detection this tick need the evidence, and most of them are far from
+    every robot (warehouse: 40 shelves, 16 robots, a 3.5 m laser). A ray enters the core at
+    t_in >= its distance from the robot, and counts only if its range exceeds t_in, so a core
+    farther than the view's longest range cannot count (a 1e-6 relative margin covers rounding; a
+    NaN range disables the cut). A track with evidence from one view is not tested again."""
+    found: set[int] = set()
+    if not candidates or not views:
+        return found
+    idx = np.asarray(candidates, dtype=np.int64)
+    b = box_array([tracks[i] for i in candidates])
+    hx, hy = _core_half_extents(b, p)
+    open_ = (hx > 0) & (hy > 0)  # a core shrunk to nothing counts no ray
+    for view in views:
+        ranges = np.asarray(view.ranges_m, dtype=np.float64)
+        reach_m = float(np.max(ranges)) * (1.0 + 1e-6) + 1e-6 if ranges.size else -1.0
+        gap_x = np.maximum(np.abs(b[:, 0] - view.x_m) - hx, 0.0)
+        gap_y = np.maximum(np.abs(b[:, 1] - view.y_m) - hy, 0.0)
+        near = open_ & ~(np.hypot(gap_x, gap_y) > reach_m)
+        rows = np.flatnonzero(near)
+        if rows.size == 0:
+            continue
+        counts = _crossing_counts(b[rows], hx[rows], hy[rows], view, *_ray_directions(view))
+        hit = rows[counts >= p.min_pass_rays]
+        if hit.size:
+            found.update(idx[hit].tolist())
+            open_[hit] = False
+    return found
 
 
 def update(
@@ -143,26 +195,29 @@ def update(
     assigned: dict[int, list[int]] = {}
     absorbed: set[int] = set()
     seen_only: set[int] = set()
+    db = box_array(dets)
     if tracks and dets:
-        tb, db = box_array(tracks), box_array(dets)
+        tb = box_array(tracks)
         ious = iou_matrix(tb, db)
         dist = np.hypot(tb[:, None, 0] - db[None, :, 0], tb[:, None, 1] - db[None, :, 1])
         score = np.where((ious >= p.assoc_iou_min) | (dist <= p.assoc_dist_m), ious + 1e-3 / (1 + dist), -1.0)
         # Greedy best-first: each detection to its best track; a track may take several detections.
-        for j in range(len(dets)):
-            i = int(np.argmax(score[:, j]))
-            if score[i, j] >= 0.0:
-                absorbed.add(j)
-                if dets[j].partial:
-                    seen_only.add(i)  # cut by the image border: presence, not shape
-                else:
-                    assigned.setdefault(i, []).append(j)
+        best = np.argmax(score, axis=0)  # the first best, as a per-column argmax
+        matched = score[best, np.arange(len(dets))] >= 0.0
+        for j, i in zip(np.flatnonzero(matched).tolist(), best[matched].tolist(), strict=True):
+            absorbed.add(j)
+            if dets[j].partial:
+                seen_only.add(i)  # cut by the image border: presence, not shape
+            else:
+                assigned.setdefault(i, []).append(j)
     out: list[TrackedObstacle] = []
-    pass_counts = [_pass_through_counts(tracks, v, p) for v in views]
+    unseen = [i for i in range(len(tracks)) if i not in assigned and i not in seen_only]
+    looked_through = _free_space_evidence(tracks, unseen, views, p)
     for i, t in enumerate(tracks):
         if i in assigned:
             js = assigned[i]
-            m = box_array([dets[j] for j in js]).mean(axis=0)
+            # the mean of the rows box_array would build, in the same order (one row: itself)
+            m = db[js[0]] if len(js) == 1 else db[js].mean(axis=0)
             g = max(p.gain, 1.0 - t.confidence)
             out.append(
                 replace(
@@ -182,8 +237,7 @@ def update(
             conf = min(1.0, t.confidence + p.hit_confidence)
             out.append(replace(t, confidence=conf, last_seen_tick=tick, hits=t.hits + 1))
             continue
-        evidence = any(int(c[i]) >= p.min_pass_rays for c in pass_counts)
-        if not evidence:
+        if i not in looked_through:
             out.append(t)
             continue
         conf = t.confidence - p.miss_confidence
@@ -192,21 +246,27 @@ def update(
     next_id = instance.next_id
     # New tracks: unassociated detections, one per group of mutually overlapping detections.
     fresh: list[list[int]] = []
-    for j, d in enumerate(dets):
-        if j in absorbed or d.partial:
-            continue  # a partial view never starts a track: its box is only a lower bound
-        for group in fresh:
+    # a partial view never starts a track: its box is only a lower bound
+    starters = [j for j, d in enumerate(dets) if j not in absorbed and not d.partial]
+    # IoU of every pair of starters at once: iou_matrix works element by element, so each entry
+    # is the value a 1 x 1 call on the pair gives
+    pair_iou = iou_matrix(db[starters], db[starters]) if len(starters) > 1 else None
+    firsts: list[int] = []  # each group's first starter, as an index into `starters`
+    for k, j in enumerate(starters):
+        d = dets[j]
+        for group, f in zip(fresh, firsts, strict=True):
             first = dets[group[0]]
             if (
-                iou_matrix(box_array([first]), box_array([d]))[0, 0] >= p.assoc_iou_min
+                pair_iou[f, k] >= p.assoc_iou_min
                 or math.hypot(first.cx_m - d.cx_m, first.cy_m - d.cy_m) <= p.assoc_dist_m
             ):
                 group.append(j)
                 break
         else:
             fresh.append([j])
+            firsts.append(k)
     for group in fresh:
-        m = box_array([dets[j] for j in group]).mean(axis=0)
+        m = db[group].mean(axis=0)
         out.append(
             TrackedObstacle(
                 id=f"{p.id_prefix}{next_id}",
