@@ -135,19 +135,6 @@ def load_adam_state(opt: torch.optim.Adam, state: dict[str, Any]) -> None:
         g["fused"], g["foreach"] = fused, foreach
 
 
-def fp32_head(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
-    """Run `net` with its last Linear outside autocast, in fp32: under bf16 autocast the hidden
-    layers run in bf16, but Q (thousands, Table 3's -200..+100 per step) and the action keep fp32
-    resolution. Without autocast this is exactly net(x)."""
-    *body, head = net
-    for layer in body:
-        x = layer(x)
-    if not torch.is_autocast_enabled("cpu"):  # inference: no context switch (~25 us per act)
-        return head(x)
-    with torch.autocast("cpu", enabled=False):
-        return head(x.float())
-
-
 def mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
     layers: list[nn.Module] = []
     last = n_in
@@ -156,6 +143,76 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
         last = h
     layers.append(nn.Linear(last, n_out))
     return nn.Sequential(*layers)
+
+
+class ManualMlp:
+    """Forward and backward of one `mlp()` network written out, for the update (issue #6).
+
+    Why not autograd + autocast: on the 3 x 500 update they cost about as much as the matmuls
+    (docs/module3.md, "Training wall time"): autocast casts every weight at every use and
+    backward casts the gradients back, and autograd runs the graph op by op, including gradients
+    nobody needs (the critic's weights in the actor loss, the first layer's input). Here the hidden
+    layers compute in `dtype` from shadow copies of the fp32 master weights, cast once per forward
+    pass (never cached across passes: whatever wrote the masters, an optimizer step, the Polyak
+    lerp, a retraining swap, the pass sees it); the output layer computes in fp32 from the master
+    weights (Q reaches the thousands, bf16 keeps 8 mantissa bits). Gradients land in fp32 buffers
+    that Adam reads as `.grad`. `tests/test_ddpg.py` checks it against plain fp32 autograd.
+    """
+
+    def __init__(self, net: nn.Sequential, dtype: torch.dtype):
+        self.net = net
+        linears = [m for m in net if isinstance(m, nn.Linear)]
+        self.params = [p for layer in linears for p in (layer.weight, layer.bias)]
+        self.head_w, self.head_b = linears[-1].weight.detach(), linears[-1].bias.detach()
+        self.n_hidden = len(linears) - 1
+        self.dtype = dtype
+        self.masters = [p.detach() for p in self.params[:-2]]  # hidden layers: w1, b1, w2, b2, ...
+        # fp32: the masters themselves; bf16: copies cast by every forward()
+        fp32 = dtype == torch.float32
+        self.shadows = self.masters if fp32 else [torch.empty_like(m, dtype=dtype) for m in self.masters]
+        self.grads = [torch.zeros_like(p) for p in self.params]
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """(output in fp32, [input, h1, ..., hL] in `dtype`): what backward() needs."""
+        if self.shadows is not self.masters:
+            torch._foreach_copy_(self.shadows, self.masters)
+        h = x.to(self.dtype)
+        acts = [h]
+        for i in range(self.n_hidden):
+            h = torch.addmm(self.shadows[2 * i + 1], h, self.shadows[2 * i].t()).relu_()
+            acts.append(h)
+        return torch.addmm(self.head_b, h.float(), self.head_w.t()), acts
+
+    def backward(
+        self,
+        acts: list[torch.Tensor],
+        d_out: torch.Tensor,
+        *,
+        weight_grads: bool,
+        input_cols: slice | None = None,
+    ) -> torch.Tensor | None:
+        """Backpropagate d_out = dLoss/d(output) (fp32). With `weight_grads` the parameter gradients
+        go to self.grads; returns dLoss/d(input)[:, input_cols] in fp32 (None without input_cols)."""
+        if weight_grads:
+            torch.mm(d_out.t(), acts[-1].float(), out=self.grads[-2])
+            torch.sum(d_out, 0, out=self.grads[-1])
+        d = torch.mm(d_out, self.head_w).to(self.dtype)
+        d_in = None
+        for i in range(self.n_hidden - 1, -1, -1):
+            d = torch.ops.aten.threshold_backward(d, acts[i + 1], 0)  # ReLU: zero where h = 0
+            if weight_grads:
+                self.grads[2 * i].copy_(torch.mm(d.t(), acts[i]))
+                torch.sum(d, 0, dtype=torch.float32, out=self.grads[2 * i + 1])
+            if i > 0:
+                d = torch.mm(d, self.shadows[2 * i])
+            elif input_cols is not None:
+                d_in = torch.mm(d, self.shadows[0][:, input_cols]).float()
+        return d_in
+
+    def step(self, opt: torch.optim.Optimizer) -> None:
+        for p, g in zip(self.params, self.grads, strict=True):
+            p.grad = g
+        opt.step()
 
 
 class Actor(nn.Module):
@@ -169,7 +226,7 @@ class Actor(nn.Module):
         nn.init.uniform_(last.bias, -3e-3, 3e-3)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(fp32_head(self.net, obs))
+        return torch.tanh(self.net(obs))
 
 
 class Critic(nn.Module):
@@ -178,7 +235,7 @@ class Critic(nn.Module):
         self.net = mlp(obs_dim + act_dim, hidden, 1)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        return fp32_head(self.net, torch.cat([obs, act], dim=-1)).squeeze(-1)
+        return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
 
 
 class ReplayBuffer:
@@ -252,6 +309,7 @@ class DdpgAgent:
         self.actor_opt = make_adam(self.actor_params, config.actor_lr)
         self.critic_opt = make_adam(self.critic_params, config.critic_lr)
         self.update_dtype = resolve_update_dtype(config.update_dtype, config.hidden)
+        self._kernels: dict[str, ManualMlp] = {}  # the update's hand-written passes, by network
         self.buffer = ReplayBuffer(config.obs_dim, config.act_dim, config.buffer_size)
         self.state = TrainState()
         self.demo_obs: torch.Tensor | None = None  # (N, obs_dim) demonstrated states
@@ -283,48 +341,78 @@ class DdpgAgent:
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
     # -- learning -------------------------------------------------------------------------------
-    def autocast(self) -> torch.autocast:
-        """The update's precision context (bf16 matmuls where `update_dtype` resolves to bf16)."""
-        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.update_dtype == torch.bfloat16)
+    def _manual(self, name: str) -> ManualMlp:
+        """The hand-written kernel of network `name` ("actor", "critic_target", ...)."""
+        net = getattr(self, name).net
+        kernel = self._kernels.get(name)
+        if kernel is None or kernel.net is not net:  # built once; rebuilt if the module was replaced
+            kernel = self._kernels[name] = ManualMlp(net, self.update_dtype)
+        return kernel
 
+    @torch.no_grad()
     def update(self, actor: bool = True) -> dict[str, float]:
         """One DDPG step on a minibatch; `actor=False` fits the critic only (a warm-up after
         behaviour cloning, so a random critic does not drag a demonstrated actor away).
 
         Order as in Lillicrap et al. (Alg. 1) and CleanRL: the critic steps first, the actor's
-        gradient then goes through the updated critic, then both targets move by tau."""
+        gradient then goes through the updated critic, then both targets move by tau. Forward and
+        backward are written out (`ManualMlp`); `tests/test_ddpg.py` checks them against autograd."""
         c = self.config
-        obs, act, rew, nxt, term = self.buffer.sample(c.batch_size, self.rng)
-        # Two autocast regions: autocast caches the bf16 copy of each weight for the region, and
-        # the critic's weights change between the critic's step and the actor's loss.
-        with self.autocast():
-            with torch.no_grad():
-                q_next = self.critic_target(nxt, self.actor_target(nxt))
-                y = c.reward_scale * rew + c.gamma * (1.0 - term) * q_next
-            q = self.critic(obs, act)
-            critic_loss = torch.nn.functional.mse_loss(q, y)
-        _step(self.critic_opt, self.critic_params, critic_loss)
+        b = c.batch_size
+        obs, act, rew, nxt, term = self.buffer.sample(b, self.rng)
+        actor_k, critic_k = self._manual("actor"), self._manual("critic")
 
-        with self.autocast(), torch.set_grad_enabled(actor):
-            q_pi = self.critic(obs, self.actor(obs))
-            if c.bc_weight > 0.0 and self.demo_obs is not None and self.demo_act is not None:
-                idx = torch.from_numpy(self.rng.integers(0, self.demo_obs.shape[0], size=c.batch_size))
-                demo_pi = self.actor(torch.index_select(self.demo_obs, 0, idx))
-                bc = torch.nn.functional.mse_loss(demo_pi, torch.index_select(self.demo_act, 0, idx))
-                actor_loss = -q_pi.mean() / q_pi.detach().abs().mean().clamp_min(1e-6) + c.bc_weight * bc
-            else:
-                actor_loss = -q_pi.mean()
+        # critic: y = r + gamma (1 - terminated) Q'(s', mu'(s')), loss = mean (Q(s, a) - y)^2
+        a_next = torch.tanh(self._manual("actor_target").forward(nxt)[0])
+        q_next = self._manual("critic_target").forward(torch.cat([nxt, a_next], dim=1))[0].squeeze(1)
+        y = c.reward_scale * rew + c.gamma * (1.0 - term) * q_next
+        q_out, q_acts = critic_k.forward(torch.cat([obs, act], dim=1))
+        td = q_out.squeeze(1) - y
+        critic_loss = td.square().mean()
+        critic_k.backward(q_acts, (2.0 / b) * td.unsqueeze(1), weight_grads=True)
+        critic_k.step(self.critic_opt)
+
+        # actor: loss = -mean Q(s, mu(s)) through the updated critic (+ the BC term with demos)
+        use_bc = c.bc_weight > 0.0 and self.demo_obs is not None and self.demo_act is not None
+        actor_in = obs
+        if use_bc:
+            assert self.demo_obs is not None and self.demo_act is not None
+            idx = torch.from_numpy(self.rng.integers(0, self.demo_obs.shape[0], size=b))
+            demo_act = torch.index_select(self.demo_act, 0, idx)
+            actor_in = torch.cat([obs, torch.index_select(self.demo_obs, 0, idx)])  # one pass for both
+        z, a_acts = actor_k.forward(actor_in)
+        pi_all = torch.tanh(z)
+        pi = pi_all[:b]
+        qpi_out, qpi_acts = critic_k.forward(torch.cat([obs, pi], dim=1))
+        q_pi = qpi_out.squeeze(1)
+        if use_bc:
+            # DDPG + BC (Nair et al. 2018) with Q divided by mean |Q| (TD3+BC); the divisor is a constant
+            q_scale = q_pi.abs().mean().clamp_min(1e-6)
+            demo_pi = pi_all[b:]
+            bc = (demo_pi - demo_act).square().mean()
+            actor_loss = -q_pi.mean() / q_scale + c.bc_weight * bc
+            d_q = -1.0 / (b * float(q_scale))
+        else:
+            actor_loss = -q_pi.mean()
+            d_q = -1.0 / b
         if actor:
-            # the actor's parameters only: the critic's weight gradients of this loss are not needed
-            _step(self.actor_opt, self.actor_params, actor_loss)
+            # the critic's input gradient only: its weight gradients of this loss are not needed
+            d_pi = critic_k.backward(
+                qpi_acts, torch.full((b, 1), d_q), weight_grads=False, input_cols=slice(c.obs_dim, None)
+            )
+            assert d_pi is not None
+            if use_bc:
+                d_demo = (2.0 * c.bc_weight / demo_pi.numel()) * (demo_pi - demo_act)
+                d_pi = torch.cat([d_pi, d_demo])
+            actor_k.backward(a_acts, d_pi * (1.0 - pi_all.square()), weight_grads=True)  # tanh'
+            actor_k.step(self.actor_opt)
 
-        with torch.no_grad():
-            torch._foreach_lerp_(self._target_params, self._online_params, c.tau)  # Polyak
+        torch._foreach_lerp_(self._target_params, self._online_params, c.tau)  # Polyak
         self.state.updates += 1
         return {
-            "critic_loss": float(critic_loss.detach()),
-            "actor_loss": float(actor_loss.detach()),
-            "q_mean": float(q.detach().mean()),
+            "critic_loss": float(critic_loss),
+            "actor_loss": float(actor_loss),
+            "q_mean": float(q_out.mean()),
         }
 
     def ready(self) -> bool:
@@ -422,13 +510,6 @@ class DdpgAgent:
             },
             path,
         )
-
-
-def _step(opt: torch.optim.Optimizer, params: list[nn.Parameter], loss: torch.Tensor) -> None:
-    """Gradients of `loss` w.r.t. `params` only, then one optimizer step."""
-    for p, g in zip(params, torch.autograd.grad(loss, params), strict=True):
-        p.grad = g
-    opt.step()
 
 
 def save_checkpoint(obj: dict[str, Any], path: str | Path) -> None:

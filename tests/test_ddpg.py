@@ -202,3 +202,116 @@ def test_loading_an_old_optimizer_state_keeps_the_fused_kernel(tmp_path: Path) -
     back.update()  # the loaded moments step with the fused kernel
     with pytest.raises(ValueError, match="empty replay buffer"):
         DdpgAgent(back.config).update()
+
+
+def _reference_update(agent: DdpgAgent, opts: tuple[torch.optim.Adam, torch.optim.Adam]) -> None:
+    """The plain fp32 autograd DDPG update (as before issue #6), on the agent's own batches."""
+    c, actor_opt, critic_opt = agent.config, *opts
+    obs, act, rew, nxt, term = agent.buffer.sample(c.batch_size, agent.rng)
+    with torch.no_grad():
+        y = c.reward_scale * rew + c.gamma * (1.0 - term) * agent.critic_target(nxt, agent.actor_target(nxt))
+    critic_opt.zero_grad()
+    torch.nn.functional.mse_loss(agent.critic(obs, act), y).backward()
+    critic_opt.step()
+    actor_opt.zero_grad()
+    q_pi = agent.critic(obs, agent.actor(obs))
+    if c.bc_weight > 0.0 and agent.demo_obs is not None and agent.demo_act is not None:
+        idx = torch.from_numpy(agent.rng.integers(0, agent.demo_obs.shape[0], size=c.batch_size))
+        bc = torch.nn.functional.mse_loss(agent.actor(agent.demo_obs[idx]), agent.demo_act[idx])
+        (-q_pi.mean() / q_pi.detach().abs().mean().clamp_min(1e-6) + c.bc_weight * bc).backward()
+    else:
+        (-q_pi.mean()).backward()
+    actor_opt.step()
+    with torch.no_grad():
+        for net, tgt in ((agent.actor, agent.actor_target), (agent.critic, agent.critic_target)):
+            for p, pt in zip(net.parameters(), tgt.parameters(), strict=True):
+                pt.lerp_(p, c.tau)
+
+
+def _rel_err(x: torch.Tensor, ref: torch.Tensor) -> float:
+    return float((x - ref).norm() / ref.norm().clamp_min(1e-30))
+
+
+@pytest.mark.parametrize(
+    ("dtype", "bc_weight", "tol"), [("float32", 0.0, 1e-4), ("float32", 2.0, 1e-4), ("bfloat16", 0.0, 0.3)]
+)
+def test_hand_written_update_matches_autograd(dtype: str, bc_weight: float, tol: float) -> None:
+    """Issue #6: the update's forward and backward are written out (ManualMlp). Same seed, same
+    batches, 5 updates: how far every tensor of the four nets moved matches the plain fp32
+    autograd update, relative to that move (measured: fp32 <= 3e-6, bf16 0.01-0.15, where Adam
+    turns the rounding of near-zero gradients into whole steps)."""
+    cfg = {**SMALL, "hidden": (256, 256), "bc_weight": bc_weight}
+    fast = DdpgAgent(DdpgConfig(**cfg, update_dtype=dtype, seed=5))  # type: ignore[arg-type]
+    ref = DdpgAgent(DdpgConfig(**cfg, update_dtype="float32", seed=5))  # type: ignore[arg-type]
+    fast.buffer = ref.buffer = _filled(5).buffer
+    demos = np.random.default_rng(2).uniform(-1, 1, size=(40, 10)).astype(np.float32)
+    for agent in (fast, ref):  # the BC term (edge.training.demonstrate) when bc_weight > 0
+        agent.set_demonstrations(demos[:, :6], demos[:, 6:])
+    opts = (
+        torch.optim.Adam(ref.actor.parameters(), lr=1e-4),
+        torch.optim.Adam(ref.critic.parameters(), lr=1e-4),
+    )
+    names = ("actor", "critic", "actor_target", "critic_target")
+    start = {n: [p.detach().clone() for p in getattr(fast, n).parameters()] for n in names}
+    for _ in range(5):
+        fast.update()
+        _reference_update(ref, opts)
+    for n in names:
+        params = zip(getattr(fast, n).parameters(), getattr(ref, n).parameters(), start[n], strict=True)
+        for p, q, s0 in params:
+            assert _rel_err(p.detach() - s0, q.detach() - s0) < tol, n
+    actor_before = [p.detach().clone() for p in fast.actor.parameters()]
+    fast.update(actor=False)  # critic only (the warm-up after behaviour cloning)
+    assert all(torch.equal(p, q) for p, q in zip(fast.actor.parameters(), actor_before, strict=True))
+
+
+def test_bf16_gradients_match_fp32_autograd() -> None:
+    """One backward pass of a 3-layer critic in bf16 against fp32 autograd: every weight, bias and
+    input gradient within 10% (relative norm; measured 0.6-6%, as the autocast update had)."""
+    torch.manual_seed(0)
+    net = ddpg.mlp(10, (256, 256), 1)
+    kernel = ddpg.ManualMlp(net, torch.bfloat16)
+    x = torch.randn(64, 10)
+    d_out = torch.randn(64, 1)
+    out, acts = kernel.forward(x)
+    d_in = kernel.backward(acts, d_out, weight_grads=True, input_cols=slice(6, None))
+    xr = x.clone().requires_grad_(True)
+    expect = net(xr)
+    assert _rel_err(out, expect.detach()) < 0.02
+    *grads, gx = torch.autograd.grad((expect * d_out).sum(), [*net.parameters(), xr])
+    assert d_in is not None and _rel_err(d_in, gx[:, 6:]) < 0.1
+    for g, ref in zip(kernel.grads, grads, strict=True):
+        assert _rel_err(g, ref) < 0.1
+
+
+def test_update_sees_weights_changed_outside_it() -> None:
+    """The bf16 shadow weights follow their fp32 masters: after a load_state_dict (a retraining
+    swap, fine-tuning) or another optimizer's step (torch's fused Adam bumps no version counter)
+    the next update computes with the new weights, exactly as an agent built with them."""
+    cfg = {**SMALL, "hidden": (256, 256)}
+    a = DdpgAgent(DdpgConfig(**cfg, update_dtype="bfloat16", seed=1))  # type: ignore[arg-type]
+    b = DdpgAgent(DdpgConfig(**cfg, update_dtype="bfloat16", seed=2))  # type: ignore[arg-type]
+    a.buffer = b.buffer = _filled(1).buffer
+    a.update()  # a's shadows now hold a's weights
+    x = torch.from_numpy(np.random.default_rng(0).normal(size=(16, 6)).astype(np.float32))
+    bc = torch.optim.Adam(b.actor.parameters(), lr=1e-2, fused=True)
+    b.actor(x).square().sum().backward()
+    bc.step()
+    for name in ("actor", "critic", "actor_target", "critic_target"):
+        getattr(a, name).load_state_dict(getattr(b, name).state_dict())
+    a.rng, b.rng = np.random.default_rng(9), np.random.default_rng(9)
+    a.actor_opt, a.critic_opt = b.actor_opt, b.critic_opt  # b's fresh moments on a's parameters too
+    a.actor_opt.param_groups[0]["params"] = a.actor_params
+    a.critic_opt.param_groups[0]["params"] = a.critic_params
+    first = a.update()
+    b2 = DdpgAgent(DdpgConfig(**cfg, update_dtype="bfloat16", seed=2))  # type: ignore[arg-type]
+    b2.buffer = b.buffer
+    b2.actor.load_state_dict(b.actor.state_dict())
+    b2.rng = np.random.default_rng(9)
+    assert first == b2.update()
+    opt = torch.optim.Adam(a.actor.parameters(), lr=1e-2, fused=True)
+    a.actor(x).square().sum().backward()
+    opt.step()  # in place, no version bump
+    out, _ = a._manual("actor").forward(x)
+    with torch.no_grad():
+        assert torch.allclose(out, a.actor.net(x), atol=0.02 * float(a.actor.net(x).abs().max()))
