@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import threading
 from collections import deque
@@ -129,10 +130,26 @@ def declare_alive(session: zenoh.Session, run: str, role: str, ident: str) -> ze
     return session.liveliness().declare_token(keys.alive(run, role, ident))
 
 
+# Express puts (issue 7), off by default: a put would leave at once instead of riding in the
+# link's current batch (zenoh batches while a link is busy, at most
+# `transport/link/tx/queue/batching/time_limit`, 1 ms by default). Measured A/B on the 2 loaded
+# cores (docs/running.md, "Process priorities"): no gain in the round trip, the K = 4 lockstep rate
+# or the K = 16 real-time latency, and more CPU per message in the router and the APs (one write
+# per sample instead of one per batch), so the default keeps batching. "1" turns it on for A/B.
+EXPRESS_ENV = "DARWIN_ZENOH_EXPRESS"
+
+
+def express_puts() -> bool:
+    return os.environ.get(EXPRESS_ENV, "0") == "1"
+
+
 def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     """Commands, associations, truth and link states: reliable, and block rather than drop."""
     return session.declare_publisher(
-        key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+        key,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+        express=express_puts(),
     )
 
 

@@ -22,6 +22,8 @@ from proto.messages import (
     Command,
     EdgeEvent,
     Header,
+    LinkBatch,
+    LinkEntry,
     LinkState,
     Obstacle,
     RobotTruth,
@@ -87,7 +89,9 @@ def uplinks(draw):
 
 
 STRATEGIES = {
-    Clock: st.builds(Clock, h=headers, dt_s=floats(1e-6, 10), stop=st.booleans()),
+    Clock: st.builds(
+        Clock, h=headers, dt_s=floats(1e-6, 10), stop=st.booleans(), acks=st.sampled_from(["all", "edge"])
+    ),
     RobotTruth: st.builds(
         RobotTruth,
         h=headers,
@@ -123,6 +127,24 @@ STRATEGIES = {
         outage=st.booleans(),
         in_handover=st.booleans(),
         until_tick=counts,
+    ),
+    LinkBatch: st.builds(
+        LinkBatch,
+        h=headers,
+        ap_id=ids,
+        links=st.lists(
+            st.builds(
+                LinkEntry,
+                robot_id=ids,
+                snr_db=floats(-200, 200),
+                associated=st.booleans(),
+                outage=st.booleans(),
+                in_handover=st.booleans(),
+                until_tick=counts,
+            ),
+            max_size=4,
+            unique_by=lambda e: e.robot_id,
+        ),
     ),
     Association: st.builds(Association, h=headers, robot_id=ids, ap_id=ids),
     WorldLayout: st.builds(
@@ -160,7 +182,14 @@ STRATEGIES = {
         values=st.dictionaries(ids, floats(-1e12, 1e12), max_size=4),
         obstacles=st.lists(obstacles, max_size=3),
     ),
-    Ack: st.builds(Ack, h=headers, role=st.sampled_from(["robot", "ap", "edge", "world"]), ident=ids),
+    Ack: st.builds(
+        Ack,
+        h=headers,
+        role=st.sampled_from(["robot", "ap", "edge", "world"]),
+        ident=ids,
+        without_robots=st.lists(ids, max_size=3),
+        without_aps=st.lists(ids, max_size=3),
+    ),
 }
 
 
@@ -388,6 +417,8 @@ def test_keys_round_trip_and_runs_do_not_mix():
     assert keys.parse(keys.link("runA", "ap1", "r3")) == keys.ParsedKey(
         "runA", "link", robot_id="r3", ap_id="ap1"
     )
+    assert keys.parse(keys.links("runA", "ap2")) == keys.ParsedKey("runA", "links", ap_id="ap2")
+    assert keys.all_links("runA") == "darwin/runA/ap/*/links"
     assert keys.parse(keys.cmd("runB", "r0")).kind == "cmd"
     assert keys.parse(keys.alive("runA", "robot", "r0")).role == "robot"
     assert keys.uplink("a", "r0") != keys.uplink("b", "r0")
@@ -420,3 +451,57 @@ def test_freshness_drops_replays_and_accepts_restarts():
     assert fresh.check(restarted.header(1)) is None  # seq restarts with the new boot epoch
     assert fresh.check(old.header(3)) == "stale_boot"
     assert fresh.check(Stamper("other", "edge", 300).header(1)) == "foreign_run"
+
+
+def test_a_link_batch_is_its_link_states_and_a_bad_one_names_the_cause():
+    key, batch = next((k, m) for k, m in SAMPLES if isinstance(m, LinkBatch))
+    assert keys.parse(key).ap_id == "ap1"
+    got = decode(LinkBatch, encode(batch), ap_id="ap1")
+    states = got.states()
+    assert [s.robot_id for s in states] == ["r0", "r1"]
+    assert all(s.h == batch.h and s.ap_id == "ap1" and s.snr_db == 12.5 for s in states)
+    with pytest.raises(ProtoError, match="payload names 'ap1' but the key names 'ap2'"):
+        decode(LinkBatch, encode(batch), ap_id="ap2")
+    twice = msgspec.structs.replace(batch, links=[batch.links[0], batch.links[0]])
+    with pytest.raises(ProtoError, match=r"links\[1\].robot_id.*'r0' appears twice"):
+        decode(LinkBatch, encode(twice))
+
+
+def test_reliable_publishers_block_and_express_is_a_switch(monkeypatch):
+    """proto.runtime (issue 7): reliable publishers block rather than drop and batch by default;
+    DARWIN_ZENOH_EXPRESS=1 makes their puts express (sent at once). A burst across two keys
+    arrives complete and in order per key either way."""
+    import time
+
+    from proto import runtime
+    from tests.helpers import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = runtime.ZenohOptions(mode="router", connect=(), listen=(endpoint,))
+    client = runtime.ZenohOptions(mode="client", connect=(endpoint,))
+    with runtime.open_session(router) as rs, runtime.open_session(client) as cs:
+        inbox = runtime.Inbox()
+        try:
+            ch = inbox.subscribe(rs, "rt/**")
+            time.sleep(0.3)  # the subscription reaches the client
+            monkeypatch.delenv(runtime.EXPRESS_ENV, raising=False)
+            batched = runtime.reliable_publisher(cs, "rt/b")
+            monkeypatch.setenv(runtime.EXPRESS_ENV, "1")
+            fast = runtime.reliable_publisher(cs, "rt/a")
+            for i in range(100):
+                fast.put(str(i).encode())
+                batched.put(str(i).encode())
+            got: list = []
+            deadline = time.monotonic() + 5.0
+            while len(got) < 200 and time.monotonic() < deadline:
+                inbox.wait(0.1)
+                got += list(runtime.drain(ch))
+            for key, express in (("rt/a", True), ("rt/b", False)):
+                mine = [s for s in got if str(s.key_expr) == key]
+                assert [int(s.payload.to_bytes()) for s in mine] == list(range(100))
+                assert all(s.express == express for s in mine)
+                assert all(s.congestion_control == runtime.zenoh.CongestionControl.BLOCK for s in mine)
+            fast.undeclare()
+            batched.undeclare()
+        finally:
+            inbox.close()
