@@ -10,11 +10,15 @@ Step 3 of the lockstep tick (docs/architecture.md): for every robot's `RobotTrut
    AP the robot's radio is on; a truth without one (an older robot) counts as the strongest AP at
    the robot's pose, `twin.link.boot_ap_index`, which is where a radio starts);
 3. returns the `LinkState(tick=t)` of *its own* AP: snr_db, associated, outage (Eq. 12: associated
-   and SNR < lambda), in_handover and until_tick (associated and inside the handover delay).
+   and SNR < lambda), in_handover and until_tick (associated and inside the handover delay), and
+   keeps it for the tick's `LinkBatch`.
 
-Once links for all expected robots of tick t are out (or `ack_timeout_s` after the first truth of
-t), tick t is acked; a robot whose liveliness token went away is no longer waited for. Stale or duplicate frames (proto.stamp.Freshness on (boot, seq)) and ticks
-that do not advance a robot are dropped and counted, so a replayed burst never advances a stream.
+Once the links of every expected robot of tick t are in (or `ack_timeout_s` after the first truth
+of t), `due` returns tick t's `LinkBatch` (one message for all robots, issue 7) and, unless the
+clock said `acks="edge"`, its `Ack`; a robot whose liveliness token went away is no longer waited
+for. A truth for a tick already published (a late robot) goes out at once in a batch of its own.
+Stale or duplicate frames (proto.stamp.Freshness on (boot, seq)) and ticks that do not advance a
+robot are dropped and counted, so a replayed burst never advances a stream.
 
 World updates (`WorldLayout` revisions) move the shadows: `RadioTwin.set_obstacles` recomputes only
 the shelves that moved. For a measured campaign the rule is "measured + model difference": the
@@ -30,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from proto.messages import Ack, Clock, LinkState, RobotTruth, WorldLayout
+from proto.messages import Ack, AckMode, Clock, LinkBatch, LinkEntry, LinkState, RobotTruth, WorldLayout
 from proto.runtime import Counters
 from proto.stamp import Freshness, Stamper
 from twin.layout import from_wire
@@ -56,7 +60,8 @@ class _RobotLink:
 @dataclass
 class _Pending:
     first_seen_s: float
-    done: set[str] = field(default_factory=set)
+    done: set[str] = field(default_factory=set)  # expected robots whose link of the tick is in
+    links: list[LinkEntry] = field(default_factory=list)  # the tick's batch (every robot)
 
 
 class ApCore:
@@ -99,8 +104,10 @@ class ApCore:
         self.revision: int | None = None
         self.clock_tick = -1
         self._pending: dict[int, _Pending] = {}
+        self._late: list[tuple[int, LinkEntry]] = []  # links of ticks already published or left
         self._last_acked = -1
         self.stop_seen = False
+        self.ack_mode: AckMode = "all"  # the clock's (Clock.acks): "edge" = the APs do not ack
 
     # -- truth -> link state ---------------------------------------------------------------------
 
@@ -144,15 +151,8 @@ class ApCore:
         status = link.tracker.step(tick, snr_db, assoc)
         link.last_tick = tick
         self.counters.add("links")
-        if truth.robot_id in self.expected and tick > self._last_acked:
-            pending = self._pending.get(tick)
-            if pending is None:
-                pending = self._pending[tick] = _Pending(now_s)
-            pending.done.add(truth.robot_id)
         mine = status.assoc == self.ap_index
-        return LinkState(
-            h=self.stamper.header(tick, f"link/{truth.robot_id}"),
-            ap_id=self.ap_id,
+        entry = LinkEntry(
             robot_id=truth.robot_id,
             snr_db=float(status.snr_db[self.ap_index]),
             associated=mine,
@@ -160,12 +160,42 @@ class ApCore:
             in_handover=mine and status.in_handover,
             until_tick=status.until_tick if mine else tick,
         )
+        if tick > self._last_acked and tick >= self.clock_tick:
+            pending = self._pending.get(tick)
+            if pending is None:
+                pending = self._pending[tick] = _Pending(now_s)
+            pending.links.append(entry)
+            if truth.robot_id in self.expected:
+                pending.done.add(truth.robot_id)
+        else:
+            self._late.append((tick, entry))  # its tick's batch is out (or left): on its own
+        return LinkState(
+            h=self.stamper.header(tick, f"link/{truth.robot_id}"),
+            ap_id=self.ap_id,
+            robot_id=entry.robot_id,
+            snr_db=entry.snr_db,
+            associated=entry.associated,
+            outage=entry.outage,
+            in_handover=entry.in_handover,
+            until_tick=entry.until_tick,
+        )
 
     # -- lockstep acks ---------------------------------------------------------------------------
 
-    def due_acks(self, now_s: float) -> list[Ack]:
-        """Acks to publish now, oldest tick first: complete ticks, and ticks past the ack timeout."""
-        out: list[Ack] = []
+    def _batch(self, tick: int, links: list[LinkEntry]) -> LinkBatch:
+        # one seq stream for every batch of this AP: receivers see it rise batch after batch
+        return LinkBatch(h=self.stamper.header(tick, "links"), ap_id=self.ap_id, links=links)
+
+    def due(self, now_s: float) -> list[LinkBatch | Ack]:
+        """Messages to publish now, oldest tick first: late links (a batch per tick), then for each
+        complete tick, and each tick past the ack timeout, its batch and (acks "all") its ack."""
+        out: list[LinkBatch | Ack] = []
+        if self._late:
+            by_tick: dict[int, list[LinkEntry]] = {}
+            for tick, entry in self._late:
+                by_tick.setdefault(tick, []).append(entry)
+            self._late.clear()
+            out.extend(self._batch(tick, links) for tick, links in sorted(by_tick.items()))
         for tick in sorted(self._pending):
             p = self._pending[tick]
             complete = (self.expected - self.gone) <= p.done
@@ -175,12 +205,27 @@ class ApCore:
             if not complete:
                 self.counters.add("partial_ack")
             for older in [t for t in self._pending if t < tick]:
-                del self._pending[older]  # a newer tick is done: the clock has moved past these
+                # a newer tick is done: the clock has moved past these; their links still go out
+                out.append(self._batch(older, self._pending.pop(older).links))
                 self.counters.add("ack_skipped")
             del self._pending[tick]
             self._last_acked = tick
-            out.append(Ack(h=self.stamper.header(tick, "ack"), role="ap", ident=self.ap_id))
+            out.append(self._batch(tick, p.links))
+            if self.ack_mode == "all":
+                out.append(Ack(h=self.stamper.header(tick, "ack"), role="ap", ident=self.ap_id))
         return out
+
+    def truths_awaited(self) -> int:
+        """How many more truths the oldest open tick waits for (at least 1): the service's inbox
+        wakes once that many are queued, not once per robot (a wake-up costs ~0.1 ms)."""
+        live = self.expected - self.gone
+        if self._pending:
+            return max(1, len(live - self._pending[min(self._pending)].done))
+        return max(1, len(live))
+
+    def due_acks(self, now_s: float) -> list[Ack]:
+        """The acks among `due(now_s)` (tests of the ack rule)."""
+        return [m for m in self.due(now_s) if isinstance(m, Ack)]
 
     def robot_gone(self, rid: str) -> None:
         """A robot's liveliness token went away (it died or stopped): its ticks are not waited for."""
@@ -193,11 +238,14 @@ class ApCore:
         self.gone.discard(rid)
 
     def handle_clock(self, clock: Clock) -> None:
-        """The clock's tick: ticks it has left behind are no longer waited for."""
+        """The clock's tick: ticks it has left behind are no longer waited for (their links go
+        out with the next `due`, without an ack); its ack mode holds from now on."""
         self.clock_tick = max(self.clock_tick, clock.h.tick)
         self.stop_seen = self.stop_seen or clock.stop
+        if not clock.stop:
+            self.ack_mode = clock.acks
         for tick in [t for t in self._pending if t < self.clock_tick]:
-            del self._pending[tick]
+            self._late.extend((tick, entry) for entry in self._pending.pop(tick).links)
             self.counters.add("ack_abandoned")
 
     # -- world -----------------------------------------------------------------------------------

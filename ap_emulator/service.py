@@ -3,8 +3,9 @@
 Subscribes to `darwin/<run>/robot/*/truth` (FIFO: a truth must not be lost to a ring, it advances
 the replay stream), `darwin/<run>/world` (layout revisions; the current one is queried at start,
 so a late joiner knows the layout), `darwin/<run>/clock` and the robots' liveliness tokens (a robot
-that is gone is not waited for); publishes
-`darwin/<run>/ap/<aid>/link/<rid>` per robot per tick and `darwin/<run>/ack/ap/<aid>` once per tick.
+that is gone is not waited for); publishes one `LinkBatch` per tick on `darwin/<run>/ap/<aid>/links`
+(every robot's link state of the tick, issue 7) and, unless the clock says `acks="edge"`,
+`darwin/<run>/ack/ap/<aid>` once per tick.
 Every subscription is a `proto.runtime.Inbox` channel (the zenoh callback only appends); the loop
 blocks on the inbox until something arrives, then drains it with try_recv (issue 7: no polling).
 Malformed frames are logged (the first few per reason), counted and skipped.
@@ -23,12 +24,12 @@ import zenoh
 from ap_emulator.core import ApCore
 from proto import keys, runtime
 from proto.codec import ProtoError, decode, encode
-from proto.messages import Clock, RobotTruth, WorldLayout
+from proto.messages import Ack, Clock, RobotTruth, WorldLayout
 
 MAX_LOGGED_PER_REASON = 5
 WORLD_QUERY_TIMEOUT_S = 2.0
 # Longest block on the inbox with nothing arriving: bounds how late a stop or an ack timeout
-# (ApCore.due_acks, a wall-clock rule) is seen.
+# (ApCore.due, a wall-clock rule) is seen.
 MAX_WAIT_S = 0.02
 
 
@@ -72,12 +73,9 @@ class _Loop:
             self.bad("malformed_truth", key, exc)
             return
         try:
-            link = self.core.handle_truth(truth, self.now())
+            self.core.handle_truth(truth, self.now())  # kept for the tick's batch (`publish_due`)
         except ValueError as exc:  # a frame the rules refuse must not end the AP
             self.bad("refused_truth", key, exc)
-            return
-        if link is not None:
-            self.publisher(keys.link(self.core.run, self.core.ap_id, truth.robot_id)).put(encode(link))
 
     def on_world(self, payload: bytes, key: str) -> None:
         try:
@@ -119,9 +117,12 @@ class _Loop:
         else:
             self.core.robot_back(parsed.ident)
 
-    def acks(self) -> None:
-        for ack in self.core.due_acks(self.now()):
-            self.publisher(keys.ack(self.core.run, "ap", self.core.ap_id)).put(encode(ack))
+    def publish_due(self) -> None:
+        """The link batches (and acks) of every tick that is complete or past its timeout."""
+        run, aid = self.core.run, self.core.ap_id
+        for msg in self.core.due(self.now()):
+            key = keys.ack(run, "ap", aid) if isinstance(msg, Ack) else keys.links(run, aid)
+            self.publisher(key).put(encode(msg))
 
     def query_world(self) -> None:
         key = keys.world(self.core.run)
@@ -170,8 +171,9 @@ def serve(
             for sample in runtime.drain(truth_sub, limit=4096):
                 busy = True
                 loop.on_truth(sample)
-            loop.acks()
-            if not busy:
+            loop.publish_due()
+            truth_sub.wake_at = core.truths_awaited()
+            if not busy and len(truth_sub) < truth_sub.wake_at:
                 inbox.wait(MAX_WAIT_S)
     finally:
         token.undeclare()

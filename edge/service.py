@@ -21,8 +21,8 @@ from sensor frames (docs/architecture.md, "Module placement in the edge").
 Lockstep (docs/architecture.md, step 4): after `Clock(t)` the edge waits until every live robot's
 uplink of `t` and every live AP's link state for (robot, `t`) have arrived, or `tick_timeout_s`
 passed (a newer clock tick also closes `t` at once), then gates and serves every robot, publishes
-`Command(for_tick=t+1)` and `Association` where the downlink is usable, and finally
-`Ack(role="edge")`. A robot whose liveliness token vanishes is dead: the edge stops waiting for
+`Command(for_tick=t+1)` where the downlink is usable (and `Association` when a robot's chosen AP
+changes), and finally `Ack(role="edge")`. A robot whose liveliness token vanishes is dead: the edge stops waiting for
 it, publishes an "error" event naming it and serves the others. A robot that misses two deadlines
 in a row without a token is not waited for until it sends again (one slow robot cannot halve the
 run's tick rate).
@@ -59,6 +59,7 @@ from proto.messages import (
     Clock,
     Command,
     EdgeEvent,
+    LinkBatch,
     LinkState,
     Obstacle,
     Uplink,
@@ -162,6 +163,7 @@ class _Robot:
     prev_cmd: DriveCommand = STOP
     pose: Pose2D | None = None  # newest odometry pose
     ap_id: str = ""  # the AP the edge last commanded
+    assoc_sent: str = ""  # the AP of the last Association published (sent on a change only)
     dead: bool = False
     alive_seen: bool = False
     missed: int = 0  # consecutive lockstep deadlines missed
@@ -265,6 +267,8 @@ class EdgeCore:
         self._open_tick = -1
         self._served: set[str] = set()
         self._commanded: list[str] = []
+        self._uplinks_in: set[str] = set()  # robots whose uplink of the open tick was in when served
+        self._aps_heard: dict[int, set[str]] = {}  # tick -> APs whose link batch of it arrived
 
     # -- messages out -------------------------------------------------------------------------------
     def event(
@@ -327,6 +331,14 @@ class EdgeCore:
                 )
             ]
         return []
+
+    def on_links(self, batch: LinkBatch) -> list[tuple[str, _Msg]]:
+        """One AP's link states of a tick (issue 7: one message per AP and tick), entry by entry."""
+        self._aps_heard.setdefault(batch.h.tick, set()).add(batch.ap_id)
+        out: list[tuple[str, _Msg]] = []
+        for ls in batch.states():
+            out.extend(self.on_link(ls))
+        return out
 
     def mark_alive(self, robot_id: str, alive: bool, tick: int) -> list[tuple[str, _Msg]]:
         r = self.robots.get(robot_id)
@@ -484,6 +496,8 @@ class EdgeCore:
         self.times.ticks += 1
         self.last_tick = tick
         out.publish.append(self.ack(tick))
+        for old in [t for t in self._aps_heard if t <= tick]:
+            del self._aps_heard[old]
         return out
 
     def update_twin(self, tick: int | None = None) -> list[tuple[str, _Msg]]:
@@ -555,29 +569,24 @@ class EdgeCore:
         # Module 2: the trigger on the confirmed obstacles of D_t
         confirmed = self.instance.confirmed()
         fired = self.trigger.step(tick, confirmed)
-        every = max(1, self.settings.twin_event_every)
-        if tick % every == 0:
-            pub.append(
-                self.event(
-                    tick,
-                    "twin_instance",
-                    obstacles=self._obstacles(confirmed),
-                    values={"tick": tick, "obstacles": len(confirmed)},
-                )
-            )
+        # One event per tick (issue 7: every put costs ~0.1 ms): the twin instance D_t with its
+        # Module 2 similarity, or on the ticks between two twin instances (`twin_event_every`)
+        # the similarity alone.
         s = min(self.trigger.last_s_previous, self.trigger.last_s_reference)
-        pub.append(
-            self.event(
-                tick,
-                "similarity",
-                similarity=float(np.clip(s, 0.0, 1.0)),
-                values={
-                    "tick": tick,
-                    "s_previous": self.trigger.last_s_previous,
-                    "s_reference": self.trigger.last_s_reference,
-                },
+        values = {
+            "tick": tick,
+            "s_previous": self.trigger.last_s_previous,
+            "s_reference": self.trigger.last_s_reference,
+        }
+        similarity = float(np.clip(s, 0.0, 1.0))
+        if tick % max(1, self.settings.twin_event_every) == 0:
+            values["obstacles"] = len(confirmed)
+            twin = self._obstacles(confirmed)
+            pub.append(
+                self.event(tick, "twin_instance", similarity=similarity, values=values, obstacles=twin)
             )
-        )
+        else:
+            pub.append(self.event(tick, "similarity", similarity=similarity, values=values))
         if fired is not None:
             pub.extend(self._on_trigger(tick, fired, bucket.poses))
         while self._pending_safety and self._pending_safety[0][0] <= tick:
@@ -688,12 +697,15 @@ class EdgeCore:
                     ),
                 )
             )
-            pub.append(
-                (
-                    keys.assoc(self.run, r.rid),
-                    Association(h=self.stamper.header(tick, f"assoc/{r.rid}"), robot_id=r.rid, ap_id=ap),
+            if ap != r.assoc_sent:
+                # the chosen AP travels in every command; its own record only when it changes
+                r.assoc_sent = ap
+                pub.append(
+                    (
+                        keys.assoc(self.run, r.rid),
+                        Association(h=self.stamper.header(tick, f"assoc/{r.rid}"), robot_id=r.rid, ap_id=ap),
+                    )
                 )
-            )
             served.append(r.rid)
             if stopped:
                 pub.extend(self._on_safety_stop(tick, r, lv, av))
@@ -988,7 +1000,7 @@ class EdgeService:
         key = str(sample.key_expr)
         try:
             parsed = keys.parse(key)
-            return decode(cls, sample.payload.to_bytes(), robot_id=parsed.robot_id)
+            return decode(cls, sample.payload.to_bytes(), robot_id=parsed.robot_id, ap_id=parsed.ap_id)
         except (ProtoError, keys.KeyExprError) as exc:
             self.malformed += 1
             self.publish(
@@ -1006,11 +1018,9 @@ class EdgeService:
             "clock": inbox.subscribe(self.session, keys.clock(run), 4096),
             # sensor frames and link states keep the newest (a ring): the oldest are dropped
             "uplink": inbox.subscribe(self.session, keys.all_uplink(run), 64 * n_robots),
-            # link states (K x M a tick) wake the loop only while a frame waits for them (below);
-            # otherwise the next clock or uplink drains them
-            "link": inbox.subscribe(
-                self.session, keys.all_links(run), 64 * n_robots * max(core.n_aps, 1), wake=False
-            ),
+            # link batches (one per AP a tick) wake the loop only while a frame waits for them
+            # (below); otherwise the next clock or uplink drains them
+            "link": inbox.subscribe(self.session, keys.all_links(run), 64 * max(core.n_aps, 1), wake=False),
         }
         alive_robots = inbox.liveliness(self.session, f"{keys.run_prefix(run)}/alive/robot/*")
         alive_aps = inbox.liveliness(self.session, f"{keys.run_prefix(run)}/alive/ap/*")
@@ -1035,9 +1045,9 @@ class EdgeService:
                 got |= self._drain_clocks(clocks, tick_hint)
                 for sample in runtime.drain(subs["link"]):
                     got = True
-                    ls = self._decode(sample, LinkState, tick_hint)
-                    if ls is not None:
-                        self.publish(core.on_link(ls))
+                    batch = self._decode(sample, LinkBatch, tick_hint)
+                    if batch is not None:
+                        self.publish(core.on_links(batch))
                 for sample in runtime.drain(subs["uplink"]):
                     got = True
                     up = self._decode(sample, Uplink, tick_hint)

@@ -13,7 +13,7 @@ from typing import TypeVar
 import msgspec
 import numpy as np
 
-from proto.messages import MESSAGE_TYPES, SCHEMA_VERSION, Message, Uplink, _Msg
+from proto.messages import MESSAGE_TYPES, SCHEMA_VERSION, LinkBatch, Message, Uplink, _Msg
 
 MAX_FRAME_BYTES = 1 << 20  # an uplink with 8192 columns is ~37 kB; nothing legitimate nears 1 MiB
 
@@ -53,25 +53,32 @@ def encode(msg: _Msg) -> bytes:
     return _ENCODER.encode(msg)
 
 
-def decode(cls: type[M], data: bytes | bytearray | memoryview, *, robot_id: str | None = None) -> M:
+def decode(
+    cls: type[M],
+    data: bytes | bytearray | memoryview,
+    *,
+    robot_id: str | None = None,
+    ap_id: str | None = None,
+) -> M:
     """Decode `data` as message type `cls`.
 
-    `robot_id`, when given, is the robot id taken from the key expression: a payload that names
-    another robot is rejected (a frame published on the wrong key is foreign, not just odd).
+    `robot_id` (`ap_id`), when given, is the robot (AP) id taken from the key expression: a
+    payload that names another one is rejected (a frame published on the wrong key is foreign,
+    not just odd).
     """
     name = cls.__struct_config__.tag
     try:
         raw = bytes(data)
     except Exception as exc:  # noqa: BLE001 - any non-bytes input is a decode error by contract
         raise ProtoError(name, "<frame>", f"not bytes: {type(data).__name__}") from exc
-    return _check(name, raw, _decode(name, _DECODERS[cls], raw), robot_id)
+    return _check(name, raw, _decode(name, _DECODERS[cls], raw), robot_id, ap_id)
 
 
-def decode_any(data: bytes, *, robot_id: str | None = None) -> Message:
+def decode_any(data: bytes, *, robot_id: str | None = None, ap_id: str | None = None) -> Message:
     """Decode a frame of any message type (its `msg` tag says which)."""
     raw = bytes(data)
     msg = _decode("message", _ANY_DECODER, raw)
-    return _check(msg.__struct_config__.tag, raw, msg, robot_id)
+    return _check(msg.__struct_config__.tag, raw, msg, robot_id, ap_id)
 
 
 def _decode(name: str, decoder: msgspec.msgpack.Decoder, raw: bytes) -> _Msg:
@@ -111,13 +118,19 @@ def _field_and_reason(exc: Exception) -> tuple[str, str]:
     return (where or "<frame>"), reason
 
 
-def _check(name: str, raw: bytes, msg: _Msg, robot_id: str | None) -> _Msg:
+def _check(name: str, raw: bytes, msg: _Msg, robot_id: str | None, ap_id: str | None = None) -> _Msg:
     if msg.h.v != SCHEMA_VERSION:
         raise ProtoError(name, "h.v", f"unknown schema version {msg.h.v}; this build reads {SCHEMA_VERSION}")
-    if robot_id is not None:
-        payload_id = getattr(msg, "robot_id", None)
-        if payload_id is not None and payload_id != robot_id:
-            raise ProtoError(name, "robot_id", f"payload names {payload_id!r} but the key names {robot_id!r}")
+    for field, key_id in (("robot_id", robot_id), ("ap_id", ap_id)):
+        payload_id = getattr(msg, field, None) if key_id is not None else None
+        if payload_id is not None and payload_id != key_id:
+            raise ProtoError(name, field, f"payload names {payload_id!r} but the key names {key_id!r}")
+    if isinstance(msg, LinkBatch):
+        seen: set[str] = set()
+        for i, entry in enumerate(msg.links):
+            if entry.robot_id in seen:
+                raise ProtoError(name, f"links[{i}].robot_id", f"robot {entry.robot_id!r} appears twice")
+            seen.add(entry.robot_id)
     if isinstance(msg, Uplink):
         _check_array(name, "laser", msg.laser, msg.laser_n)
         _check_array(name, "camera", msg.camera, msg.camera_n)

@@ -6,13 +6,18 @@
 | darwin/<run>/robot/<rid>/truth      | true pose (physics channel)  | robot        |
 | darwin/<run>/robot/<rid>/uplink     | sensor frame                 | robot        |
 | darwin/<run>/robot/<rid>/cmd        | downlink command             | edge         |
-| darwin/<run>/ap/<aid>/link/<rid>    | link state for one robot     | AP           |
+| darwin/<run>/ap/<aid>/links         | one tick's link states       | AP           |
 | darwin/<run>/edge/assoc/<rid>       | chosen AP for a robot        | edge         |
 | darwin/<run>/world                  | layout (queryable + updates) | world keeper |
 | darwin/<run>/world/op               | obstacle requests (query)    | CLI          |
 | darwin/<run>/edge/event             | edge events                  | edge         |
 | darwin/<run>/alive/<role>/<id>      | liveliness token             | all          |
-| darwin/<run>/ack/<role>/<id>        | lockstep: tick done          | all          |
+| darwin/<run>/ack/<role>/<id>        | lockstep: tick done          | all / edge   |
+
+Issue 7: an AP publishes one `LinkBatch` per tick on `ap/<aid>/links` (every robot's link state of
+the tick) instead of one `LinkState` per robot on `ap/<aid>/link/<rid>`; `link()` and the "link"
+kind stay readable for tools that still publish single link states. In lockstep with an edge only
+the edge acks (`Clock(acks="edge")`).
 """
 
 from __future__ import annotations
@@ -56,7 +61,12 @@ def cmd(run: str, robot_id: str) -> str:
     return f"{run_prefix(run)}/robot/{check_id('robot id', robot_id)}/cmd"
 
 
+def links(run: str, ap_id: str) -> str:
+    return f"{run_prefix(run)}/ap/{check_id('AP id', ap_id)}/links"
+
+
 def link(run: str, ap_id: str, robot_id: str) -> str:
+    """A single robot's link state (before issue 7; no process of ours publishes it now)."""
     return f"{run_prefix(run)}/ap/{check_id('AP id', ap_id)}/link/{check_id('robot id', robot_id)}"
 
 
@@ -102,7 +112,8 @@ def all_uplink(run: str) -> str:
 
 
 def all_links(run: str) -> str:
-    return f"{run_prefix(run)}/ap/*/link/*"
+    """Every AP's link batches."""
+    return f"{run_prefix(run)}/ap/*/links"
 
 
 def all_assoc(run: str) -> str:
@@ -116,7 +127,7 @@ def all_alive(run: str) -> str:
 @dataclass(frozen=True)
 class ParsedKey:
     run: str
-    kind: str  # clock, truth, uplink, cmd, link, assoc, world, world_op, edge_event, alive, ack
+    kind: str  # clock, truth, uplink, cmd, links, link, assoc, world, world_op, edge_event, alive, ack
     robot_id: str | None = None
     ap_id: str | None = None
     role: str | None = None
@@ -136,6 +147,8 @@ def parse(key: str) -> ParsedKey:
                 return ParsedKey(run, "clock")
             case ["robot", rid, ("truth" | "uplink" | "cmd") as kind]:
                 return ParsedKey(run, kind, robot_id=check_id("robot id", rid))
+            case ["ap", aid, "links"]:
+                return ParsedKey(run, "links", ap_id=check_id("AP id", aid))
             case ["ap", aid, "link", rid]:
                 return ParsedKey(
                     run, "link", robot_id=check_id("robot id", rid), ap_id=check_id("AP id", aid)

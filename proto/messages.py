@@ -22,6 +22,7 @@ MAX_LASER_RAYS = 4096
 MAX_CAMERA_COLUMNS = 8192
 MAX_OBSTACLES = 10_000
 MAX_TEXT = 4096
+MAX_ROBOTS = 4096  # entries of one LinkBatch (one per robot of the run)
 
 # Scalar types with bounds. Ids are safe in key expressions: no '/', '*', '$', '?', '#'.
 Id = Annotated[str, msgspec.Meta(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
@@ -53,11 +54,20 @@ class _Msg(msgspec.Struct, forbid_unknown_fields=True, frozen=True, tag_field="m
     h: Header
 
 
+AckMode = Literal["all", "edge"]
+
+
 class Clock(_Msg, tag="clock"):
-    """The lockstep clock: every process steps to `h.tick`. `stop` ends the run."""
+    """The lockstep clock: every process steps to `h.tick`. `stop` ends the run.
+
+    `acks` says who acks the tick (docs/architecture.md, "The lockstep tick"): "all" (every robot,
+    AP and the edge) or "edge" (lockstep with an edge: the edge's ack implies the robots' and the
+    APs', since it waits for their uplinks and link states; robots and APs then publish none).
+    """
 
     dt_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)]
     stop: bool = False
+    acks: AckMode = "all"
 
 
 class RobotTruth(_Msg, tag="truth"):
@@ -115,7 +125,10 @@ class Command(_Msg, tag="cmd"):
 
 
 class LinkState(_Msg, tag="link"):
-    """One AP's view of one robot's link for one tick (Eq. 12 outage, handover delay)."""
+    """One AP's view of one robot's link for one tick (Eq. 12 outage, handover delay).
+
+    On the wire inside a `LinkBatch` (one per AP per tick); receivers handle the entries as
+    LinkStates. A single LinkState still decodes on the old per-robot key (`keys.link`)."""
 
     ap_id: Id
     robot_id: Id
@@ -124,6 +137,47 @@ class LinkState(_Msg, tag="link"):
     outage: bool  # associated and snr_db < lambda
     in_handover: bool  # associated and still inside the handover delay
     until_tick: Count  # first tick at which the link is usable again (== tick when usable now)
+
+
+class LinkEntry(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """One robot's link in a `LinkBatch`: a `LinkState` without the header and the AP."""
+
+    robot_id: Id
+    snr_db: Db
+    associated: bool
+    outage: bool
+    in_handover: bool
+    until_tick: Count
+
+
+class LinkBatch(_Msg, tag="links"):
+    """One AP's link states of tick `h.tick`, one entry per robot, in one message (issue 7).
+
+    An AP publishes one batch per tick once it has every live robot's truth of the tick (or at its
+    ack timeout, with the robots it has; a truth that comes later goes out in a batch of its own).
+    One message instead of K: each put and each delivery cost ~0.1 ms of CPU, whatever its size.
+    Receivers read it as the `LinkState`s it carries (`states()`), as they read single ones before.
+    """
+
+    ap_id: Id
+    links: Annotated[list[LinkEntry], msgspec.Meta(max_length=MAX_ROBOTS)]
+
+    def states(self) -> list[LinkState]:
+        """The entries as `LinkState`s, each with the batch's header (its seq rises per batch, so
+        a per-robot freshness check still sees one strictly rising seq per AP)."""
+        return [
+            LinkState(
+                h=self.h,
+                ap_id=self.ap_id,
+                robot_id=e.robot_id,
+                snr_db=e.snr_db,
+                associated=e.associated,
+                outage=e.outage,
+                in_handover=e.in_handover,
+                until_tick=e.until_tick,
+            )
+            for e in self.links
+        ]
 
 
 class Association(_Msg, tag="assoc"):
@@ -201,10 +255,16 @@ class Ack(_Msg, tag="ack"):
     Robots ack after publishing truth and uplink, APs after publishing link states, the edge after
     publishing (or deliberately withholding) every command for the tick. The clock advances once
     every expected ack has arrived, or after a timeout that counts the tick as lost for the laggard.
+    Under `Clock(acks="edge")` only the edge acks (see `Clock`).
     """
 
     role: Literal["robot", "ap", "edge", "world"]
     ident: Id
+    # The edge's ack only: the robots whose uplink and the APs whose link states of the tick it
+    # did not have when it closed the tick (its timeout). Under `Clock(acks="edge")` the clock
+    # counts the tick as lost for each of them, as it would have for their missing acks.
+    without_robots: Annotated[list[Id], msgspec.Meta(max_length=MAX_ROBOTS)] = []
+    without_aps: Annotated[list[Id], msgspec.Meta(max_length=MAX_ROBOTS)] = []
 
 
 MESSAGE_TYPES: tuple[type[_Msg], ...] = (
@@ -213,6 +273,7 @@ MESSAGE_TYPES: tuple[type[_Msg], ...] = (
     Uplink,
     Command,
     LinkState,
+    LinkBatch,
     Association,
     WorldLayout,
     WorldOp,
@@ -227,6 +288,7 @@ Message = (
     | Uplink
     | Command
     | LinkState
+    | LinkBatch
     | Association
     | WorldLayout
     | WorldOp

@@ -11,6 +11,8 @@ from proto.messages import (
     Clock,
     Command,
     EdgeEvent,
+    LinkBatch,
+    LinkEntry,
     LinkState,
     Obstacle,
     RobotTruth,
@@ -115,4 +117,22 @@ def sample_messages(run: str, tick: int = 1) -> list[tuple[str, _Msg]]:
             ),
         ),
         (keys.ack(run, "robot", "r0"), Ack(h=st["r0"].header(tick, "ack"), role="robot", ident="r0")),
+        (
+            keys.links(run, "ap1"),
+            LinkBatch(
+                h=st["ap1"].header(tick, "links"),
+                ap_id="ap1",
+                links=[
+                    LinkEntry(
+                        robot_id=rid,
+                        snr_db=12.5,
+                        associated=True,
+                        outage=False,
+                        in_handover=False,
+                        until_tick=tick,
+                    )
+                    for rid in ("r0", "r1")
+                ],
+            ),
+        ),
     ]

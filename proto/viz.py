@@ -42,6 +42,7 @@ from proto.messages import (
     Clock,
     Command,
     EdgeEvent,
+    LinkBatch,
     LinkState,
     Obstacle,
     RobotTruth,
@@ -788,6 +789,8 @@ class VizLogger:
             self.rec.log(path, rr.SeriesLines(names=["lv_mps", "av_radps"]), static=True)
             self._cmd_named.add(rid)
         self._scalar(path, [msg.lv_mps, msg.av_radps])
+        # the chosen AP travels in every command (the edge's Association only on a change)
+        self._scalar(link_path(rid, "assoc"), float(self.scene.ap_index(msg.ap_id)))
         if msg.stop:
             self.rec.log(LOG_EVENTS, rr.TextLog(f"{rid}: stop command for tick {msg.for_tick}", level="WARN"))
 
@@ -801,6 +804,10 @@ class VizLogger:
             fs.assoc_links += 1
             fs.outage_links += int(msg.outage)
             self._stats_tick = max(self._stats_tick, msg.h.tick)
+
+    def _links(self, msg: LinkBatch) -> None:
+        for ls in msg.states():
+            self._link(ls)
 
     def _assoc(self, msg: Association) -> None:
         self._scalar(link_path(msg.robot_id, "assoc"), float(self.scene.ap_index(msg.ap_id)))
@@ -830,7 +837,7 @@ class VizLogger:
             self._scalar(edge_path("similarity"), msg.similarity)
         if msg.kind == "trigger":
             self._scalar(edge_path("trigger"), 1.0)
-        elif msg.kind == "similarity":
+        elif msg.kind in ("similarity", "twin_instance") and msg.similarity is not None:
             self._scalar(edge_path("trigger"), 0.0)
         if "reward" in msg.values and msg.robot_id:
             self.log_reward(msg.robot_id, msg.h.tick, msg.values["reward"])
@@ -919,6 +926,7 @@ _HANDLERS = {
     Uplink: VizLogger._uplink,
     Command: VizLogger._command,
     LinkState: VizLogger._link,
+    LinkBatch: VizLogger._links,
     Association: VizLogger._assoc,
     WorldLayout: VizLogger._world,
     WorldOpReply: VizLogger._world_reply,

@@ -29,7 +29,7 @@ from typing import Protocol
 
 from proto import keys
 from proto.codec import ProtoError, decode_any, encode
-from proto.messages import Ack, Clock, Message, RobotTruth
+from proto.messages import Ack, Clock, LinkBatch, Message, RobotTruth
 from proto.stamp import Stamper
 
 log = logging.getLogger("darwin.clock")
@@ -325,14 +325,16 @@ class ZenohClockTransport:
                 key = str(sample.key_expr)
                 try:
                     parsed = keys.parse(key)
-                    out.append(decode_any(sample.payload.to_bytes(), robot_id=parsed.robot_id))
+                    msg = decode_any(sample.payload.to_bytes(), robot_id=parsed.robot_id, ap_id=parsed.ap_id)
+                    # an AP's batch is read as the link states it carries (the summary's input)
+                    out.extend(msg.states() if isinstance(msg, LinkBatch) else (msg,))
                 except (ProtoError, keys.KeyExprError) as exc:
                     parts = key.split("/")
                     # the stream: truth, link, ack, ... (the last chunk that is not an id)
                     stream = next(
                         (
                             p
-                            for p in ("truth", "uplink", "cmd", "link", "ack", "event", "world")
+                            for p in ("truth", "uplink", "cmd", "links", "link", "ack", "event", "world")
                             if p in parts
                         ),
                         "other",

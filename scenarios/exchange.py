@@ -33,7 +33,7 @@ def serve_echo(session: zenoh.Session, run: str, stop, counters: runtime.Counter
                 key = str(sample.key_expr)
                 try:
                     parsed = keys.parse(key)
-                    msg = decode_any(sample.payload.to_bytes(), robot_id=parsed.robot_id)
+                    msg = decode_any(sample.payload.to_bytes(), robot_id=parsed.robot_id, ap_id=parsed.ap_id)
                 except (ProtoError, keys.KeyExprError) as exc:
                     counters.add("malformed")
                     print(f"echo: dropped {key}: {exc}", file=sys.stderr, flush=True)

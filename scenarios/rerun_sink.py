@@ -43,13 +43,13 @@ from edge.reward import reward_terms
 from edge.state import pool_laser
 from proto import keys, runtime, viz
 from proto.codec import ProtoError, decode_any
-from proto.messages import LinkState, RobotTruth, Uplink
+from proto.messages import LinkBatch, LinkState, RobotTruth, Uplink
 from twin.scenario import Scenario, ScenarioError, load_scenario, with_robot_count
 
 SKIPPED_KINDS = ("alive", "ack", "world_op")  # liveliness and lockstep plumbing: nothing to draw
 # Keys whose frames carry one seq stream that the sink sees in full. Not "world": the keeper's
 # layout seq also counts the query replies it sends to others, so its gaps are not losses.
-GAP_KINDS = ("clock", "truth", "uplink", "cmd", "link", "assoc", "edge_event")
+GAP_KINDS = ("clock", "truth", "uplink", "cmd", "links", "link", "assoc", "edge_event")
 RING_SIZE = 1 << 14  # K = 16 robots, 2 APs: ~70 small frames a tick, so > 200 ticks of slack
 UPLINK_RING_SIZE = 1 << 12  # ~9.4 kB each: at most ~40 MB queued
 POLL_S = 0.02  # the main loop drains every stream this often (they do not wake it)
@@ -356,7 +356,7 @@ class Recorder:
         if parsed.kind in SKIPPED_KINDS:
             return
         try:
-            msg = decode_any(payload, robot_id=parsed.robot_id)
+            msg = decode_any(payload, robot_id=parsed.robot_id, ap_id=parsed.ap_id)
         except ProtoError as exc:
             self._malformed(key, str(exc))
             return
@@ -367,9 +367,11 @@ class Recorder:
         if parsed.kind in GAP_KINDS:
             self._check_gap(key, msg.h.boot, msg.h.seq)
         try:
-            self.viz.log(msg)
-            if self.rewards is not None:
-                self.rewards.observe(msg)
+            # an AP's batch is logged as the link states it carries, one by one, as before issue 7
+            for item in msg.states() if isinstance(msg, LinkBatch) else (msg,):
+                self.viz.log(item)
+                if self.rewards is not None:
+                    self.rewards.observe(item)
         except Exception as exc:  # noqa: BLE001 - a logging failure is reported, not fatal
             self._malformed(key, f"could not log {type(msg).__name__}: {type(exc).__name__}: {exc}")
 
@@ -407,7 +409,8 @@ class Sink:
             inbox.subscribe(session, keys.all_uplink(run), UPLINK_RING_SIZE, wake=False),
             inbox.subscribe(session, keys.all_truth(run), RING_SIZE, wake=False),
             inbox.subscribe(session, f"{prefix}/robot/*/cmd", RING_SIZE, wake=False),
-            inbox.subscribe(session, keys.all_links(run), RING_SIZE, wake=False),
+            # link batches, and single link states from tools that still publish them
+            inbox.subscribe(session, f"{prefix}/ap/**", RING_SIZE, wake=False),
             inbox.subscribe(session, f"{prefix}/edge/**", RING_SIZE, wake=False),
             inbox.subscribe(session, keys.clock(run), 1024, wake=False),
             inbox.subscribe(session, keys.world(run), 1024, wake=False),

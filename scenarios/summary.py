@@ -1,6 +1,7 @@
 """The run summary, built only from the messages a launcher sees on the wire (pure, no I/O).
 
-Fed with `RobotTruth` (reached, collisions, steps, association), `LinkState` (outage, Eq. 12),
+Fed with `RobotTruth` (reached, collisions, steps, association), `LinkState` (outage, Eq. 12; or
+the `LinkBatch` that carries them),
 `EdgeEvent` (frames dropped and delayed by the gate, triggers, retrains, swaps, safety stops) and
 `WorldLayout` (the true layout's revision history, for time to adapt), plus what the launcher and
 the clock know (dead processes, lost ticks). `to_dict()` is the `--summary` JSON; `table()` is
@@ -28,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from proto.messages import EdgeEvent, LinkState, Message, RobotTruth, WorldLayout
+from proto.messages import EdgeEvent, LinkBatch, LinkState, Message, RobotTruth, WorldLayout
 
 
 @dataclass
@@ -137,6 +138,9 @@ class RunSummary:
             self.on_truth(msg)
         elif isinstance(msg, LinkState):
             self.on_link(msg)
+        elif isinstance(msg, LinkBatch):
+            for state in msg.states():
+                self.on_link(state)
         elif isinstance(msg, EdgeEvent):
             self.on_event(msg)
         elif isinstance(msg, WorldLayout):

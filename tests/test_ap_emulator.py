@@ -15,7 +15,7 @@ from ap_emulator.__main__ import main as ap_main
 from ap_emulator.core import ApConfigError, ApCore
 from proto import keys, runtime
 from proto.codec import decode, encode
-from proto.messages import Ack, Clock, LinkState, RobotTruth, WorldLayout
+from proto.messages import Ack, Clock, LinkBatch, LinkState, RobotTruth, WorldLayout
 from proto.stamp import Stamper
 from tests.helpers import REPO, free_port, port_is_free
 from twin.layout import to_wire
@@ -148,6 +148,30 @@ def test_core_acks_complete_ticks_in_order_and_partial_ticks_after_the_timeout()
     assert core.due_acks(99.0) == [] and core.counters.get("ack_abandoned") == 1
 
 
+def test_core_publishes_one_batch_per_tick_late_links_alone_and_no_ack_under_edge_acks() -> None:
+    core = _core(robots=2)
+    r0, r1 = Stamper(RUN, "r0", 1), Stamper(RUN, "r1", 1)
+    assert core.truths_awaited() == 2
+    core.handle_truth(_truth(r0, "r0", 0, 0.0, 0.0), 10.0)
+    assert core.truths_awaited() == 1 and core.due(10.0) == []
+    core.handle_truth(_truth(r1, "r1", 0, 0.5, 0.0), 10.0)
+    batch, ack = core.due(10.0)
+    assert isinstance(batch, LinkBatch) and isinstance(ack, Ack)
+    assert batch.h.tick == 0 and [e.robot_id for e in batch.links] == ["r0", "r1"]
+    core.handle_clock(Clock(h=Stamper(RUN, "clock", 1).header(1, "clock"), dt_s=0.1, acks="edge"))
+    core.handle_truth(_truth(r0, "r0", 1, 0.0, 0.0), 11.0)
+    assert core.due(11.5) == []
+    (partial,) = core.due(12.0)  # the ack timeout: r0's link alone, and no ack under acks="edge"
+    assert [e.robot_id for e in partial.links] == ["r0"] and partial.h.seq > batch.h.seq
+    core.handle_truth(_truth(r1, "r1", 1, 0.5, 0.0), 12.1)  # late: out at once, in its own batch
+    (late,) = core.due(12.1)
+    assert late.h.tick == 1 and [e.robot_id for e in late.links] == ["r1"]
+    core.handle_truth(_truth(r0, "r0", 2, 0.0, 0.0), 13.0)
+    core.handle_clock(Clock(h=Stamper(RUN, "clock", 1).header(3, "clock"), dt_s=0.1, acks="edge"))
+    (left,) = core.due(13.0)  # the clock left tick 2 behind: its links still go out
+    assert left.h.tick == 2 and core.counters.get("ack_abandoned") == 1
+
+
 def test_core_world_revision_moves_the_shadow_and_stale_revisions_are_ignored() -> None:
     core = _core(robots=1)
     sc = core.scenario
@@ -196,13 +220,18 @@ class Listener:
         self.links = runtime.fifo_subscriber(session, keys.all_links(RUN))
         self.acks = runtime.fifo_subscriber(session, keys.all_acks(RUN))
         self.got: dict[tuple[str, str, int], LinkState] = {}
+        self.batches = 0  # LinkBatch messages: one per AP per tick
         self.acked: dict[tuple[str, int], int] = {}
 
     def poll(self) -> None:
         for s in runtime.drain(self.links):
-            msg = decode(LinkState, s.payload.to_bytes())
-            assert (msg.ap_id, msg.robot_id, msg.h.tick) not in self.got, "a link state was published twice"
-            self.got[(msg.ap_id, msg.robot_id, msg.h.tick)] = msg
+            batch = decode(LinkBatch, s.payload.to_bytes(), ap_id=keys.parse(str(s.key_expr)).ap_id)
+            self.batches += 1
+            for msg in batch.states():
+                assert (msg.ap_id, msg.robot_id, msg.h.tick) not in self.got, (
+                    "a link state was published twice"
+                )
+                self.got[(msg.ap_id, msg.robot_id, msg.h.tick)] = msg
         for s in runtime.drain(self.acks):
             ack = decode(Ack, s.payload.to_bytes())
             self.acked[(ack.ident, ack.h.tick)] = self.acked.get((ack.ident, ack.h.tick), 0) + 1
@@ -283,13 +312,16 @@ def test_two_ap_processes_publish_link_states_outage_and_handover(children) -> N
                     session.put(keys.truth(RUN, "r0"), b"\x93garbage")  # malformed
                     session.put(keys.truth(RUN, "r0"), encode(truth0))  # duplicate frame
                     session.put(keys.truth(RUN, "r1"), encode(truth0))  # r0's payload on r1's key
-                # no AP acks tick t before r1's truth of t is in (K = 2)
-                listen.wait(lambda t=t: all(("ap" + str(i), "r0", t) in listen.got for i in (1, 2)))
+                # no AP publishes tick t (its one batch, its ack) before r1's truth of t is in (K = 2)
+                if t < 3:
+                    time.sleep(0.05)
                 listen.poll()
+                assert not any(k[2] == t for k in listen.got), t
                 assert ("ap1", t) not in listen.acked and ("ap2", t) not in listen.acked
                 session.put(keys.truth(RUN, "r1"), encode(_truth(r1, "r1", t, *r1_xy)))
                 # acks and link states come on different subscriptions: wait for both
                 listen.wait(lambda t=t: listen.complete(t, ("r0", "r1")))
+                assert listen.batches == 2 * (t + 1)  # one per AP per tick, both robots in it
                 for rid, exp, (px, py, pap) in (("r0", exp0, (x, y, ap)), ("r1", exp1, (*r1_xy, ""))):
                     want = exp.step(t, px, py, pap)
                     for a in ("ap1", "ap2"):

@@ -16,7 +16,7 @@ import pytest
 
 from proto import keys, runtime
 from proto.codec import decode_any, encode
-from proto.messages import Clock, Command, EdgeEvent, LinkState, Uplink, float32_bin
+from proto.messages import Clock, Command, EdgeEvent, LinkBatch, LinkEntry, Uplink, float32_bin
 from proto.stamp import Stamper
 from tests.helpers import free_port, port_is_free
 
@@ -66,19 +66,17 @@ class Player:
         for ap in aps:
             mine = ap == assoc
             in_ho = mine and handover_until is not None and tick < handover_until
-            self.put(
-                keys.link(self.run, ap, rid),
-                LinkState(
-                    h=self.ap_st[ap].header(tick, f"link/{rid}"),
-                    ap_id=ap,
-                    robot_id=rid,
-                    snr_db=4.0 if (mine and outage) else (25.0 if ap == "ap1" else 18.0),
-                    associated=mine,
-                    outage=mine and outage,
-                    in_handover=in_ho,
-                    until_tick=handover_until if in_ho else tick,
-                ),
+            # one batch per robot (an AP sends a late robot's link in a batch of its own)
+            entry = LinkEntry(
+                robot_id=rid,
+                snr_db=4.0 if (mine and outage) else (25.0 if ap == "ap1" else 18.0),
+                associated=mine,
+                outage=mine and outage,
+                in_handover=in_ho,
+                until_tick=handover_until if in_ho else tick,
             )
+            batch = LinkBatch(h=self.ap_st[ap].header(tick, "links"), ap_id=ap, links=[entry])
+            self.put(keys.links(self.run, ap), batch)
 
     def collect(self, until=lambda: False, timeout_s: float = 5.0) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -178,8 +176,10 @@ def test_commands_only_over_usable_links_acks_and_a_malformed_uplink_survived(ch
             errors = [e.text for e in p.events if e.kind == "error"]
             assert any("malformed frame" in e and "uplink" in e for e in errors), errors
             assert any("r9" in e and "r0" in e for e in errors), errors  # payload names r9, key names r0
-            kinds = {e.kind for e in p.events}
-            assert {"twin_instance", "similarity"} <= kinds
+            # one twin event per tick (twin_event_every = 1), carrying Module 2's similarity
+            twins = [e for e in p.events if e.kind == "twin_instance"]
+            assert twins and all(e.similarity is not None and "s_previous" in e.values for e in twins)
+            assert len({e.h.tick for e in twins}) == len(twins)
         finally:
             p.close()
         edge.send_signal(signal.SIGTERM)

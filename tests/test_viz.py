@@ -143,7 +143,8 @@ def test_link_outage_flag_and_snr_per_ap(recording):
     assert rows["links/r0/outage"].series() == {1: 0.0, 2: 0.0, 3: 1.0, 4: 0.0, 5: 0.0}
     assert rows["links/r0/snr/ap1"].series() == pytest.approx({t: 20.0 - t for t in range(1, 6)})
     assert rows["links/r0/snr/ap2"].series() == pytest.approx({t: 5.0 + t for t in range(1, 6)})
-    assert rows["links/r0/assoc"].series() == {3: 2.0}  # ap2 is the scenario's second AP
+    # ap2 is the scenario's second AP: from the command of tick 2 and the Association of tick 3
+    assert rows["links/r0/assoc"].series() == {2: 2.0, 3: 2.0}
     assert rows["links/r0/cmd"].at(2, "Scalars:scalars") == pytest.approx([0.2, -0.1])
     # The gate's drops are a running count per robot, not 1 text line per frame.
     assert rows["links/r0/dropped"].values["Scalars:scalars"] == [[1.0], [2.0]]
