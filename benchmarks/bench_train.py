@@ -84,6 +84,49 @@ def use_legacy(agent: DdpgAgent) -> DdpgAgent:
     return agent
 
 
+def _fp32_head(net: torch.nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """The autocast update's forward: hidden layers under autocast, the output layer in fp32."""
+    *body, head = net
+    for layer in body:
+        x = layer(x)
+    with torch.autocast("cpu", enabled=False):
+        return head(x.float())
+
+
+def autocast_update(agent: DdpgAgent) -> dict[str, float]:
+    """The update of issue #6's first round (commit d0f22b0), the baseline of the "x autocast"
+    ratios: autograd under bf16 autocast (every weight cast at every use), fused Adam, the actor's
+    gradient w.r.t. the actor only, one `_foreach_lerp_` (no BC term: not benchmarked)."""
+    c = agent.config
+    actor = lambda x: torch.tanh(_fp32_head(agent.actor.net, x))  # noqa: E731
+    critic = lambda x, a: _fp32_head(agent.critic.net, torch.cat([x, a], -1)).squeeze(-1)  # noqa: E731
+    actor_t = lambda x: torch.tanh(_fp32_head(agent.actor_target.net, x))  # noqa: E731
+    critic_t = lambda x, a: _fp32_head(agent.critic_target.net, torch.cat([x, a], -1)).squeeze(-1)  # noqa: E731
+    bf16 = agent.update_dtype == torch.bfloat16
+    obs, act, rew, nxt, term = agent.buffer.sample(c.batch_size, agent.rng)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        with torch.no_grad():
+            y = c.reward_scale * rew + c.gamma * (1.0 - term) * critic_t(nxt, actor_t(nxt))
+        critic_loss = torch.nn.functional.mse_loss(critic(obs, act), y)
+    for p, g in zip(agent.critic_params, torch.autograd.grad(critic_loss, agent.critic_params), strict=True):
+        p.grad = g
+    agent.critic_opt.step()
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        actor_loss = -critic(obs, actor(obs)).mean()
+    for p, g in zip(agent.actor_params, torch.autograd.grad(actor_loss, agent.actor_params), strict=True):
+        p.grad = g
+    agent.actor_opt.step()
+    with torch.no_grad():
+        torch._foreach_lerp_(agent._target_params, agent._online_params, c.tau)
+    agent.state.updates += 1
+    return {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach())}
+
+
+def use_autocast(agent: DdpgAgent) -> DdpgAgent:
+    agent.update = lambda actor=True: autocast_update(agent)  # type: ignore[method-assign]
+    return agent
+
+
 def filled(cfg: DdpgConfig, n: int = 2000) -> DdpgAgent:
     agent = DdpgAgent(cfg)
     rng = np.random.default_rng(0)
@@ -94,27 +137,38 @@ def filled(cfg: DdpgConfig, n: int = 2000) -> DdpgAgent:
     return agent
 
 
-def with_adam(agent: DdpgAgent, kind: str) -> DdpgAgent:
-    flags = {"loop": {"foreach": False}, "foreach": {"foreach": True}}[kind]
-    agent.actor_opt = torch.optim.Adam(agent.actor_params, lr=agent.config.actor_lr, **flags)
-    agent.critic_opt = torch.optim.Adam(agent.critic_params, lr=agent.config.critic_lr, **flags)
-    return agent
+def lever_config(update_every: int, **kw: Any) -> DdpgConfig:
+    """The schedule lever that keeps the replay ratio per sample: an update every k env steps on a
+    k x 128 batch (docs/module3.md: not the default)."""
+    return DdpgConfig(
+        obs_dim=OBS_DIM, act_dim=ACT_DIM, update_every=update_every, batch_size=128 * update_every, **kw
+    )
 
 
-def bench_levers(rounds: int, n_updates: int) -> dict[str, float]:
-    fp32 = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM, update_dtype="float32")
-    bf16 = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM, update_dtype="bfloat16")
+def full_run_min(env_s: float, per_step_s: float, full_steps: int, warm: int) -> float:
+    """Minutes of a 100 x 2,000-step run: the random warm-up at the env's rate, then every step
+    costs env + its share of updates (the worst case: no trial ends early)."""
+    return (warm * env_s + (full_steps - warm) * per_step_s) / 60
+
+
+def bench_levers(rounds: int, n_updates: int, env_s: float) -> None:
+    f32 = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM, update_dtype="float32")
+    new = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM)
+    # name: (agent, torch threads); the agent's update_every says how many env steps share an update
     variants: dict[str, tuple[DdpgAgent, int]] = {
-        "old: fp32, loop Adam, all grads (baseline)": (use_legacy(filled(fp32)), 1),
-        "new fp32, loop Adam (actor grads only, lerp, index_select)": (with_adam(filled(fp32), "loop"), 1),
-        "new fp32, foreach Adam": (with_adam(filled(fp32), "foreach"), 1),
-        "new fp32, fused Adam": (filled(fp32), 1),
-        "new bf16 autocast, loop Adam": (with_adam(filled(bf16), "loop"), 1),
-        "new bf16 autocast, fused Adam (default)": (filled(bf16), 1),
-        "new bf16 autocast, fused Adam, 2 threads": (filled(bf16), 2),
+        "pre-#6: fp32 autograd, loop Adam (baseline)": (use_legacy(filled(f32)), 1),
+        "#6a: bf16 autocast, fused Adam (old default)": (use_autocast(filled(new)), 1),
+        "#6a, 2 threads": (use_autocast(filled(new)), 2),
+        "new: hand-written bf16 (default)": (filled(new), 1),
+        "new, 2 threads": (filled(new), 2),
+        "new, fp32": (filled(f32), 1),
+        "new, batch 256 / update_every 2": (filled(lever_config(2)), 1),
+        "new, batch 512 / update_every 4": (filled(lever_config(4)), 1),
+        "new, batch 256 / update_every 2, 2 threads": (filled(lever_config(2)), 2),
     }
     times: dict[str, list[float]] = {k: [] for k in variants}
-    for agent, _ in variants.values():
+    for agent, threads in variants.values():
+        torch.set_num_threads(threads)
         agent.update()  # first call: oneDNN primitive creation
     for _ in range(rounds):
         for name, (agent, threads) in variants.items():
@@ -125,13 +179,26 @@ def bench_levers(rounds: int, n_updates: int) -> dict[str, float]:
             times[name].append((time.perf_counter() - t0) / n_updates)
     torch.set_num_threads(1)
     med = {k: float(np.median(v)) for k, v in times.items()}
-    base = med["old: fp32, loop Adam, all grads (baseline)"]
-    print(f"\n1. ms per update, 3 x 500, batch 128, median of {rounds} interleaved rounds ({load()})")
-    print(f"   AMX-BF16 native: {bf16_is_native()}; torch {torch.__version__}")
-    print(f"   {'variant':60s} {'ms':>7s} {'min':>7s} {'upd/s':>7s} {'x old':>6s}")
+    # cost per env step: an update shared by update_every steps
+    per_step = {k: med[k] / variants[k][0].config.update_every for k in med}
+    base = per_step["pre-#6: fp32 autograd, loop Adam (baseline)"]
+    old = per_step["#6a: bf16 autocast, fused Adam (old default)"]
+    full_steps, warm = 200_000, new.learning_starts
+    print(f"\n1. the update alone, 3 x 500, median of {rounds} interleaved rounds of {n_updates} ({load()})")
+    print(
+        f"   AMX-BF16 native: {bf16_is_native()}; torch {torch.__version__}; env step alone {env_s * 1e3:.2f} ms"
+    )
+    print(
+        f"   {'variant':46s} {'ms/upd':>7s} {'min':>6s} {'upd/s':>6s} {'ms/step':>7s} {'x pre6':>6s} "
+        f"{'x 6a':>5s} {'full run':>9s}"
+    )
     for k, v in med.items():
-        print(f"   {k:60s} {v * 1e3:7.2f} {min(times[k]) * 1e3:7.2f} {1 / v:7.0f} {base / v:6.2f}")
-    return med
+        minutes = full_run_min(env_s, env_s + per_step[k], full_steps, warm)
+        print(
+            f"   {k:46s} {v * 1e3:7.2f} {min(times[k]) * 1e3:6.2f} {1 / v:6.0f} {per_step[k] * 1e3:7.2f} "
+            f"{base / per_step[k]:6.2f} {old / per_step[k]:5.2f} {minutes:6.1f} min"
+        )
+    print("   (full run: ESTIMATE from env alone + ms/step, 200,000 steps, no trial ending early)")
 
 
 def timed_training(agent: DdpgAgent, env: Any, trials: int, seed: int) -> tuple[float, int, int]:
@@ -156,23 +223,31 @@ def bench_training(scenario: str, trials: int, max_steps: int, rounds: int) -> N
     sc = load_scenario(scenario)
     env = make_env(sc, max_steps=max_steps)
     full_steps = 100 * sc.max_steps
-    old_cfg = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM, update_every=1, update_dtype="float32")
     new_cfg = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM)
-    agents = {
-        "old per-step fp32": use_legacy(filled(old_cfg)),
-        "new default": filled(new_cfg),
-        # the ratio lever (docs/module3.md: not the default, it learns less per trial)
-        "new, update_every 4": filled(DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM, update_every=4)),
+    # name: (agent, torch threads)
+    agents: dict[str, tuple[DdpgAgent, int]] = {
+        "pre-#6 fp32": (
+            use_legacy(filled(DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM, update_dtype="float32"))),
+            1,
+        ),
+        "#6a autocast": (use_autocast(filled(new_cfg)), 1),
+        "new default": (filled(new_cfg), 1),
+        "new, 2 threads": (filled(new_cfg), 2),
+        # the schedule lever (docs/module3.md: not the default)
+        "new, batch 256 / every 2": (filled(lever_config(2)), 1),
+        "new, batch 512 / every 4": (filled(lever_config(4)), 1),
     }
     acc = {k: [0.0, 0, 0] for k in agents}
     env_s: list[float] = []
     for r in range(rounds):
         env_s.append(env_step_s(env))
-        for name, agent in agents.items():
+        for name, (agent, threads) in agents.items():
+            torch.set_num_threads(threads)
             dt, steps, updates = timed_training(agent, env, trials, seed=r)
             acc[name][0] += dt
             acc[name][1] += steps
             acc[name][2] += updates
+    torch.set_num_threads(1)
     warm = new_cfg.learning_starts
     env_alone = float(np.median(env_s))
     print(
@@ -182,19 +257,18 @@ def bench_training(scenario: str, trials: int, max_steps: int, rounds: int) -> N
     print(f"   env alone: {1 / env_alone:,.0f} robot-steps/s ({env_alone * 1e3:.2f} ms)")
     minutes = {}
     for name, (dt, steps, updates) in acc.items():
-        per_step = dt / max(steps, 1)
-        ratio = agents[name].config.update_every
-        minutes[name] = (warm * env_alone + (full_steps - warm) * per_step) / 60
+        minutes[name] = full_run_min(env_alone, dt / max(steps, 1), full_steps, warm)
         print(
-            f"   {name:19s} update_every {ratio}: {steps} steps, {updates} updates in {dt:.1f} s -> "
-            f"{steps / dt:,.0f} env steps/s, {updates / dt:,.1f} updates/s; full run "
-            f"{full_steps:,} steps: {minutes[name]:.1f} min [ESTIMATE, worst case: no trial ends early]"
+            f"   {name:24s}: {steps} steps, {updates} updates in {dt:.1f} s -> {steps / dt:,.0f} env steps/s, "
+            f"{updates / dt:,.1f} updates/s, {dt / max(steps, 1) * 1e3:.2f} ms/step; full run "
+            f"{minutes[name]:.1f} min [ESTIMATE, {full_steps:,} steps, no trial ending early]"
         )
-    old = minutes["old per-step fp32"]
-    for name in ("new default", "new, update_every 4"):
-        new = minutes[name]
-        verdict = "met" if new <= 10 else "MISSED"
-        print(f"   full-run ratio old / {name} = {old / new:.1f}x; target <= 10 min: {verdict}")
+    for name in list(agents)[2:]:
+        verdict = "met" if minutes[name] <= 10 else "MISSED"
+        print(
+            f"   {name:24s}: x{minutes['pre-#6 fp32'] / minutes[name]:.1f} pre-#6, "
+            f"x{minutes['#6a autocast'] / minutes[name]:.2f} #6a; target <= 10 min: {verdict}"
+        )
 
 
 def run_full(scenario: str) -> None:
@@ -220,7 +294,8 @@ def main() -> None:
     p.add_argument("--full", action="store_true", help="also run and time the full 100-trial training")
     args = p.parse_args()
     torch.set_num_threads(1)
-    bench_levers(args.rounds, args.updates)
+    env_s = env_step_s(make_env(load_scenario(args.scenario), max_steps=args.max_steps))
+    bench_levers(args.rounds, args.updates, env_s)
     bench_training(args.scenario, args.trials, args.max_steps, max(2, (args.rounds + 1) // 2))
     if args.full:
         run_full(args.scenario)

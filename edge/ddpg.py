@@ -12,12 +12,14 @@ Checkpoints are plain torch state dicts plus a JSON-safe config, loaded with `we
 `save_checkpoint` writes a temporary file in the same directory and `os.replace`s it, so an
 interrupted save leaves the previous file intact.
 
-Update speed (issue #6, docs/module3.md "Training wall time"): the update's matmuls run in bfloat16
-under `torch.autocast` where the CPU has AMX-BF16 (`DdpgConfig.update_dtype`), with fp32 master
-weights, fp32 Adam and fp32 output layers (Q reaches thousands; bf16 keeps 8 mantissa bits); Adam is
-torch's fused CPU kernel; the actor's gradient is taken w.r.t. the actor's parameters only (the
-critic's weight gradients of the actor loss were computed and thrown away); the Polyak update is one
-`torch._foreach_lerp_`. Inference (`act`, `edge.policy.Policy`) stays fp32.
+Update speed (issue #6, docs/module3.md "Training wall time"): the update's forward and backward
+passes are written out (`ManualMlp`, no autograd in the update), feature-major (a column per sample:
+the layout oneDNN's AMX matmuls run fastest in), with the hidden layers in bfloat16 where the CPU
+has AMX-BF16 (`DdpgConfig.update_dtype`): bf16 shadows of the fp32 master weights, cast once per
+pass; fp32 Adam (torch's fused CPU kernel) and fp32 output layers (Q reaches thousands; bf16 keeps 8
+mantissa bits). Only the gradients the update needs are computed (not the critic's weights in the
+actor loss, nor the inputs of the first layers); the Polyak update is one `torch._foreach_lerp_`.
+Inference (`act`, `edge.policy.Policy`) stays the plain fp32 nn.Module.
 """
 
 from __future__ import annotations
@@ -65,9 +67,9 @@ class DdpgConfig:
     # are on one scale (DDPG + BC loss, Nair et al. 2018; the normalisation of TD3+BC, Fujimoto and
     # Gu 2021). 0 = plain DDPG. It keeps fine-tuning from forgetting the demonstrations.
     bc_weight: float = 0.0
-    # Precision of the update's matmuls: "auto" = bfloat16 where the CPU runs it natively (AMX-BF16
-    # through oneDNN: the 3 x 500 update ~2x faster) and the layers are wide (BF16_MIN_WIDTH), else
-    # float32; "float32" / "bfloat16" force one.
+    # Precision of the update's hidden layers: "auto" = bfloat16 where the CPU runs it natively
+    # (AMX-BF16 through oneDNN: the 3 x 500 matmuls ~3x faster than fp32) and the layers are wide
+    # (BF16_MIN_WIDTH), else float32; "float32" / "bfloat16" force one.
     # Weights, Adam and the output layers stay fp32 either way; acting is always fp32.
     update_dtype: str = "auto"
     seed: int = 0
@@ -102,7 +104,8 @@ def bf16_is_native() -> bool:
 
 
 # "auto" picks bf16 only for layers this wide: at 64 units the casts cost more than the matmuls
-# save (measured: 30 seeded trials of a 2 x 64 net took 11.7 s in bf16, 7.4 s in fp32).
+# save (measured with the autocast update: 30 seeded trials of a 2 x 64 net took 11.7 s in bf16,
+# 7.4 s in fp32); it also keeps the seeded learning test of tests/test_training.py in fp32.
 BF16_MIN_WIDTH = 256
 
 
@@ -172,41 +175,47 @@ class ManualMlp:
         self.shadows = self.masters if fp32 else [torch.empty_like(m, dtype=dtype) for m in self.masters]
         self.grads = [torch.zeros_like(p) for p in self.params]
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """(output in fp32, [input, h1, ..., hL] in `dtype`): what backward() needs."""
+    def forward(self, x_t: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """Inputs as columns, `x_t` (n_in, batch) -> (output (n_out, batch) in fp32, the
+        activations [x_t, h1_t, ..., hL_t] in `dtype` that backward() needs).
+
+        Feature-major on purpose: oneDNN packs the right-hand operand of each matmul for AMX at
+        every call, so W @ h_t (a 500 x 128 activation packed) runs in ~80 us where h @ W.T (the
+        500 x 500 weight packed) takes ~130 us (1 thread, bf16, batch 128)."""
         if self.shadows is not self.masters:
             torch._foreach_copy_(self.shadows, self.masters)
-        h = x.to(self.dtype)
+        h = x_t.to(self.dtype).contiguous()
         acts = [h]
         for i in range(self.n_hidden):
-            h = torch.addmm(self.shadows[2 * i + 1], h, self.shadows[2 * i].t()).relu_()
+            h = torch.addmm(self.shadows[2 * i + 1].unsqueeze(1), self.shadows[2 * i], h).relu_()
             acts.append(h)
-        return torch.addmm(self.head_b, h.float(), self.head_w.t()), acts
+        return torch.addmm(self.head_b.unsqueeze(1), self.head_w, h.float()), acts
 
     def backward(
         self,
         acts: list[torch.Tensor],
-        d_out: torch.Tensor,
+        d_out_t: torch.Tensor,
         *,
         weight_grads: bool,
-        input_cols: slice | None = None,
+        input_rows: slice | None = None,
     ) -> torch.Tensor | None:
-        """Backpropagate d_out = dLoss/d(output) (fp32). With `weight_grads` the parameter gradients
-        go to self.grads; returns dLoss/d(input)[:, input_cols] in fp32 (None without input_cols)."""
+        """Backpropagate d_out_t = dLoss/d(output) (n_out, batch), fp32. With `weight_grads` the
+        parameter gradients go to self.grads; returns dLoss/d(input)[input_rows] (fp32, rows are
+        input features; None without input_rows)."""
         if weight_grads:
-            torch.mm(d_out.t(), acts[-1].float(), out=self.grads[-2])
-            torch.sum(d_out, 0, out=self.grads[-1])
-        d = torch.mm(d_out, self.head_w).to(self.dtype)
+            torch.mm(d_out_t, acts[-1].float().t(), out=self.grads[-2])
+            torch.sum(d_out_t, 1, out=self.grads[-1])
+        d = torch.mm(self.head_w.t(), d_out_t).to(self.dtype)
         d_in = None
         for i in range(self.n_hidden - 1, -1, -1):
             d = torch.ops.aten.threshold_backward(d, acts[i + 1], 0)  # ReLU: zero where h = 0
             if weight_grads:
-                self.grads[2 * i].copy_(torch.mm(d.t(), acts[i]))
-                torch.sum(d, 0, dtype=torch.float32, out=self.grads[2 * i + 1])
+                self.grads[2 * i].copy_(torch.mm(d, acts[i].t()))
+                torch.sum(d, 1, dtype=torch.float32, out=self.grads[2 * i + 1])
             if i > 0:
-                d = torch.mm(d, self.shadows[2 * i])
-            elif input_cols is not None:
-                d_in = torch.mm(d, self.shadows[0][:, input_cols]).float()
+                d = torch.mm(self.shadows[2 * i].t(), d)
+            elif input_rows is not None:
+                d_in = torch.mm(self.shadows[0][:, input_rows].t(), d).float()
         return d_in
 
     def step(self, opt: torch.optim.Optimizer) -> None:
@@ -362,14 +371,16 @@ class DdpgAgent:
         obs, act, rew, nxt, term = self.buffer.sample(b, self.rng)
         actor_k, critic_k = self._manual("actor"), self._manual("critic")
 
-        # critic: y = r + gamma (1 - terminated) Q'(s', mu'(s')), loss = mean (Q(s, a) - y)^2
-        a_next = torch.tanh(self._manual("actor_target").forward(nxt)[0])
-        q_next = self._manual("critic_target").forward(torch.cat([nxt, a_next], dim=1))[0].squeeze(1)
+        # critic: y = r + gamma (1 - terminated) Q'(s', mu'(s')), loss = mean (Q(s, a) - y)^2;
+        # every pass is feature-major (ManualMlp.forward): a row per feature, a column per sample
+        nxt_t = nxt.t()
+        a_next_t = torch.tanh(self._manual("actor_target").forward(nxt_t)[0])
+        q_next = self._manual("critic_target").forward(torch.cat([nxt_t, a_next_t]))[0][0]
         y = c.reward_scale * rew + c.gamma * (1.0 - term) * q_next
-        q_out, q_acts = critic_k.forward(torch.cat([obs, act], dim=1))
-        td = q_out.squeeze(1) - y
+        q_out, q_acts = critic_k.forward(torch.cat([obs, act], dim=1).t())
+        td = q_out[0] - y
         critic_loss = td.square().mean()
-        critic_k.backward(q_acts, (2.0 / b) * td.unsqueeze(1), weight_grads=True)
+        critic_k.backward(q_acts, (2.0 / b) * td.unsqueeze(0), weight_grads=True)
         critic_k.step(self.critic_opt)
 
         # actor: loss = -mean Q(s, mu(s)) through the updated critic (+ the BC term with demos)
@@ -378,18 +389,18 @@ class DdpgAgent:
         if use_bc:
             assert self.demo_obs is not None and self.demo_act is not None
             idx = torch.from_numpy(self.rng.integers(0, self.demo_obs.shape[0], size=b))
-            demo_act = torch.index_select(self.demo_act, 0, idx)
+            demo_act_t = torch.index_select(self.demo_act, 0, idx).t()
             actor_in = torch.cat([obs, torch.index_select(self.demo_obs, 0, idx)])  # one pass for both
-        z, a_acts = actor_k.forward(actor_in)
-        pi_all = torch.tanh(z)
-        pi = pi_all[:b]
-        qpi_out, qpi_acts = critic_k.forward(torch.cat([obs, pi], dim=1))
-        q_pi = qpi_out.squeeze(1)
+        z_t, a_acts = actor_k.forward(actor_in.t())
+        pi_all_t = torch.tanh(z_t)
+        pi_t = pi_all_t[:, :b]
+        qpi_out, qpi_acts = critic_k.forward(torch.cat([obs.t(), pi_t]))
+        q_pi = qpi_out[0]
         if use_bc:
             # DDPG + BC (Nair et al. 2018) with Q divided by mean |Q| (TD3+BC); the divisor is a constant
             q_scale = q_pi.abs().mean().clamp_min(1e-6)
-            demo_pi = pi_all[b:]
-            bc = (demo_pi - demo_act).square().mean()
+            demo_pi_t = pi_all_t[:, b:]
+            bc = (demo_pi_t - demo_act_t).square().mean()
             actor_loss = -q_pi.mean() / q_scale + c.bc_weight * bc
             d_q = -1.0 / (b * float(q_scale))
         else:
@@ -397,14 +408,14 @@ class DdpgAgent:
             d_q = -1.0 / b
         if actor:
             # the critic's input gradient only: its weight gradients of this loss are not needed
-            d_pi = critic_k.backward(
-                qpi_acts, torch.full((b, 1), d_q), weight_grads=False, input_cols=slice(c.obs_dim, None)
+            d_pi_t = critic_k.backward(
+                qpi_acts, torch.full((1, b), d_q), weight_grads=False, input_rows=slice(c.obs_dim, None)
             )
-            assert d_pi is not None
+            assert d_pi_t is not None
             if use_bc:
-                d_demo = (2.0 * c.bc_weight / demo_pi.numel()) * (demo_pi - demo_act)
-                d_pi = torch.cat([d_pi, d_demo])
-            actor_k.backward(a_acts, d_pi * (1.0 - pi_all.square()), weight_grads=True)  # tanh'
+                d_demo_t = (2.0 * c.bc_weight / demo_pi_t.numel()) * (demo_pi_t - demo_act_t)
+                d_pi_t = torch.cat([d_pi_t, d_demo_t], dim=1)
+            actor_k.backward(a_acts, d_pi_t * (1.0 - pi_all_t.square()), weight_grads=True)  # tanh'
             actor_k.step(self.actor_opt)
 
         torch._foreach_lerp_(self._target_params, self._online_params, c.tau)  # Polyak

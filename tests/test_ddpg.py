@@ -273,13 +273,13 @@ def test_bf16_gradients_match_fp32_autograd() -> None:
     kernel = ddpg.ManualMlp(net, torch.bfloat16)
     x = torch.randn(64, 10)
     d_out = torch.randn(64, 1)
-    out, acts = kernel.forward(x)
-    d_in = kernel.backward(acts, d_out, weight_grads=True, input_cols=slice(6, None))
+    out, acts = kernel.forward(x.t())  # feature-major: a column per sample
+    d_in = kernel.backward(acts, d_out.t(), weight_grads=True, input_rows=slice(6, None))
     xr = x.clone().requires_grad_(True)
     expect = net(xr)
-    assert _rel_err(out, expect.detach()) < 0.02
+    assert _rel_err(out.t(), expect.detach()) < 0.02
     *grads, gx = torch.autograd.grad((expect * d_out).sum(), [*net.parameters(), xr])
-    assert d_in is not None and _rel_err(d_in, gx[:, 6:]) < 0.1
+    assert d_in is not None and _rel_err(d_in.t(), gx[:, 6:]) < 0.1
     for g, ref in zip(kernel.grads, grads, strict=True):
         assert _rel_err(g, ref) < 0.1
 
@@ -312,6 +312,6 @@ def test_update_sees_weights_changed_outside_it() -> None:
     opt = torch.optim.Adam(a.actor.parameters(), lr=1e-2, fused=True)
     a.actor(x).square().sum().backward()
     opt.step()  # in place, no version bump
-    out, _ = a._manual("actor").forward(x)
+    out, _ = a._manual("actor").forward(x.t())
     with torch.no_grad():
-        assert torch.allclose(out, a.actor.net(x), atol=0.02 * float(a.actor.net(x).abs().max()))
+        assert torch.allclose(out.t(), a.actor.net(x), atol=0.02 * float(a.actor.net(x).abs().max()))
