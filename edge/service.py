@@ -290,10 +290,15 @@ class EdgeCore:
         log.warning("%s", text)
         return self.event(tick, "error", robot_id, text)
 
-    def ack(self, tick: int) -> tuple[str, Ack]:
-        return keys.ack(self.run, "edge", "edge"), Ack(
-            h=self.stamper.header(tick, "ack"), role="edge", ident="edge"
+    def ack(self, tick: int, without_robots=(), without_aps=()) -> tuple[str, Ack]:
+        msg = Ack(
+            h=self.stamper.header(tick, "ack"),
+            role="edge",
+            ident="edge",
+            without_robots=list(without_robots),
+            without_aps=list(without_aps),
         )
+        return keys.ack(self.run, "edge", "edge"), msg
 
     def _frame_event(self, ev: FrameEvent) -> tuple[str, EdgeEvent]:
         kind = "frame_dropped" if ev.kind == "dropped" else "frame_delayed"
@@ -324,6 +329,8 @@ class EdgeCore:
 
     def on_link(self, ls: LinkState) -> list[tuple[str, _Msg]]:
         reason = self.gate.offer_link(ls)
+        if reason is None:
+            self._aps_heard.setdefault(ls.h.tick, set()).add(ls.ap_id)
         if reason in (gate_mod.DROP_UNKNOWN_ROBOT, "unknown_ap"):
             return [
                 self.error(
@@ -334,7 +341,6 @@ class EdgeCore:
 
     def on_links(self, batch: LinkBatch) -> list[tuple[str, _Msg]]:
         """One AP's link states of a tick (issue 7: one message per AP and tick), entry by entry."""
-        self._aps_heard.setdefault(batch.h.tick, set()).add(batch.ap_id)
         out: list[tuple[str, _Msg]] = []
         for ls in batch.states():
             out.extend(self.on_link(ls))
@@ -425,6 +431,7 @@ class EdgeCore:
         it changes no command of the tick and would only add latency first (docs/edge.md)."""
         if self._open_tick != tick:
             self._open_tick, self._served, self._commanded = tick, set(), []
+            self._uplinks_in = set()
             if self._first_tick is None:
                 self._first_tick = tick
         todo = [
@@ -433,6 +440,7 @@ class EdgeCore:
             if rid in self.robots and rid not in self._served and not self.robots[rid].dead
         ]
         self._served.update(todo)
+        self._uplinks_in.update(rid for rid in todo if self.gate.has_uplink(rid, tick))
         pub: list[tuple[str, _Msg]] = []
         t0 = time.perf_counter()
         results: list[GateResult] = []
@@ -472,9 +480,13 @@ class EdgeCore:
         self.times.m3_s += time.perf_counter() - t1
         return pub
 
-    def serve_tick(self, tick: int, *, timed_out: bool = False) -> TickOutput:
+    def serve_tick(
+        self, tick: int, *, timed_out: bool = False, live_aps: tuple[str, ...] | list[str] | None = None
+    ) -> TickOutput:
         """Close `tick`: serve every robot not served yet (all of them unless `serve_robots` ran),
-        count deadlines missed, and end with the ack."""
+        count deadlines missed, and end with the ack. The ack names the live robots whose uplink,
+        and the live APs (default: all) whose link batch, of `tick` had not come: under
+        `Clock(acks="edge")` the clock counts the tick as lost for them (scenarios/clock.py)."""
         out = TickOutput(tick)
         if timed_out:
             served = self._served_for(tick)
@@ -495,7 +507,10 @@ class EdgeCore:
             self.errors["twin_backlog"] = self.errors.get("twin_backlog", 0) + 1
         self.times.ticks += 1
         self.last_tick = tick
-        out.publish.append(self.ack(tick))
+        without_robots = [rid for rid, r in self.robots.items() if not r.dead and rid not in self._uplinks_in]
+        heard = self._aps_heard.get(tick, set())
+        without_aps = [a for a in (self.ap_ids if live_aps is None else live_aps) if a not in heard]
+        out.publish.append(self.ack(tick, without_robots, without_aps))
         for old in [t for t in self._aps_heard if t <= tick]:
             del self._aps_heard[old]
         return out
@@ -1103,7 +1118,7 @@ class EdgeService:
                                 "tick %d closed without %s", t, ", ".join(core.missing(t, aps)) or "nothing"
                             )
                         # commands and ack first; the twin (Modules 1, 2) does not change them
-                        self.publish(core.serve_tick(t, timed_out=timed_out).publish)
+                        self.publish(core.serve_tick(t, timed_out=timed_out, live_aps=aps).publish)
                         current = None
                         got = True
                 # one slice of twin work (one frame's Module 1, or D_t + Module 2) per pass, so a

@@ -3,7 +3,8 @@
 Per tick t (docs/architecture.md, "The lockstep tick"): drain commands; apply the newest with
 for_tick <= t (or keep the last; watchdog); step the world; publish `RobotTruth(tick=t)`; wait
 briefly (bounded by `peer_wait_s`) for the truth of tick t from every other live robot and put them
-in the world as kinematic circles; sense; publish `Uplink(tick=t)` and `Ack(role="robot")`.
+in the world as kinematic circles; sense; publish `Uplink(tick=t)` and `Ack(role="robot")` (none
+when the clock says `acks="edge"`: the edge's ack, which waits for this uplink, speaks for it).
 
 Every subscription is a `proto.runtime.Inbox` channel: zenoh's callback only appends the sample,
 the loop blocks on the inbox until something arrives and drains it with try_recv (no work in
@@ -73,6 +74,7 @@ class RobotAgent:
         self.ticks_done = 0
         self.alive: set[str] = set()
         self.clock_stop = False
+        self.ack_mode = "all"  # the newest clock's Clock.acks ("edge": no robot acks)
         self._entities: list = []
         self.inbox = runtime.Inbox()
         self.truth_pub = self._own(runtime.reliable_publisher(session, keys.truth(run, rid)))
@@ -247,7 +249,8 @@ class RobotAgent:
             truth_sub.wake, truth_sub.wake_at = False, 1
         up = self.core.sense()
         self.uplink_pub.put(encode(Uplink(h=self.stamper.header(tick, "uplink"), **up)))
-        self.ack_pub.put(encode(Ack(h=self.stamper.header(tick, "ack"), role="robot", ident=rid)))
+        if self.ack_mode == "all":
+            self.ack_pub.put(encode(Ack(h=self.stamper.header(tick, "ack"), role="robot", ident=rid)))
         self.ticks_done += 1
         if self.ticks_done == 1:
             self.log.info("first tick %d on run %s", tick, run)
@@ -262,6 +265,7 @@ class RobotAgent:
                     self.log.info("clock stop at tick %d", clk.h.tick)
                     self.clock_stop = True
                     return
+                self.ack_mode = clk.acks
                 self.do_tick(clk.h.tick, clk.dt_s, self.cfg.peer_wait_s)
                 continue
             if not busy:

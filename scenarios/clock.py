@@ -3,7 +3,12 @@
 Lockstep (docs/architecture.md, "The lockstep tick"): publish `Clock(tick=t, dt_s)`, then wait
 until every expected robot, AP and the edge has published `Ack` for `t`, or until the ack timeout;
 a party that did not ack in time has tick `t` counted as lost (logged, and in the summary), and
-the clock moves on so that one stuck process cannot freeze the run. Real time: publish tick `t`
+the clock moves on so that one stuck process cannot freeze the run. With `edge_acks` (issue 7;
+`darwin up` turns it on when it starts the edge itself) the clock publishes `Clock(acks="edge")`
+and waits for the edge's ack alone: the edge closes `t` only once every live robot's uplink and
+every live AP's link states of `t` are in, so its ack implies theirs, and it names the robots and
+APs it closed `t` without (its timeout), whose tick is then counted as lost as before. Robots and
+APs publish no ack then (K + M fewer messages a tick). Real time: publish tick `t`
 at `t * dt_s / rtf` wall seconds after the start and never wait; a party whose ack for `t` has not
 arrived when `t + 1` is due has missed its deadline and `t` is counted as lost for it.
 
@@ -29,7 +34,7 @@ from typing import Protocol
 
 from proto import keys
 from proto.codec import ProtoError, decode_any, encode
-from proto.messages import Ack, Clock, LinkBatch, Message, RobotTruth
+from proto.messages import Ack, AckMode, Clock, LinkBatch, Message, RobotTruth
 from proto.stamp import Stamper
 
 log = logging.getLogger("darwin.clock")
@@ -58,17 +63,30 @@ class TickOutcome:
     wall_s: float  # wall time from publishing the tick to closing it
 
 
-class Lockstep:
-    """Which acks tick `t` still waits for, and which ticks were lost for whom. No I/O, no clock."""
+EDGE = Party("edge", "edge")
 
-    def __init__(self, parties: Iterable[Party], timeout_s: float = DEFAULT_ACK_TIMEOUT_S) -> None:
+
+class Lockstep:
+    """Which acks tick `t` still waits for, and which ticks were lost for whom. No I/O, no clock.
+
+    `covered`: parties that do not ack themselves because the edge's ack speaks for them
+    (`Clock(acks="edge")`); the edge's `without_robots` / `without_aps` name those it lacked."""
+
+    def __init__(
+        self,
+        parties: Iterable[Party],
+        timeout_s: float = DEFAULT_ACK_TIMEOUT_S,
+        covered: Iterable[Party] = (),
+    ) -> None:
         if not timeout_s > 0:
             raise ValueError(f"ack timeout must be > 0 s, got {timeout_s!r}")
         self.expected: set[Party] = set(parties)
+        self.covered: set[Party] = set(covered) - self.expected
         self.timeout_s = float(timeout_s)
         self.tick: int | None = None
         self.started_s = 0.0
         self.waiting: set[Party] = set()
+        self.lacked: set[Party] = set()  # covered parties the edge's ack for `tick` names
         self.lost: dict[Party, list[int]] = {}
         self.late_acks = 0  # acks for a tick that was already closed (a laggard catching up)
         self.unknown_acks: dict[Party, int] = {}
@@ -77,11 +95,13 @@ class Lockstep:
         self.tick = tick
         self.started_s = now_s
         self.waiting = set(self.expected)
+        self.lacked = set()
 
-    def ack(self, role: str, ident: str, tick: int) -> None:
+    def ack(self, role: str, ident: str, tick: int, without: Iterable[Party] = ()) -> None:
         party = Party(role, ident)
         if party not in self.expected:
-            # e.g. a process of another launch on the same run id, or the world keeper
+            # e.g. a process of another launch on the same run id, the world keeper, or a party
+            # the edge speaks for that acks anyway (an older build)
             self.unknown_acks[party] = self.unknown_acks.get(party, 0) + 1
             return
         if self.tick is None or tick < self.tick:
@@ -89,6 +109,8 @@ class Lockstep:
             return
         if tick == self.tick:
             self.waiting.discard(party)
+            # the edge closed t without them: their tick t is lost, as their missing ack would be
+            self.lacked.update(p for p in without if p in self.covered)
 
     def complete(self) -> bool:
         return not self.waiting
@@ -97,18 +119,19 @@ class Lockstep:
         return now_s - self.started_s >= self.timeout_s
 
     def finish(self, now_s: float) -> TickOutcome:
-        """Close the current tick; every party still awaited has lost it."""
+        """Close the current tick; every party still awaited, or lacked by the edge, has lost it."""
         if self.tick is None:
             raise RuntimeError("finish() before begin()")
-        laggards = tuple(sorted(self.waiting))
+        laggards = tuple(sorted(self.waiting | self.lacked))
         for party in laggards:
             self.lost.setdefault(party, []).append(self.tick)
-        self.waiting = set()
+        self.waiting, self.lacked = set(), set()
         return TickOutcome(self.tick, laggards, now_s - self.started_s)
 
     def drop(self, party: Party) -> None:
         """A dead process is no longer waited for (its remaining ticks are not counted as lost)."""
         self.expected.discard(party)
+        self.covered.discard(party)
         self.waiting.discard(party)
 
 
@@ -117,7 +140,7 @@ class ClockTransport(Protocol):
     also have `wait(timeout_s)`: block until something arrives or the timeout passes; the runner
     then waits on it instead of sleeping `poll_s` between polls (ZenohClockTransport does)."""
 
-    def publish_clock(self, tick: int, dt_s: float, stop: bool) -> None: ...
+    def publish_clock(self, tick: int, dt_s: float, stop: bool, acks: AckMode = "all") -> None: ...
 
     def poll(self) -> list[Message]: ...
 
@@ -130,6 +153,8 @@ class ClockConfig:
     ack_timeout_s: float = DEFAULT_ACK_TIMEOUT_S
     stop_when_done: bool = True
     poll_s: float = 0.0005  # idle sleep between polls of a transport that has no wait()
+    # lockstep with an edge party: wait for the edge's ack alone (see the module docstring)
+    edge_acks: bool = False
 
     def __post_init__(self) -> None:
         if not self.dt_s > 0:
@@ -168,7 +193,13 @@ class ClockRunner:
         hook: Callable[[], None] | None = None,
     ) -> None:
         self.cfg = cfg
-        self.lockstep = Lockstep(parties, cfg.ack_timeout_s)
+        parties = list(parties)
+        # Clock.acks: "edge" only in lockstep and with an edge to speak for the others
+        self.ack_mode: AckMode = "edge" if cfg.edge_acks and cfg.rtf is None and EDGE in parties else "all"
+        if self.ack_mode == "edge":
+            self.lockstep = Lockstep([EDGE], cfg.ack_timeout_s, covered=parties)
+        else:
+            self.lockstep = Lockstep(parties, cfg.ack_timeout_s)
         self.robots_active: set[str] = set(robots)
         self.robots_done: set[str] = set()
         self.transport = transport
@@ -192,7 +223,9 @@ class ClockRunner:
     def _pump(self) -> None:
         for msg in self.transport.poll():
             if isinstance(msg, Ack):
-                self.lockstep.ack(msg.role, msg.ident, msg.h.tick)
+                without = [Party("robot", r) for r in msg.without_robots]
+                without += [Party("ap", a) for a in msg.without_aps]
+                self.lockstep.ack(msg.role, msg.ident, msg.h.tick, without)
             elif isinstance(msg, RobotTruth) and (msg.reached or msg.collided):
                 self.robots_done.add(msg.robot_id)
             if self.on_message is not None:
@@ -218,9 +251,10 @@ class ClockRunner:
             n = len(self.lockstep.lost[party])
             if n <= 5 or n % 100 == 0:  # a stuck party must not flood the terminal
                 log.warning(
-                    "tick %d lost for %s: no ack within %.3g s (%d lost)",
+                    "tick %d lost for %s: %s within %.3g s (%d lost)",
                     outcome.tick,
                     party,
+                    "not at the edge" if party in self.lockstep.covered else "no ack",
                     outcome.wall_s,
                     n,
                 )
@@ -248,7 +282,7 @@ class ClockRunner:
                 if self.lockstep.tick is not None:
                     self._close_tick()  # deadline: the next tick is due now
             self.lockstep.begin(self.tick, self.now())
-            self.transport.publish_clock(self.tick, cfg.dt_s, False)
+            self.transport.publish_clock(self.tick, cfg.dt_s, False, acks=self.ack_mode)
             self.tick += 1
             if cfg.rtf is None:
                 while self.stop_reason is None:
@@ -266,7 +300,7 @@ class ClockRunner:
                 self._pump()
                 self._wait(deadline - self.now())
             self._close_tick()
-        self.transport.publish_clock(self.tick, cfg.dt_s, True)
+        self.transport.publish_clock(self.tick, cfg.dt_s, True, acks=self.ack_mode)
         wall_s = self.now() - t0
         return ClockResult(
             ticks=self.tick,
@@ -313,8 +347,9 @@ class ZenohClockTransport:
     def wait(self, timeout_s: float) -> None:
         self.inbox.wait(timeout_s)
 
-    def publish_clock(self, tick: int, dt_s: float, stop: bool) -> None:
-        self.publisher.put(encode(Clock(h=self.stamper.header(tick, "clock"), dt_s=dt_s, stop=stop)))
+    def publish_clock(self, tick: int, dt_s: float, stop: bool, acks: AckMode = "all") -> None:
+        clock = Clock(h=self.stamper.header(tick, "clock"), dt_s=dt_s, stop=stop, acks=acks)
+        self.publisher.put(encode(clock))
 
     def poll(self) -> list[Message]:
         from proto import runtime
@@ -369,6 +404,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, help="ticks to run (default: until every robot is done)")
     parser.add_argument("--ack-timeout", type=float, default=DEFAULT_ACK_TIMEOUT_S)
     parser.add_argument("--no-edge", action="store_true", help="do not wait for an edge's acks")
+    parser.add_argument(
+        "--edge-acks",
+        action="store_true",
+        help="lockstep: wait for the edge's ack alone (robots and APs of this build then do not ack)",
+    )
     runtime.add_run_args(parser)
     runtime.add_zenoh_args(parser)
     args = parser.parse_args(argv)
@@ -377,7 +417,13 @@ def main(argv: list[str] | None = None) -> int:
         sc = load_scenario(args.scenario)
         if args.robots is not None:
             sc = with_robot_count(sc, args.robots)
-        cfg = ClockConfig(dt_s=sc.dt_s, steps=args.steps, rtf=args.rtf, ack_timeout_s=args.ack_timeout)
+        cfg = ClockConfig(
+            dt_s=sc.dt_s,
+            steps=args.steps,
+            rtf=args.rtf,
+            ack_timeout_s=args.ack_timeout,
+            edge_acks=args.edge_acks and not args.no_edge,
+        )
         keys.check_id("run id", args.run)
     except (ScenarioError, ValueError) as exc:
         print(f"clock: {exc}", file=sys.stderr)

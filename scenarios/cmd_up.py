@@ -75,6 +75,10 @@ class UpConfig:
     edge_args: tuple[str, ...] = ()  # passed through to the edge, e.g. ("--no-retrain",)
     remote_robots: tuple[str, ...] = ()  # robots started elsewhere (other hosts): awaited, not started
     stop_when_done: bool = True  # end the run once every robot reached or collided (benchmarks: False)
+    # Lockstep: close each tick on the edge's ack alone (Clock(acks="edge"), scenarios/clock.py).
+    # None: on when the launcher starts the children itself (it knows they speak this protocol),
+    # off with injected stand-ins (`specs` or `parties` given to run_up).
+    edge_acks: bool | None = None
 
 
 @dataclass
@@ -244,12 +248,14 @@ def run_up(
                 f"--remote-robot {', '.join(unknown)}: not a robot of {sc.name} ({[r.id for r in sc.robots]})"
             )
         steps = cfg.steps if cfg.steps is not None else sc.max_steps
+        edge_acks = cfg.edge_acks if cfg.edge_acks is not None else (specs is None and parties is None)
         clock_cfg = ClockConfig(
             dt_s=sc.dt_s,
             steps=steps,
             rtf=cfg.rtf,
             ack_timeout_s=cfg.ack_timeout_s,
             stop_when_done=cfg.stop_when_done,
+            edge_acks=edge_acks,
         )
     except (ScenarioError, ValueError, keys.KeyExprError) as exc:
         out(f"darwin up: {exc}")

@@ -37,10 +37,15 @@ class ScriptedWorld:
         self.reach_at = reach_at or {}
         self.pending: list[tuple[float, object]] = []
         self.published: list[tuple[int, float, bool, float]] = []  # (tick, dt_s, stop, at)
+        self.modes: list[str] = []  # Clock.acks of each published tick
 
-    def publish_clock(self, tick: int, dt_s: float, stop: bool) -> None:
+    def publish_clock(self, tick: int, dt_s: float, stop: bool, acks: str = "all") -> None:
         self.published.append((tick, dt_s, stop, self.time.t))
+        self.modes.append(acks)
         if stop:
+            return
+        if acks == "edge":
+            self._edge_speaks(tick)
             return
         for party, delay in self.delays.items():
             if delay is None:
@@ -54,6 +59,26 @@ class ScriptedWorld:
                 )  # fmt: skip
                 self.pending.append((at, truth))
             self.pending.append((at, Ack(h=_h(party.ident, tick), role=party.role, ident=party.ident)))
+
+    def _edge_speaks(self, tick: int) -> None:
+        """Clock(acks="edge"): only the edge acks, once the others are in or after the edge's own
+        timeout `edge_timeout_s`, naming the robots and APs it closed the tick without."""
+        others = {p: d for p, d in self.delays.items() if p.role != "edge"}
+        on_time = [d for d in others.values() if d is not None and d <= self.edge_timeout_s]
+        at = self.time.t + max(on_time + [self.delays[EDGE] or 0.0])
+        if any(d is None or d > self.edge_timeout_s for d in others.values()):
+            at = self.time.t + self.edge_timeout_s
+        lacked = [p for p, d in others.items() if d is None or d > self.edge_timeout_s]
+        ack = Ack(
+            h=_h("edge", tick),
+            role="edge",
+            ident="edge",
+            without_robots=[p.ident for p in lacked if p.role == "robot"],
+            without_aps=[p.ident for p in lacked if p.role == "ap"],
+        )
+        self.pending.append((at, ack))
+
+    edge_timeout_s = 0.3
 
     def poll(self) -> list:
         ready = [m for at, m in self.pending if at <= self.time.t]
@@ -107,6 +132,20 @@ def test_a_dropped_party_is_no_longer_awaited():
     # r1 is awaited (and lost) on ticks 0 and 1, then dropped while tick 2 is open
     assert result.lost == {"robot r1": [0, 1]}
     assert result.ticks == 4
+
+
+def test_edge_acks_close_each_tick_on_the_edge_alone_and_count_what_it_lacked():
+    cfg = ClockConfig(steps=3, ack_timeout_s=0.5, edge_acks=True)
+    ft, world, runner = make(cfg, {R0: 0.001, R1: None, AP: 0.002, EDGE: 0.003})
+    result = runner.run()
+    assert world.modes == ["edge"] * 4  # three ticks and the stop
+    # r1 never sends: the edge closes each tick at its 0.3 s timeout and names it
+    assert result.lost == {"robot r1": [0, 1, 2]}
+    ticks = [p for p in world.published if not p[2]]
+    assert [round(b[3] - a[3], 3) for a, b in zip(ticks, ticks[1:], strict=False)] == [0.3, 0.3]
+    # real time and runs without an edge keep every party's ack
+    assert make(ClockConfig(steps=2, rtf=2.0, edge_acks=True), {R0: 0.001, EDGE: 0.001})[2].ack_mode == "all"
+    assert make(ClockConfig(steps=2, edge_acks=True), {R0: 0.001, AP: 0.001})[2].ack_mode == "all"
 
 
 def test_stops_when_every_active_robot_is_done():

@@ -355,3 +355,28 @@ def test_module1_size_prior_is_the_scenarios_shelf_catalogue():
         EdgeSettings(run="s2", scenario=load_scenario("s2"), strategy="best"), policy=None, boot=1
     )
     assert sorted(paper.detect_params.size_prior_m) == sorted(SHELF_SIZE_M)
+
+
+def test_the_edge_ack_names_the_robots_and_aps_it_closed_the_tick_without():
+    """Under Clock(acks="edge") the clock counts a tick as lost for whom the edge's ack names."""
+    from edge.service import EdgeCore, EdgeSettings
+    from proto.messages import Ack
+    from scenarios.experiments.fig12 import world_frames
+    from twin.scenario import load_scenario, with_robot_count
+
+    sc = with_robot_count(load_scenario("s2"), 2)
+    core = EdgeCore(EdgeSettings(run="acks", scenario=sc, strategy="best"), policy=None, boot=1)
+    (ups0, links0), (ups1, links1) = world_frames(sc, "acks", 2)
+    for u in ups0:
+        core.on_uplink(u)
+    for ls in links0:
+        core.on_link(ls)
+    (ack,) = [m for _, m in core.serve_tick(0, live_aps=("ap1", "ap2")).publish if isinstance(m, Ack)]
+    assert ack.without_robots == [] and ack.without_aps == []
+    core.on_uplink(next(u for u in ups1 if u.robot_id == "r0"))  # r1's frame and ap2's links lost
+    for ls in links1:
+        if ls.ap_id == "ap1":
+            core.on_link(ls)
+    out = core.serve_tick(1, timed_out=True, live_aps=("ap1", "ap2")).publish
+    (ack,) = [m for _, m in out if isinstance(m, Ack)]
+    assert ack.h.tick == 1 and ack.without_robots == ["r1"] and ack.without_aps == ["ap2"]

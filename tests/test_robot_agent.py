@@ -242,6 +242,7 @@ class ScriptedSide:
         self.truth = runtime.fifo_subscriber(session, keys.truth(RUN, rid))
         self.uplink = runtime.fifo_subscriber(session, keys.uplink(RUN, rid))
         self.acks = runtime.fifo_subscriber(session, keys.ack(RUN, "robot", rid))
+        self._early: list = []  # an uplink taken while waiting for the tick's end
 
     def close(self):
         for e in (self.clock_pub, self.cmd_pub, self.truth, self.uplink, self.acks):
@@ -250,21 +251,31 @@ class ScriptedSide:
     def command(self, for_tick, lv, av, ap="ap2", stop=False):
         self.cmd_pub.put(encode(_cmd(self.edge, for_tick, lv, av, ap, stop, self.rid)))
 
-    def tick(self, t: int, timeout_s: float = 10.0) -> tuple[RobotTruth, Uplink]:
+    def tick(self, t: int, timeout_s: float = 10.0, acks: str = "all") -> tuple[RobotTruth, Uplink]:
         time.sleep(0.02)  # let commands published just before reach the robot first
-        self.clock_pub.put(encode(Clock(h=self.clock.header(t, "clock"), dt_s=0.1)))
+        self.clock_pub.put(encode(Clock(h=self.clock.header(t, "clock"), dt_s=0.1, acks=acks)))
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            s = self.acks.try_recv()
-            if s is not None and decode(Ack, s.payload.to_bytes()).h.tick == t:
-                break
+            if acks == "edge":  # no ack then (the edge's speaks for it): the uplink ends the tick
+                s = self.uplink.try_recv()
+                if s is not None:
+                    self._early = [s]
+                    break
+            else:
+                s = self.acks.try_recv()
+                if s is not None and decode(Ack, s.payload.to_bytes()).h.tick == t:
+                    break
             time.sleep(0.002)
         else:
-            raise AssertionError(f"no ack for tick {t}")
+            raise AssertionError(f"no {'uplink' if acks == 'edge' else 'ack'} for tick {t}")
         truth = [
             decode(RobotTruth, s.payload.to_bytes(), robot_id=self.rid) for s in runtime.drain(self.truth)
         ]
-        up = [decode(Uplink, s.payload.to_bytes(), robot_id=self.rid) for s in runtime.drain(self.uplink)]
+        early, self._early = self._early, []
+        up = [
+            decode(Uplink, s.payload.to_bytes(), robot_id=self.rid)
+            for s in [*early, *runtime.drain(self.uplink)]
+        ]
         assert [m.h.tick for m in truth] == [t] and [m.h.tick for m in up] == [t]
         return truth[0], up[0]
 
@@ -336,8 +347,14 @@ def test_robot_process_follows_clock_and_commands_over_zenoh(children, router):
             truth, _ = side.tick(14)
             assert not truth.stopped_by_watchdog and truth.yaw_rad == pytest.approx(0.1, abs=1e-9)
             assert truth.ap_id == "ap1"
+            # Clock(acks="edge"): truth and uplink, no ack (the edge's ack speaks for the robot)
+            for t in (15, 16):
+                truth, up = side.tick(t, acks="edge")
+                assert truth.h.tick == up.h.tick == t
+            time.sleep(0.1)
+            assert side.acks.try_recv() is None
 
-            side.stop_clock(15)
+            side.stop_clock(17)
             assert robot.wait(timeout=10) == 0
         finally:
             side.close()
