@@ -21,6 +21,13 @@ is shared (the load average is printed), so compare the ratios, not the absolute
 runs.
 
     .venv/bin/python benchmarks/bench_e2e.py [--steps 300] [--ks 1,4,16] [--rt-ticks 100]
+        [--rt-variants now,plain,robots5,express,settle] [--rt-repeats N] [--no-rt-sink]
+
+`--rt-variants` compares run-time settings in one run, alternating (issue 7): `now` is the
+defaults (the world keeper's and the sink's priorities lowered), `plain` lowers none,
+`robots5` lowers the robots too (nice 5), `express` adds express puts, `settle` starts the clock
+2 s after every child is ready (and prints the CPU they spent meanwhile). See docs/running.md, "Process priorities".
+The lockstep part runs every variant too (same rounds).
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ import sys
 import tempfile
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -94,6 +102,7 @@ class CpuSampler:
         self.cpu_s: dict[str, float] = {}
         self.history: list[tuple[float, dict[str, float]]] = []
         self.roles: dict[str, str] = {}
+        self.nice: dict[str, int] = {}  # by role, as the children run
         self._pids: dict[str, int] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -113,6 +122,7 @@ class CpuSampler:
             except (OSError, IndexError):
                 continue
             self.cpu_s[name] = (int(fields[11]) + int(fields[12])) * self._tick_s  # utime + stime
+            self.nice[self.roles[name]] = int(fields[16])  # field 19 of stat, the main thread's nice
         self.history.append((time.monotonic(), dict(self.cpu_s)))
 
     def _loop(self) -> None:
@@ -149,6 +159,7 @@ def live_run(
     rtf: float | None = None,
     on_ready=None,
     sink: bool = False,
+    settle_s: float = 0.0,
 ) -> dict:
     endpoint = f"tcp/127.0.0.1:{runtime.free_tcp_port()}"
     cfg = UpConfig(
@@ -174,6 +185,10 @@ def live_run(
         if on_ready is not None:
             on_ready(launcher, endpoint, run_id)
         cpu.attach(launcher)
+        if settle_s > 0:  # the clock starts when this hook returns
+            before = cpu.mark()
+            time.sleep(settle_s)
+            marks["settle"] = cpu.by_role(before, cpu.mark())
         marks["start"] = cpu.mark()
         marks["t0"] = {"s": time.monotonic()}
 
@@ -201,6 +216,8 @@ def live_run(
         "ticks": result.clock.ticks,
         "lost": lost,
         "cpu_ms_per_tick": cpu_ms,
+        "nice": dict(sorted(cpu.nice.items())),
+        "settle_cpu_ms": {role: 1e3 * t for role, t in sorted(marks.get("settle", {}).items())},
     }
 
 
@@ -344,33 +361,80 @@ class LatencyProbe:
         return arr[:, 0], arr[:, 1]
 
 
-def real_time_latency(args: argparse.Namespace, tmp: Path, sink: bool) -> int:
+# Variants of the run-time settings (issue 7), as environment variables every process reads:
+# the children's priorities by role (scenarios.launcher, DARWIN_NICE) and express puts
+# (proto.runtime, DARWIN_ZENOH_EXPRESS). "now" is the defaults as shipped (world keeper and sink
+# lowered, no express puts).
+VARIANTS = {
+    "now": {},
+    "plain": {"DARWIN_NICE": "off"},  # every child at the launcher's priority
+    "robots5": {"DARWIN_NICE": "robot=5,world=10,sink=10"},  # the robots lowered as well
+    "express": {"DARWIN_ZENOH_EXPRESS": "1"},  # as shipped, plus express puts
+    "settle": {},  # as shipped, and the clock starts 2 s after every child is ready
+}
+SETTLE_S = {"settle": 2.0}  # does tick 0 pay for start-up work still running after "ready"?
+
+
+@contextmanager
+def variant_env(name: str):
+    """Set the variant's variables in this process (the router, clock and probe live here) and so
+    in every child the launcher starts; restore them after."""
+    if name not in VARIANTS:
+        raise SystemExit(f"unknown variant {name!r}: allowed {', '.join(VARIANTS)}")
+    saved = {k: os.environ.get(k) for k in VARIANTS[name]}
+    os.environ.update(VARIANTS[name])
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def real_time_latency(args: argparse.Namespace, tmp: Path, sink: bool, variant: str = "now") -> dict | None:
     """Part 2: K robots at 10 Hz; a user's run has the Rerun sink, so both are measured."""
     sc = scenario_for(args.rt_k)
     print(
         f"\n== real time 10 Hz (--rtf 1), K = {args.rt_k} ({sc}), {args.rt_ticks} ticks, "
-        f"{'with the Rerun sink (--record)' if sink else 'no Rerun sink'}; load {os.getloadavg()[0]:.2f}"
+        f"{'with the Rerun sink (--record)' if sink else 'no Rerun sink'}, variant {variant}; "
+        f"load {os.getloadavg()[0]:.2f}"
     )
+    load = os.getloadavg()[0]
     probe = LatencyProbe()
     try:
-        live = live_run(
-            sc, args.rt_k, args.rt_ticks, tiny_policy(sc, tmp), tmp, rtf=1.0, on_ready=probe.attach, sink=sink
-        )
+        with variant_env(variant):
+            live = live_run(
+                sc,
+                args.rt_k,
+                args.rt_ticks,
+                tiny_policy(sc, tmp),
+                tmp,
+                rtf=1.0,
+                on_ready=probe.attach,
+                sink=sink,
+                settle_s=SETTLE_S.get(variant, 0.0),
+            )
         ticks, lat = probe.latencies_ms()
     finally:
         probe.close()
-    if len(probe.rtt_ms):
-        rtt = np.array(probe.rtt_ms)
-        print(f"  floor: zenoh round trip to another Python process p50 {np.percentile(rtt, 50):.2f} ms")
+    rtt_p50 = float(np.percentile(probe.rtt_ms, 50)) if len(probe.rtt_ms) else float("nan")
+    print(f"  floor: zenoh round trip to another Python process p50 {rtt_p50:.2f} ms")
     if len(lat) == 0:
         print("  no uplink/command pairs observed")
-        return 1
+        return None
     p50, p99 = np.percentile(lat, 50), np.percentile(lat, 99)
     print(
         f"  uplink -> command latency over {len(lat)} pairs: p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {lat.max():.2f} ms"
     )
     # the first ticks pay each process's first-call costs (torch, numpy, pymunk): shown apart
     warm = lat[ticks >= WARM_UP_TICKS]
+    first = lat[ticks == 0]
+    if len(first):
+        print(
+            f"  tick 0 alone ({len(first)} pairs): p50 {np.percentile(first, 50):.2f} ms, max {first.max():.2f} ms"
+        )
     if len(warm):
         print(
             f"  after the first {WARM_UP_TICKS} ticks ({len(warm)} pairs): p50 {np.percentile(warm, 50):.2f} ms, "
@@ -380,8 +444,55 @@ def real_time_latency(args: argparse.Namespace, tmp: Path, sink: bool) -> int:
     print(
         f"  target p99 <= 10 ms: {'meets' if p99 <= 10 else 'misses'}; missed deadlines (lost ticks): {live['lost']}"
     )
-    print(f"  {cpu_line(live['cpu_ms_per_tick'])}")
-    return 0
+    print(f"  {cpu_line(live['cpu_ms_per_tick'])}; nice by role {live['nice']}")
+    if live["settle_cpu_ms"]:
+        spent = ", ".join(f"{role} {ms:.0f}" for role, ms in live["settle_cpu_ms"].items())
+        print(
+            f"  CPU ms the children spent in the {SETTLE_S[variant]:g} s after 'ready', before tick 0: {spent}"
+        )
+    return {
+        "variant": variant,
+        "sink": sink,
+        "load": load,
+        "pairs": len(lat),
+        "p50": float(p50),
+        "p99": float(p99),
+        "warm_p50": float(np.percentile(warm, 50)) if len(warm) else float("nan"),
+        "warm_p99": float(np.percentile(warm, 99)) if len(warm) else float("nan"),
+        "tick0_max": float(first.max()) if len(first) else float("nan"),
+        "rtt_p50": rtt_p50,
+        "lost": live["lost"],
+        "cpu": live["cpu_ms_per_tick"],
+    }
+
+
+def print_variant_table(rows: list[dict]) -> None:
+    """The real-time runs side by side, in the order they ran (variants alternate)."""
+    print("\n== real-time variants, in run order (p50/p99 ms; 'warm' = after the first 5 ticks)")
+    roles = sorted({r for row in rows for r in row["cpu"]})
+    head = f"  {'variant':>8} {'sink':>4} {'load':>5} {'pairs':>5} {'p50':>7} {'p99':>7} {'warm p50':>8} {'warm p99':>8} {'tick0 max':>9} {'rtt':>5} {'lost':>5}"
+    print(head + "".join(f" {r:>6}" for r in roles) + "  (CPU ms/tick by role)")
+    for r in rows:
+        print(
+            f"  {r['variant']:>8} {'on' if r['sink'] else 'off':>4} {r['load']:5.1f} {r['pairs']:5d} {r['p50']:7.2f} "
+            f"{r['p99']:7.2f} {r['warm_p50']:8.2f} {r['warm_p99']:8.2f} {r['tick0_max']:9.2f} {r['rtt_p50']:5.2f} {r['lost']:5d}"
+            + "".join(f" {r['cpu'].get(role, 0.0):6.1f}" for role in roles)
+        )
+    for sink in sorted({r["sink"] for r in rows}):
+        by = {}
+        for r in rows:
+            if r["sink"] == sink:
+                by.setdefault(r["variant"], []).append(r)
+        print(f"  medians over repeats, sink {'on' if sink else 'off'}:")
+        for v, rs in by.items():
+            keys_ = ("p50", "p99", "warm_p50", "warm_p99", "tick0_max", "load")
+            med = {k: float(np.median([x[k] for x in rs])) for k in keys_}
+            cpu = {role: float(np.median([x["cpu"].get(role, 0.0) for x in rs])) for role in roles}
+            print(
+                f"    {v:>8}: p50 {med['p50']:.2f}, p99 {med['p99']:.2f}, warm p50 {med['warm_p50']:.2f}, "
+                f"warm p99 {med['warm_p99']:.2f}, tick 0 max {med['tick0_max']:.2f} ms ({len(rs)} runs, load "
+                f"{med['load']:.1f}); CPU ms/tick " + ", ".join(f"{r} {c:.1f}" for r, c in cpu.items() if c)
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -394,6 +505,11 @@ def main(argv: list[str] | None = None) -> int:
         "--rt-sink", action=argparse.BooleanOptionalAction, default=True,
         help="also measure the real-time run with the Rerun sink (default on)",
     )  # fmt: skip
+    p.add_argument(
+        "--rt-variants", default="now",
+        help=f"comma-separated run-time settings to compare, alternating ({', '.join(VARIANTS)}; now = as shipped)",
+    )  # fmt: skip
+    p.add_argument("--rt-repeats", type=int, default=1, help="rounds over the variants (real time)")
     args = p.parse_args(argv)
     os.environ.setdefault("CI", "true")
     # lost ticks are counted in the table; the clock's per-tick warnings would bury it
@@ -401,28 +517,43 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPU(s)")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
+        variants = [v.strip() for v in args.rt_variants.split(",") if v.strip()]
+        unknown = [v for v in variants if v not in VARIANTS]
+        if unknown:
+            print(f"unknown variant(s) {unknown}: allowed {', '.join(VARIANTS)}")
+            return 2
         print("\n== lockstep, untrained actor, no retraining, no Rerun sink")
         print(
-            f"  {'K':>3} {'scenario':>10} {'live ticks/s':>13} {'in-process':>11} {'live/in-process':>16}"
+            f"  {'K':>3} {'scenario':>10} {'variant':>8} {'live ticks/s':>13} {'in-process':>11} {'live/in-process':>16}"
             f" {'lost':>5} {'launcher floor':>15}"
         )
         for k in [int(x) for x in args.ks.split(",") if x.strip()]:
             sc = scenario_for(k)
             policy = tiny_policy(sc, tmp)
-            live = live_run(sc, k, args.steps, policy, tmp)
             env = in_process_ticks_per_s(sc, k, args.steps, policy)
             floor = null_party_ticks_per_s(sc, k, args.steps, tmp)
-            print(
-                f"  {k:>3} {sc:>10} {live['ticks_per_s']:>13.1f} {env:>11.1f} {live['ticks_per_s'] / env:>15.2f}x"
-                f" {live['lost']:>5} {floor:>15.1f}"
-            )
-            print(f"      {cpu_line(live['cpu_ms_per_tick'])}")
-            if k == 4:
-                verdict = "meets" if live["ticks_per_s"] >= 200 else "misses"
-                print(f"      K = 4 target >= 200 ticks/s: {verdict} ({live['ticks_per_s']:.0f})")
-        for sink in [False, True] if args.rt_sink else [False]:
-            if real_time_latency(args, tmp, sink) != 0:
-                return 1
+            for _ in range(max(1, args.rt_repeats)):
+                for variant in variants:
+                    with variant_env(variant):
+                        live = live_run(sc, k, args.steps, policy, tmp)
+                    print(
+                        f"  {k:>3} {sc:>10} {variant:>8} {live['ticks_per_s']:>13.1f} {env:>11.1f}"
+                        f" {live['ticks_per_s'] / env:>15.2f}x {live['lost']:>5} {floor:>15.1f}"
+                    )
+                    print(f"      {cpu_line(live['cpu_ms_per_tick'])}; load {os.getloadavg()[0]:.1f}")
+                    if k == 4:
+                        verdict = "meets" if live["ticks_per_s"] >= 200 else "misses"
+                        print(f"      K = 4 target >= 200 ticks/s: {verdict} ({live['ticks_per_s']:.0f})")
+        rows = []
+        for _ in range(max(0, args.rt_repeats) if args.rt_k > 0 else 0):
+            for sink in [False, True] if args.rt_sink else [False]:
+                for variant in variants:
+                    row = real_time_latency(args, tmp, sink, variant)
+                    if row is None:
+                        return 1
+                    rows.append(row)
+        if len(rows) > 1:
+            print_variant_table(rows)
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     return 0
 

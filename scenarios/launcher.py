@@ -16,6 +16,7 @@ a fake clock, so the launcher's logic runs without processes.
 
 from __future__ import annotations
 
+import logging
 import os
 import queue
 import re
@@ -33,6 +34,52 @@ from typing import Protocol
 READY = re.compile(r"\bready\b")
 CRITICAL_ROLES = ("world", "ap", "edge")  # without these the run means nothing: stop it
 TAIL_LINES = 20
+log = logging.getLogger("darwin.launcher")
+
+# Scheduling priority by role (issue 7, docs/running.md "Process priorities"): how much nicer than
+# the launcher each child runs. The latency path is the router (inside the launcher), the edge and
+# the APs (the edge gates each uplink on their link states); the robots' sensing is part of the
+# real sensing-to-command delay. The world keeper (it only answers obstacle edits) and the Rerun
+# sink (it records and drains on a 20 ms period, ~35 ms of CPU per K = 16 tick) are off the path:
+# they yield the CPU to it. Lowering the robots as well (robot=5) showed no gain on the shared,
+# loaded test machine, where the CPU they give up goes mostly to other jobs. Only lowering is done:
+# raising a priority needs privileges.
+DEFAULT_NICE = {"world": 10, "sink": 10}
+NICE_ENV = "DARWIN_NICE"  # e.g. "robot=5,sink=15" replaces the defaults; "off" lowers nothing
+
+
+def parse_nice(text: str) -> dict[str, int]:
+    """`role=N,...` (N = 0..19, added to the launcher's own nice) or `off`; ValueError names the
+    bad item."""
+    text = text.strip()
+    if text in ("", "off", "0"):
+        return {}
+    out: dict[str, int] = {}
+    for item in text.split(","):
+        role, sep, value = item.strip().partition("=")
+        try:
+            n = int(value)
+        except ValueError:
+            n = -1
+        if not sep or not role or not 0 <= n <= 19:
+            raise ValueError(
+                f"{NICE_ENV} item {item.strip()!r}: expected ROLE=N with N in 0..19 "
+                "(how much lower than the launcher; raising needs privileges), or 'off'"
+            )
+        out[role] = n
+    return out
+
+
+def nice_from_env(env: dict[str, str] | None = None) -> dict[str, int]:
+    """The priorities `DARWIN_NICE` asks for, else the defaults; LaunchError if it is malformed
+    (`darwin up` reports it and starts nothing)."""
+    text = (os.environ if env is None else env).get(NICE_ENV)
+    if text is None:
+        return dict(DEFAULT_NICE)
+    try:
+        return parse_nice(text)
+    except ValueError as exc:
+        raise LaunchError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -228,14 +275,26 @@ class _PopenHandle:
 
 
 class PopenFactory:
-    """Real children: `subprocess.Popen` in a new session, stdout and stderr read by threads."""
+    """Real children: `subprocess.Popen` in a new session, stdout and stderr read by threads.
+
+    `nice`: how much lower than the launcher each role runs (None: `DARWIN_NICE` from `env`, else
+    `DEFAULT_NICE`). It is set from here right after the child starts, not in a `preexec_fn`
+    (Python code between fork and exec in a process whose zenoh threads hold locks, DESIGN.md):
+    `subprocess.Popen` returns once the child has exec'd, while its interpreter is still one
+    thread, so every thread it starts later (zenoh's, torch's) inherits the priority. A refusal
+    is logged and the child runs at the launcher's priority."""
 
     def __init__(
-        self, log_dir: Path | None = None, cwd: Path | None = None, env: dict[str, str] | None = None
+        self,
+        log_dir: Path | None = None,
+        cwd: Path | None = None,
+        env: dict[str, str] | None = None,
+        nice: dict[str, int] | None = None,
     ):
         self.log_dir = log_dir
         self.cwd = cwd
         self.env = env
+        self.nice = nice_from_env(env) if nice is None else dict(nice)
         if log_dir is not None:
             log_dir.mkdir(parents=True, exist_ok=True)
 
@@ -253,6 +312,7 @@ class PopenFactory:
             errors="replace",
             start_new_session=True,
         )
+        lower_priority(proc.pid, self.nice.get(spec.role, 0), spec.name)
         log_file = None
         if self.log_dir is not None:
             log_file = open(self.log_dir / f"{spec.name.replace(' ', '_')}.log", "a", buffering=1)  # noqa: SIM115
@@ -279,6 +339,20 @@ class PopenFactory:
 
         threading.Thread(target=watch, daemon=True, name=f"watch {spec.name}").start()
         return _PopenHandle(proc)
+
+
+def lower_priority(pid: int, by: int, name: str) -> int | None:
+    """Make process `pid` `by` steps nicer than this process (capped at 19); its new nice value,
+    or None if nothing was done (by <= 0) or the system refused (logged: never a reason to fail)."""
+    if by <= 0:
+        return None
+    try:
+        target = min(19, os.getpriority(os.PRIO_PROCESS, 0) + by)
+        os.setpriority(os.PRIO_PROCESS, pid, target)
+        return target
+    except (OSError, AttributeError) as exc:  # AttributeError: no setpriority on this platform
+        log.warning("could not lower the priority of %s (pid %d) by %d: %s", name, pid, by, exc)
+        return None
 
 
 def python_argv(module: str, *args: str) -> tuple[str, ...]:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from scenarios import launcher as launcher_mod
 from scenarios.clock import Party
 from scenarios.cmd_up import Hooks, UpConfig, build_specs, resolve, run_up
 from scenarios.launcher import ChildEvent, ChildSpec, Launcher, LaunchError, PopenFactory, python_argv
@@ -495,3 +496,57 @@ def test_a_dead_sink_loses_the_recording_not_the_run(tmp_path, stand_in):
     assert any("sink died (exit code 3)" in line for line in lines)
     assert any("sink is gone; the run goes on without it" in line for line in lines)
     assert summary["clock"]["ticks"] == 10 and summary["deaths"][0]["role"] == "sink"
+
+
+# -- process priorities by role (issue 7) ------------------------------------------------------
+
+PRINT_NICE = (
+    "import os, time; time.sleep(0.2); "  # the launcher sets the priority right after Popen
+    "print(f'nice {os.getpriority(os.PRIO_PROCESS, 0)} ready', flush=True); time.sleep(60)"
+)
+
+
+def _nice_of_children(tmp_path, factory: PopenFactory, roles: list[str]) -> dict[str, int]:
+    specs = [ChildSpec(r, r, (os.sys.executable, "-c", PRINT_NICE)) for r in roles]
+    launcher = Launcher(specs, factory, grace_s=2.0, out=lambda s: None)
+    try:
+        launcher.start(ready_timeout_s=30.0)
+        launcher.poll()
+        return {name: int(c.tail[-1].split()[1]) for name, c in launcher.children.items()}
+    finally:
+        launcher.stop_all()
+
+
+def test_children_run_nicer_by_role_and_the_path_keeps_the_launchers_priority(tmp_path):
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    got = _nice_of_children(
+        tmp_path,
+        PopenFactory(env={**os.environ, "DARWIN_NICE": "robot=3,sink=7"}),
+        ["edge", "ap", "robot", "sink"],
+    )
+    assert got == {"edge": base, "ap": base, "robot": min(19, base + 3), "sink": min(19, base + 7)}
+    off = _nice_of_children(tmp_path, PopenFactory(nice={}), ["robot", "sink"])
+    assert off == {"robot": base, "sink": base}
+    assert PopenFactory(env={}).nice == launcher_mod.DEFAULT_NICE
+
+
+def test_a_refused_priority_change_is_logged_and_the_child_runs(tmp_path, monkeypatch, caplog):
+    def refuse(*_args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(launcher_mod.os, "setpriority", refuse)
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    assert _nice_of_children(tmp_path, PopenFactory(nice={"robot": 5}), ["robot"]) == {"robot": base}
+    assert "could not lower the priority of robot" in caplog.text
+
+
+@pytest.mark.parametrize("text", ["robot", "robot=-5", "robot=20", "robot=x", "=3", "robot=1,,sink=2"])
+def test_bad_nice_settings_name_the_item(text):
+    with pytest.raises(ValueError, match="DARWIN_NICE item"):
+        launcher_mod.parse_nice(text)
+    with pytest.raises(LaunchError, match="DARWIN_NICE item"):
+        PopenFactory(env={"DARWIN_NICE": text})
+    assert launcher_mod.parse_nice("off") == {} and launcher_mod.parse_nice(" robot=2, sink=9 ") == {
+        "robot": 2,
+        "sink": 9,
+    }
