@@ -42,6 +42,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+import msgpack
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
@@ -291,6 +292,8 @@ class LatencyProbe:
         self.cmd: dict[tuple[str, int], int] = {}
         self.lock = threading.Lock()
         self.rtt_ms: list[float] = []
+        # stage -> tick -> arrival times (ns) of every sample of that stage for that tick
+        self.stages: dict[str, dict[int, list[int]]] = {}
 
     def attach(self, launcher, endpoint: str, run_id: str) -> None:
         import zenoh
@@ -301,21 +304,43 @@ class LatencyProbe:
         self.session = zenoh.open(runtime.zenoh_config(runtime.ZenohOptions(connect=(endpoint,))))
         self._ping(endpoint)
 
+        def stamp(stage: str, tick: int, now: int) -> None:
+            self.stages.setdefault(stage, {}).setdefault(tick, []).append(now)
+
         def on_uplink(sample) -> None:
             now = time.perf_counter_ns()
             up = decode(Uplink, sample.payload.to_bytes())
             with self.lock:
                 self.uplink.setdefault((up.robot_id, up.h.tick), now)
+                stamp("uplink", up.h.tick, now)
 
         def on_cmd(sample) -> None:
             now = time.perf_counter_ns()
             c = decode(Command, sample.payload.to_bytes())
             with self.lock:
                 self.cmd.setdefault((c.robot_id, c.for_tick), now)
+                stamp("cmd", c.for_tick - 1, now)
 
+        def on_stage(stage: str):
+            def cb(sample) -> None:
+                now = time.perf_counter_ns()
+                try:
+                    tick = int(msgpack.unpackb(sample.payload.to_bytes())["h"]["tick"])
+                except Exception:  # noqa: BLE001 - a diagnostic: skip what it cannot read
+                    return
+                with self.lock:
+                    stamp(stage, tick, now)
+
+            return cb
+
+        prefix = keys.run_prefix(run_id)
         self.subs = [
             self.session.declare_subscriber(keys.all_uplink(run_id), on_uplink),
-            self.session.declare_subscriber(f"{keys.run_prefix(run_id)}/robot/*/cmd", on_cmd),
+            self.session.declare_subscriber(f"{prefix}/robot/*/cmd", on_cmd),
+            # where a tick's time goes (clock -> truths -> link states -> uplinks -> commands)
+            self.session.declare_subscriber(keys.clock(run_id), on_stage("clock")),
+            self.session.declare_subscriber(keys.all_truth(run_id), on_stage("truth")),
+            self.session.declare_subscriber(f"{prefix}/ap/**", on_stage("links")),
         ]
         time.sleep(0.2)  # let the subscriptions reach the router before tick 0
 
@@ -348,6 +373,39 @@ class LatencyProbe:
             s.undeclare()
         if self.session is not None:
             self.session.close()
+
+    def stage_lines(self, warm_up_ticks: int) -> list[str]:
+        """For tick 0 and the median later tick: when the last sample of each stage arrived, in ms
+        after the clock's tick (first arrival of each stage in brackets)."""
+        with self.lock:
+            clock = {t: min(v) for t, v in self.stages.get("clock", {}).items()}
+            order = [s for s in ("truth", "links", "uplink", "cmd") if s in self.stages]
+            rows: dict[str, list[tuple[float, float]]] = {s: [] for s in order}
+            first: dict[str, tuple[float, float]] = {}
+            for stage in order:
+                for t, v in self.stages[stage].items():
+                    if t not in clock:
+                        continue
+                    span = ((min(v) - clock[t]) / 1e6, (max(v) - clock[t]) / 1e6)
+                    if t == 0:
+                        first[stage] = span
+                    elif t >= warm_up_ticks:
+                        rows[stage].append(span)
+        if not order:
+            return []
+        out = [
+            "  where a tick's time goes, ms after the clock's tick reached the probe: last (first) arrival"
+        ]
+        out.append(
+            "    tick 0: "
+            + ", ".join(f"{s} {first[s][1]:.1f} ({first[s][0]:.1f})" for s in order if s in first)
+        )
+        med = {s: tuple(np.median(np.array(r), axis=0)) for s, r in rows.items() if r}
+        out.append(
+            f"    median tick >= {warm_up_ticks}: "
+            + ", ".join(f"{s} {med[s][1]:.1f} ({med[s][0]:.1f})" for s in med)
+        )
+        return out
 
     def latencies_ms(self) -> tuple[np.ndarray, np.ndarray]:
         """(ticks, latency ms) of every uplink whose command arrived."""
@@ -435,6 +493,8 @@ def real_time_latency(args: argparse.Namespace, tmp: Path, sink: bool, variant: 
         print(
             f"  tick 0 alone ({len(first)} pairs): p50 {np.percentile(first, 50):.2f} ms, max {first.max():.2f} ms"
         )
+    for line in probe.stage_lines(WARM_UP_TICKS):
+        print(line)
     if len(warm):
         print(
             f"  after the first {WARM_UP_TICKS} ticks ({len(warm)} pairs): p50 {np.percentile(warm, 50):.2f} ms, "
