@@ -3,18 +3,21 @@
     .venv/bin/python benchmarks/bench_train.py [--rounds 5] [--updates 20] [--trials 1] [--max-steps 200]
     .venv/bin/python benchmarks/bench_train.py --full     # also RUN `darwin train --trials 100` as timed
 
-1. Levers, ms per update of the 3 x 500 actor + critic (batch 128), measured in interleaved rounds
-   (one block of each variant per round, median over rounds) so that the other engineers' load
-   hits every variant alike. The baseline is the pre-issue-#6 update, kept here verbatim
-   (`legacy_update`: fp32, Adam's per-tensor loop, the critic's weight gradients of the actor loss,
-   a per-tensor Polyak loop).
+1. The update alone, 3 x 500 actor + critic, measured in interleaved rounds (one block of each
+   variant per round, median and minimum over rounds) so that the other engineers' load hits every
+   variant alike. Two baselines are kept here verbatim: the pre-issue-#6 update (`legacy_update`:
+   fp32 autograd, Adam's per-tensor loop, the critic's weight gradients of the actor loss, a
+   per-tensor Polyak loop) and the first #6 round (`autocast_update`, commit d0f22b0: bf16
+   autocast + fused Adam, the previous default). Variants: the new default (hand-written bf16
+   passes, `edge.ddpg.ManualMlp`), 1 and 2 torch threads, fp32, and the schedule levers that keep
+   the replay ratio per sample (batch 256 every 2 env steps, batch 512 every 4). Printed: ms per
+   update, updates/s, ms per env step (an update shared by update_every steps), the ratios to both
+   baselines and the full-run wall time ESTIMATED from them.
 2. Training with the real loop (`edge.training.train_trials`, warm-up skipped so every due step
-   updates), alternately the old per-step fp32 baseline (legacy update on every env step), the
-   new default (DdpgConfig(): bf16 where AMX-BF16 exists, fused Adam, one update per step) and
-   the new update every 4 steps (the ratio lever, not the default: docs/module3.md): env
-   robot-steps/s and updates/s during training, and the wall time of a full 100-trial x 2,000-step
-   run ESTIMATED from them (2,000 random warm-up steps at the env's rate, then the trained rate; the
-   worst case: no trial ends early), with the ratio old / new.
+   updates), alternately the baselines, the new default (1 and 2 threads) and the levers: env
+   robot-steps/s and updates/s during training, the full 100-trial x 2,000-step run ESTIMATED from
+   them (2,000 random warm-up steps at the env's rate, then the trained rate; the worst case: no
+   trial ends early), with the ratios.
 3. `--full`: the real `darwin train --scenario s2 --trials 100` run, timed (trials end early on
    arrival or collision, so its step count is the real one).
 The load average is printed with every block: the machine has 2 cores shared by several engineers.

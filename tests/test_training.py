@@ -57,10 +57,11 @@ def test_short_training_beats_every_untrained_seed(empty_s2) -> None:
     assert len(rows) == 30 and agent.state.updates > 0
     trained = evaluate(agent, empty_s2(), 8, options_list=trials)["summary"]["avg_return"]
     spread = max(untrained) - min(untrained)
-    # measured: untrained about -2240 (spread 85 over three seeds), trained -335 (gain 4.5 x the
-    # bound below; -447 and 4.2 x before issue #6's update changes); the gain must dwarf what
-    # changing the seed alone does, and be a real share of the return. Training seeds 1 and 2 fail
-    # it under every update setting (docs/module3.md, "Training wall time"): 0 is not arbitrary.
+    # measured: untrained about -2240 (spread 85 over three seeds), trained -435 (gain 4.3 x the
+    # bound below; -447 and 4.2 x before issue #6, -335 and 4.5 x with its autocast update: the
+    # hand-written update rounds differently); the gain must dwarf what changing the seed alone
+    # does, and be a real share of the return. Training seeds 1 and 2 fail it under every update
+    # setting (docs/module3.md, "Training wall time"): 0 is not arbitrary.
     gain = trained - max(untrained)
     assert gain > 5 * spread and gain > 0.2 * abs(max(untrained)), (trained, untrained)
 
