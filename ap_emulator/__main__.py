@@ -32,6 +32,11 @@ def _parser() -> argparse.ArgumentParser:
         default=DEFAULT_ACK_TIMEOUT_S,
         help=f"wall seconds a tick waits for missing robot truths before a partial ack (default {DEFAULT_ACK_TIMEOUT_S})",
     )
+    p.add_argument(
+        "--truth-relay",
+        action="store_true",
+        help="read the robots' truth from the lockstep clock's relay (darwin up sets it)",
+    )
     runtime.add_run_args(p)
     runtime.add_zenoh_args(p)
     return p
@@ -63,7 +68,14 @@ def main(argv: list[str] | None = None) -> int:
     stop = runtime.stop_on_signals()
     try:
         with runtime.open_session(opts) as session:
-            serve(session, core, stop, log, ready=lambda: print(f"ap {args.ap} ready", flush=True))
+            serve(
+                session,
+                core,
+                stop,
+                log,
+                ready=lambda: print(f"ap {args.ap} ready", flush=True),
+                truth_relay=args.truth_relay,
+            )
     except Exception as exc:  # noqa: BLE001 - zenoh's errors (no router) end the process cleanly
         print(f"ap_emulator: zenoh: {exc}", file=sys.stderr)
         return 1

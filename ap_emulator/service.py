@@ -1,7 +1,8 @@
 """The AP process shell: zenoh in and out around `ApCore` (one process per AP).
 
 Subscribes to `darwin/<run>/robot/*/truth` (FIFO: a truth must not be lost to a ring, it advances
-the replay stream), `darwin/<run>/world` (layout revisions; the current one is queried at start,
+the replay stream; with `--truth-relay` to the lockstep clock's `darwin/<run>/truths` instead, one
+`TruthBatch` a tick), `darwin/<run>/world` (layout revisions; the current one is queried at start,
 so a late joiner knows the layout), `darwin/<run>/clock` and the robots' liveliness tokens (a robot
 that is gone is not waited for); publishes one `LinkBatch` per tick on `darwin/<run>/ap/<aid>/links`
 (every robot's link state of the tick, issue 7) and, unless the clock says `acks="edge"`,
@@ -24,7 +25,7 @@ import zenoh
 from ap_emulator.core import ApCore
 from proto import keys, runtime
 from proto.codec import ProtoError, decode, encode
-from proto.messages import Ack, Clock, RobotTruth, WorldLayout
+from proto.messages import Ack, Clock, RobotTruth, TruthBatch, WorldLayout
 
 MAX_LOGGED_PER_REASON = 5
 WORLD_QUERY_TIMEOUT_S = 2.0
@@ -72,6 +73,20 @@ class _Loop:
         except (ProtoError, keys.KeyExprError) as exc:
             self.bad("malformed_truth", key, exc)
             return
+        self.on_truth_msg(truth, key)
+
+    def on_truths(self, sample: zenoh.Sample) -> None:
+        """The lockstep clock's relay of a tick's truths (`--truth-relay`), one robot at a time."""
+        key = str(sample.key_expr)
+        try:
+            batch = decode(TruthBatch, sample.payload.to_bytes())
+        except ProtoError as exc:
+            self.bad("malformed_truth", key, exc)
+            return
+        for truth in batch.truths:
+            self.on_truth_msg(truth, key)
+
+    def on_truth_msg(self, truth: RobotTruth, key: str) -> None:
         try:
             self.core.handle_truth(truth, self.now())  # kept for the tick's batch (`publish_due`)
         except ValueError as exc:  # a frame the rules refuse must not end the AP
@@ -146,12 +161,15 @@ def serve(
     log: logging.Logger,
     ready: Callable[[], None] = lambda: None,
     now: Callable[[], float] = time.monotonic,
+    truth_relay: bool = False,
 ) -> None:
-    """Run the AP until `stop` is set; every zenoh entity is undeclared on the way out."""
+    """Run the AP until `stop` is set; every zenoh entity is undeclared on the way out.
+    `truth_relay`: read the robots' truth from the lockstep clock's TruthBatch (one a tick)."""
     run = core.run
     loop = _Loop(session, core, log, now)
     inbox = runtime.Inbox()
-    truth_sub = inbox.subscribe(session, keys.all_truth(run), 65536)
+    truth_sub = inbox.subscribe(session, keys.truths(run) if truth_relay else keys.all_truth(run), 65536)
+    on_truth = loop.on_truths if truth_relay else loop.on_truth
     world_sub = inbox.subscribe(session, keys.world(run), 256)
     clock_sub = inbox.subscribe(session, keys.clock(run), 64, wake=False)  # read with the truths
     alive_sub = inbox.liveliness(session, f"{keys.run_prefix(run)}/alive/robot/*", 1024)
@@ -170,9 +188,9 @@ def serve(
                 loop.on_alive(sample)
             for sample in runtime.drain(truth_sub, limit=4096):
                 busy = True
-                loop.on_truth(sample)
+                on_truth(sample)
             loop.publish_due()
-            truth_sub.wake_at = core.truths_awaited()
+            truth_sub.wake_at = 1 if truth_relay else core.truths_awaited()
             if not busy and len(truth_sub) < truth_sub.wake_at:
                 inbox.wait(MAX_WAIT_S)
     finally:

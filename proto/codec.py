@@ -13,7 +13,7 @@ from typing import TypeVar
 import msgspec
 import numpy as np
 
-from proto.messages import MESSAGE_TYPES, SCHEMA_VERSION, LinkBatch, Message, Uplink, _Msg
+from proto.messages import MESSAGE_TYPES, SCHEMA_VERSION, LinkBatch, Message, TruthBatch, Uplink, _Msg
 
 MAX_FRAME_BYTES = 1 << 20  # an uplink with 8192 columns is ~37 kB; nothing legitimate nears 1 MiB
 
@@ -131,6 +131,14 @@ def _check(name: str, raw: bytes, msg: _Msg, robot_id: str | None, ap_id: str | 
             if entry.robot_id in seen:
                 raise ProtoError(name, f"links[{i}].robot_id", f"robot {entry.robot_id!r} appears twice")
             seen.add(entry.robot_id)
+    if isinstance(msg, TruthBatch):
+        robots: set[str] = set()
+        for i, truth in enumerate(msg.truths):
+            if truth.h.v != SCHEMA_VERSION or truth.h.run != msg.h.run:
+                raise ProtoError(name, f"truths[{i}].h", "a truth of another schema version or run")
+            if truth.robot_id in robots:
+                raise ProtoError(name, f"truths[{i}].robot_id", f"robot {truth.robot_id!r} appears twice")
+            robots.add(truth.robot_id)
     if isinstance(msg, Uplink):
         _check_array(name, "laser", msg.laser, msg.laser_n)
         _check_array(name, "camera", msg.camera, msg.camera_n)

@@ -4,6 +4,7 @@
 |-------------------------------------|------------------------------|--------------|
 | darwin/<run>/clock                  | lockstep tick                | launcher     |
 | darwin/<run>/robot/<rid>/truth      | true pose (physics channel)  | robot        |
+| darwin/<run>/truths                 | one tick's truths (relayed)  | clock        |
 | darwin/<run>/robot/<rid>/uplink     | sensor frame                 | robot        |
 | darwin/<run>/robot/<rid>/cmd        | downlink command             | edge         |
 | darwin/<run>/ap/<aid>/links         | one tick's link states       | AP           |
@@ -17,7 +18,8 @@
 Issue 7: an AP publishes one `LinkBatch` per tick on `ap/<aid>/links` (every robot's link state of
 the tick) instead of one `LinkState` per robot on `ap/<aid>/link/<rid>`; `link()` and the "link"
 kind stay readable for tools that still publish single link states. In lockstep with an edge only
-the edge acks (`Clock(acks="edge")`).
+the edge acks (`Clock(acks="edge")`), and the clock relays every robot's truth of a tick in one
+`TruthBatch` on `truths` for the processes started with `--truth-relay`.
 """
 
 from __future__ import annotations
@@ -51,6 +53,11 @@ def clock(run: str) -> str:
 
 def truth(run: str, robot_id: str) -> str:
     return f"{run_prefix(run)}/robot/{check_id('robot id', robot_id)}/truth"
+
+
+def truths(run: str) -> str:
+    """The lockstep clock's relay of every robot's truth of a tick (`TruthBatch`)."""
+    return f"{run_prefix(run)}/truths"
 
 
 def uplink(run: str, robot_id: str) -> str:
@@ -127,7 +134,7 @@ def all_alive(run: str) -> str:
 @dataclass(frozen=True)
 class ParsedKey:
     run: str
-    kind: str  # clock, truth, uplink, cmd, links, link, assoc, world, world_op, edge_event, alive, ack
+    kind: str  # clock, truth(s), uplink, cmd, links, link, assoc, world, world_op, edge_event, alive, ack
     robot_id: str | None = None
     ap_id: str | None = None
     role: str | None = None
@@ -145,6 +152,8 @@ def parse(key: str) -> ParsedKey:
         match rest:
             case ["clock"]:
                 return ParsedKey(run, "clock")
+            case ["truths"]:
+                return ParsedKey(run, "truths")
             case ["robot", rid, ("truth" | "uplink" | "cmd") as kind]:
                 return ParsedKey(run, kind, robot_id=check_id("robot id", rid))
             case ["ap", aid, "links"]:

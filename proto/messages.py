@@ -89,6 +89,16 @@ class RobotTruth(_Msg, tag="truth"):
     ap_id: OptId = ""
 
 
+class TruthBatch(_Msg, tag="truths"):
+    """Every robot's `RobotTruth` of tick `h.tick`, relayed in one message by the lockstep clock
+    (issue 7): robots, APs and the world keeper started with `--truth-relay` read this one message
+    instead of K truths each (K x (K - 1 + M + 1) deliveries a tick become K + M + 1). Each truth
+    keeps its robot's own header, so receivers check (boot, seq) per robot as before. A truth
+    that reaches the clock after its tick's batch went out is relayed in a batch of its own."""
+
+    truths: Annotated[list[RobotTruth], msgspec.Meta(max_length=MAX_ROBOTS)]
+
+
 class Uplink(_Msg, tag="uplink"):
     """The robot's sensor frame: odometry estimate, IMU, laser and depth-camera row."""
 
@@ -270,6 +280,7 @@ class Ack(_Msg, tag="ack"):
 MESSAGE_TYPES: tuple[type[_Msg], ...] = (
     Clock,
     RobotTruth,
+    TruthBatch,
     Uplink,
     Command,
     LinkState,
@@ -285,6 +296,7 @@ MESSAGE_TYPES: tuple[type[_Msg], ...] = (
 Message = (
     Clock
     | RobotTruth
+    | TruthBatch
     | Uplink
     | Command
     | LinkState

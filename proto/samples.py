@@ -16,6 +16,7 @@ from proto.messages import (
     LinkState,
     Obstacle,
     RobotTruth,
+    TruthBatch,
     Uplink,
     WorldLayout,
     WorldOp,
@@ -51,23 +52,21 @@ def sample_messages(run: str, tick: int = 1) -> list[tuple[str, _Msg]]:
     """(key, message) for every message type, stamped by plausible senders."""
     st = {s: Stamper(run, s, boot=1) for s in ("clock", "r0", "ap1", "edge", "world", "cli")}
     boxes = [Obstacle(id="A", cx_m=-1.5, cy_m=1.0, w_m=0.56, h_m=0.77)]
+    truth = RobotTruth(
+        h=st["r0"].header(tick, "truth"),
+        robot_id="r0",
+        x_m=0.1,
+        y_m=-0.2,
+        yaw_rad=0.3,
+        lv_mps=0.2,
+        av_radps=-0.5,
+        collided=False,
+        reached=False,
+        ap_id="ap1",
+    )
     return [
         (keys.clock(run), Clock(h=st["clock"].header(tick), dt_s=0.1)),
-        (
-            keys.truth(run, "r0"),
-            RobotTruth(
-                h=st["r0"].header(tick, "truth"),
-                robot_id="r0",
-                x_m=0.1,
-                y_m=-0.2,
-                yaw_rad=0.3,
-                lv_mps=0.2,
-                av_radps=-0.5,
-                collided=False,
-                reached=False,
-                ap_id="ap1",
-            ),
-        ),
+        (keys.truth(run, "r0"), truth),
         (keys.uplink(run, "r0"), sample_uplink(st["r0"], tick)),
         (
             keys.cmd(run, "r0"),
@@ -135,4 +134,5 @@ def sample_messages(run: str, tick: int = 1) -> list[tuple[str, _Msg]]:
                 ],
             ),
         ),
+        (keys.truths(run), TruthBatch(h=st["clock"].header(tick, "truths"), truths=[truth])),
     ]

@@ -30,6 +30,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--world-timeout", type=float, default=DEFAULT_WORLD_TIMEOUT_S, help="max s to wait for the layout"
     )
+    p.add_argument(
+        "--truth-relay",
+        action="store_true",
+        help="read the other robots' truth from the lockstep clock's relay (darwin up sets it)",
+    )
     runtime.add_run_args(p)
     runtime.add_zenoh_args(p)
     return p
@@ -54,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             peer_wait_s=args.peer_wait,
             world_timeout_s=args.world_timeout,
             max_ticks=args.max_ticks,
+            truth_relay=args.truth_relay,
         )
     except (ScenarioError, ValueError, KeyError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc

@@ -2,7 +2,8 @@
 
 Per tick t (docs/architecture.md, "The lockstep tick"): drain commands; apply the newest with
 for_tick <= t (or keep the last; watchdog); step the world; publish `RobotTruth(tick=t)`; wait
-briefly (bounded by `peer_wait_s`) for the truth of tick t from every other live robot and put them
+briefly (bounded by `peer_wait_s`) for the truth of tick t from every other live robot (with
+`--truth-relay`: for the clock's `TruthBatch` of tick t, which carries them all) and put them
 in the world as kinematic circles; sense; publish `Uplink(tick=t)` and `Ack(role="robot")` (none
 when the clock says `acks="edge"`: the edge's ack, which waits for this uplink, speaks for it).
 
@@ -25,7 +26,7 @@ import zenoh
 
 from proto import keys, runtime
 from proto.codec import ProtoError, decode, encode
-from proto.messages import Ack, Clock, Command, RobotTruth, Uplink, WorldLayout
+from proto.messages import Ack, Clock, Command, RobotTruth, TruthBatch, Uplink, WorldLayout
 from proto.stamp import Stamper
 from robot_agent.core import RobotCore
 from twin.scenario import Scenario
@@ -47,6 +48,9 @@ class AgentConfig:
     peer_wait_s: float = DEFAULT_PEER_WAIT_S
     world_timeout_s: float = DEFAULT_WORLD_TIMEOUT_S
     max_ticks: int | None = None  # with --rtf: stop after this many ticks (None: until signalled)
+    # Read the other robots' truth from the lockstep clock's relay (one TruthBatch a tick on
+    # darwin/<run>/truths) instead of from each robot (issue 7: K - 1 deliveries become one)
+    truth_relay: bool = False
 
     def __post_init__(self) -> None:
         if self.rtf is not None and not (math.isfinite(self.rtf) and 0.0 < self.rtf <= 1e4):
@@ -85,7 +89,9 @@ class RobotAgent:
         self.cmd_sub = inbox.subscribe(session, keys.cmd(run, rid), 1024)
         # the other robots' truth is needed in the peer wait only (do_tick makes it wake there);
         # between ticks it queues quietly and is drained with the next clock
-        self.truth_sub = inbox.subscribe(session, keys.all_truth(run), 4096, wake=False)
+        truth_key = keys.truths(run) if cfg.truth_relay else keys.all_truth(run)
+        self.truth_sub = inbox.subscribe(session, truth_key, 4096, wake=False)
+        self.relayed_tick = -1  # newest tick of a TruthBatch read (--truth-relay)
         self.world_sub = inbox.subscribe(session, keys.world(run), 256)
         self.clock_sub = inbox.subscribe(session, keys.clock(run), 1024) if cfg.rtf is None else None
         self.alive_sub = inbox.liveliness(session, f"{keys.run_prefix(run)}/alive/robot/*", 1024)
@@ -187,6 +193,20 @@ class RobotAgent:
 
     def _truth_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
+        if self.cfg.truth_relay:
+            try:
+                batch = decode(TruthBatch, sample.payload.to_bytes())
+            except ProtoError as exc:
+                self._bad("malformed_truth", key, exc)
+                return
+            self.relayed_tick = max(self.relayed_tick, batch.h.tick)
+            for truth in batch.truths:
+                if truth.robot_id != self.cfg.robot_id:
+                    try:
+                        self.core.other_truth(truth)
+                    except ValueError as exc:
+                        self._bad("malformed_truth", key, exc)
+            return
         try:
             rid = keys.parse(key).robot_id
             if rid == self.cfg.robot_id:
@@ -235,14 +255,17 @@ class RobotAgent:
         try:
             while not self.stop.is_set():
                 self.pump()
-                waiting = [r for r in self.alive if self.core.other_ticks.get(r, -1) < tick]
+                if self.cfg.truth_relay:  # the relay's batch of this tick holds every robot's
+                    waiting = [] if self.relayed_tick >= tick or not self.alive else ["relay"]
+                else:
+                    waiting = [r for r in self.alive if self.core.other_ticks.get(r, -1) < tick]
                 left_s = deadline - time.monotonic()
                 if not waiting or left_s <= 0:
                     if waiting:
                         self.core.counters.add("peer_truth_late")
                     break
                 # one wake-up when the truths still missing may all be in, not one per peer
-                truth_sub.wake_at = len(waiting)
+                truth_sub.wake_at = len(waiting)  # --truth-relay: the one batch
                 if len(truth_sub) < truth_sub.wake_at:
                     self.inbox.wait(min(left_s, _MAX_WAIT_S))
         finally:

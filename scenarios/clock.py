@@ -3,7 +3,10 @@
 Lockstep (docs/architecture.md, "The lockstep tick"): publish `Clock(tick=t, dt_s)`, then wait
 until every expected robot, AP and the edge has published `Ack` for `t`, or until the ack timeout;
 a party that did not ack in time has tick `t` counted as lost (logged, and in the summary), and
-the clock moves on so that one stuck process cannot freeze the run. With `edge_acks` (issue 7;
+the clock moves on so that one stuck process cannot freeze the run. In lockstep the clock also
+relays every robot's truth of `t` in one `TruthBatch` on darwin/<run>/truths (`TruthRelay`):
+robots, APs and the world keeper started with `--truth-relay` read that one message instead of
+every robot's own (issue 7). With `edge_acks` (issue 7;
 `darwin up` turns it on when it starts the edge itself) the clock publishes `Clock(acks="edge")`
 and waits for the edge's ack alone: the edge closes `t` only once every live robot's uplink and
 every live AP's link states of `t` are in, so its ack implies theirs, and it names the robots and
@@ -28,13 +31,13 @@ import argparse
 import logging
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Protocol
 
 from proto import keys
 from proto.codec import ProtoError, decode_any, encode
-from proto.messages import Ack, AckMode, Clock, LinkBatch, Message, RobotTruth
+from proto.messages import Ack, AckMode, Clock, LinkBatch, Message, RobotTruth, TruthBatch
 from proto.stamp import Stamper
 
 log = logging.getLogger("darwin.clock")
@@ -135,14 +138,71 @@ class Lockstep:
         self.waiting.discard(party)
 
 
+DEFAULT_RELAY_TIMEOUT_S = 0.4  # below the robots' 0.5 s peer wait: a late robot delays the others less
+
+
+class TruthRelay:
+    """Which robots' truths of a tick are in, and when the tick's `TruthBatch` goes out (pure).
+
+    A tick's batch goes out once every active robot's truth of it is in, or `timeout_s` after its
+    first truth, or when a newer tick's goes out; a truth for a tick already relayed goes out at
+    once in a batch of its own (never dropped: an AP's replay stream must advance)."""
+
+    def __init__(self, timeout_s: float = DEFAULT_RELAY_TIMEOUT_S) -> None:
+        self.timeout_s = timeout_s
+        self.pending: dict[int, tuple[float, list[RobotTruth]]] = {}  # tick -> (first seen, truths)
+        self.sent_tick = -1  # newest tick whose batch went out
+        self.late = 0
+        self.partial = 0
+        self.duplicates = 0
+
+    def offer(self, truth: RobotTruth, robots: set[str], now_s: float) -> list[tuple[int, list[RobotTruth]]]:
+        """Take one truth; returns what goes out now: the truth alone if its tick went out, the
+        tick's batch if this truth completes it (at once: the robots wait for it)."""
+        tick = truth.h.tick
+        if tick <= self.sent_tick:
+            self.late += 1
+            return [(tick, [truth])]
+        truths = self.pending.setdefault(tick, (now_s, []))[1]
+        if any(t.robot_id == truth.robot_id for t in truths):
+            self.duplicates += 1  # a batch names each robot once (proto.codec refuses it otherwise)
+            return []
+        truths.append(truth)
+        return self.due(robots, now_s) if robots <= {t.robot_id for t in truths} else []
+
+    def due(self, robots: set[str], now_s: float) -> list[tuple[int, list[RobotTruth]]]:
+        out: list[tuple[int, list[RobotTruth]]] = []
+        for tick in sorted(self.pending):
+            first_s, truths = self.pending[tick]
+            complete = robots <= {t.robot_id for t in truths}
+            if not complete and now_s - first_s < self.timeout_s:
+                continue
+            for older in [t for t in self.pending if t < tick]:
+                out.append((older, self.pending.pop(older)[1]))
+                self.partial += 1
+            del self.pending[tick]
+            self.partial += not complete
+            self.sent_tick = tick
+            out.append((tick, truths))
+        return out
+
+    def awaited(self, robots: set[str]) -> int:
+        """Truths still missing from the newest open tick (all robots when none is open)."""
+        if not self.pending:
+            return len(robots)
+        have = {t.robot_id for t in self.pending[max(self.pending)][1]}
+        return len(robots - have)
+
+
 class ClockTransport(Protocol):
-    """`publish_clock` and `poll` (everything that arrived since the last poll). A transport may
+    """`publish_clock` and `poll` (everything that arrived since the last poll, a list or an
+    iterator). A transport may
     also have `wait(timeout_s)`: block until something arrives or the timeout passes; the runner
     then waits on it instead of sleeping `poll_s` between polls (ZenohClockTransport does)."""
 
     def publish_clock(self, tick: int, dt_s: float, stop: bool, acks: AckMode = "all") -> None: ...
 
-    def poll(self) -> list[Message]: ...
+    def poll(self) -> Iterable[Message]: ...
 
 
 @dataclass(frozen=True)
@@ -155,6 +215,9 @@ class ClockConfig:
     poll_s: float = 0.0005  # idle sleep between polls of a transport that has no wait()
     # lockstep with an edge party: wait for the edge's ack alone (see the module docstring)
     edge_acks: bool = False
+    # lockstep: relay every robot's truth of a tick in one TruthBatch (see the module docstring)
+    truth_relay: bool = True
+    relay_timeout_s: float = DEFAULT_RELAY_TIMEOUT_S
 
     def __post_init__(self) -> None:
         if not self.dt_s > 0:
@@ -208,6 +271,10 @@ class ClockRunner:
         self.hook = hook
         self.stop_reason: str | None = None
         self.tick = 0  # next tick to publish
+        # Lockstep: relay each tick's truths in one TruthBatch (for the processes started with
+        # --truth-relay), if the transport can publish them
+        relaying = cfg.truth_relay and cfg.rtf is None and hasattr(transport, "publish_truths")
+        self.relay: TruthRelay | None = TruthRelay(cfg.relay_timeout_s) if relaying else None
 
     # -- owner controls -------------------------------------------------------------------------
     def request_stop(self, reason: str) -> None:
@@ -221,15 +288,24 @@ class ClockRunner:
 
     # -- loop -----------------------------------------------------------------------------------
     def _pump(self) -> None:
+        relay = self.relay
         for msg in self.transport.poll():
             if isinstance(msg, Ack):
                 without = [Party("robot", r) for r in msg.without_robots]
                 without += [Party("ap", a) for a in msg.without_aps]
                 self.lockstep.ack(msg.role, msg.ident, msg.h.tick, without)
-            elif isinstance(msg, RobotTruth) and (msg.reached or msg.collided):
-                self.robots_done.add(msg.robot_id)
+            elif isinstance(msg, RobotTruth):
+                if msg.reached or msg.collided:
+                    self.robots_done.add(msg.robot_id)
+                if relay is not None:  # out as soon as complete: every robot waits for it
+                    for tick, truths in relay.offer(msg, self.robots_active, self.now()):
+                        self.transport.publish_truths(tick, truths)
             if self.on_message is not None:
                 self.on_message(msg)
+        if relay is not None:
+            for tick, truths in relay.due(self.robots_active, self.now()):
+                self.transport.publish_truths(tick, truths)
+            self.transport.wake_on_truths(relay.awaited(self.robots_active))
         if self.hook is not None:
             self.hook()
 
@@ -333,7 +409,9 @@ class ZenohClockTransport:
         self.run = run
         self.stamper = Stamper(run, "clock", boot=time.time_ns() if boot is None else boot)
         self.publisher = runtime.reliable_publisher(session, keys.clock(run))
-        wanted = [keys.all_acks(run), keys.all_truth(run), *extra_keys]
+        self.truth_publisher = runtime.reliable_publisher(session, keys.truths(run))
+        # truth first: `poll` decodes lazily, so the relay's batch leaves before the rest is read
+        wanted = [keys.all_truth(run), keys.all_acks(run), *extra_keys]
         self.inbox = runtime.Inbox()
         # Only acks wake the lockstep wait (and none in real time, whose wait ends at the due time):
         # truth, link states and events queue quietly and are drained with them (a wake-up per
@@ -342,6 +420,7 @@ class ZenohClockTransport:
             self.inbox.subscribe(session, k, 65536, wake=wake_on_acks and k == keys.all_acks(run))
             for k in dict.fromkeys(wanted)
         ]
+        self.truth_channel = self.subscribers[0]  # wakes only for the relay (`wake_on_truths`)
         self.malformed = runtime.Counters()
 
     def wait(self, timeout_s: float) -> None:
@@ -351,10 +430,19 @@ class ZenohClockTransport:
         clock = Clock(h=self.stamper.header(tick, "clock"), dt_s=dt_s, stop=stop, acks=acks)
         self.publisher.put(encode(clock))
 
-    def poll(self) -> list[Message]:
+    def publish_truths(self, tick: int, truths: list[RobotTruth]) -> None:
+        ordered = sorted(truths, key=lambda t: t.robot_id)  # the same order whatever the arrival order
+        batch = TruthBatch(h=self.stamper.header(tick, "truths"), truths=ordered)
+        self.truth_publisher.put(encode(batch))
+
+    def wake_on_truths(self, n: int) -> None:
+        """Wake the wait once `n` truths are queued (the relay's next batch may be complete)."""
+        self.truth_channel.wake, self.truth_channel.wake_at = n > 0, max(1, n)
+
+    def poll(self) -> Iterator[Message]:
+        """Every message waiting, decoded one at a time as the caller takes it (truth first)."""
         from proto import runtime
 
-        out: list[Message] = []
         for sub in self.subscribers:
             for sample in runtime.drain(sub):
                 key = str(sample.key_expr)
@@ -362,7 +450,7 @@ class ZenohClockTransport:
                     parsed = keys.parse(key)
                     msg = decode_any(sample.payload.to_bytes(), robot_id=parsed.robot_id, ap_id=parsed.ap_id)
                     # an AP's batch is read as the link states it carries (the summary's input)
-                    out.extend(msg.states() if isinstance(msg, LinkBatch) else (msg,))
+                    yield from msg.states() if isinstance(msg, LinkBatch) else (msg,)
                 except (ProtoError, keys.KeyExprError) as exc:
                     parts = key.split("/")
                     # the stream: truth, link, ack, ... (the last chunk that is not an id)
@@ -377,13 +465,13 @@ class ZenohClockTransport:
                     self.malformed.add(stream)
                     if self.malformed.get(stream) <= 5:  # a broken sender must not flood the log
                         log.warning("dropped malformed frame on %s: %s", key, exc)
-        return out
 
     def close(self) -> None:
         if dropped := self.inbox.dropped():
             log.warning("inbox overflow, oldest dropped: %s", dropped)
         self.inbox.close()
         self.publisher.undeclare()
+        self.truth_publisher.undeclare()
 
 
 def parties_for(robot_ids: Iterable[str], ap_ids: Iterable[str], edge: bool = True) -> list[Party]:

@@ -49,6 +49,10 @@ from scenarios.summary import RunSummary
 from twin.scenario import Scenario, ScenarioError, load_scenario, resolve_scenario_path, with_robot_count
 
 DEFAULT_PORT = 7447
+# The truth relay saves K x (K + M) - (2K + M) deliveries a tick but adds a hop through the
+# launcher's Python to every robot's peer wait. A/B on 2 shared cores (load 9-21): K = 4 -5..0 %
+# ticks/s, K = 8 +10 %, K = 16 (warehouse) +28..37 %. So it starts at 8 robots.
+RELAY_MIN_ROBOTS = 8
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -79,6 +83,10 @@ class UpConfig:
     # None: on when the launcher starts the children itself (it knows they speak this protocol),
     # off with injected stand-ins (`specs` or `parties` given to run_up).
     edge_acks: bool | None = None
+    # Lockstep: the clock relays each tick's truths in one TruthBatch and the world keeper, APs and
+    # robots it starts read that (`--truth-relay`) instead of every robot's own (issue 7).
+    # None: from RELAY_MIN_ROBOTS robots on (`relays_truth`)
+    truth_relay: bool | None = None
 
 
 @dataclass
@@ -122,6 +130,13 @@ def seed_moves_robots(cfg: UpConfig, scenario_path: str) -> bool:
     return cfg.robots is not None and cfg.robots > len(load_scenario(scenario_path).robots)
 
 
+def relays_truth(cfg: UpConfig, sc: Scenario) -> bool:
+    """Whether the clock relays truth and the children read the relay (lockstep only)."""
+    if cfg.rtf is not None:
+        return False
+    return cfg.truth_relay if cfg.truth_relay is not None else len(sc.robots) >= RELAY_MIN_ROBOTS
+
+
 def build_specs(
     cfg: UpConfig, sc: Scenario, scenario_path: str, run_id: str, endpoint: str
 ) -> list[ChildSpec]:
@@ -130,9 +145,13 @@ def build_specs(
         common += ["--robots", str(cfg.robots)]
     if cfg.seed is not None:
         common += ["--seed", str(cfg.seed)]
-    specs = [ChildSpec("world", "world", python_argv("scenarios.world_keeper", *common))]
-    specs += [ChildSpec("ap", a.id, python_argv("ap_emulator", *common, "--ap", a.id)) for a in sc.aps]
-    robot_common = list(common)
+    # the edge never reads truth; the sink records every robot's own
+    relay = ["--truth-relay"] if relays_truth(cfg, sc) else []
+    specs = [ChildSpec("world", "world", python_argv("scenarios.world_keeper", *common, *relay))]
+    specs += [
+        ChildSpec("ap", a.id, python_argv("ap_emulator", *common, *relay, "--ap", a.id)) for a in sc.aps
+    ]
+    robot_common = list(common) + relay
     if cfg.seed is not None and seed_moves_robots(cfg, scenario_path):
         # robot_agent applies --seed before --robots (extra robots placed from N), every other
         # process places them from the file's seed: without --seed the robots agree with the rest
@@ -256,6 +275,7 @@ def run_up(
             ack_timeout_s=cfg.ack_timeout_s,
             stop_when_done=cfg.stop_when_done,
             edge_acks=edge_acks,
+            truth_relay=relays_truth(cfg, sc),
         )
     except (ScenarioError, ValueError, keys.KeyExprError) as exc:
         out(f"darwin up: {exc}")
@@ -352,6 +372,13 @@ def run_up(
         result.clock = runner.run()
         summary.record_clock(result.clock.ticks, result.clock.reason, result.clock.wall_s, result.clock.lost)
         summary.clock["launcher_cpu_s"] = round(time.process_time() - cpu0, 3)  # router + clock + summary
+        if runner.relay is not None:  # ticks relayed without a robot (its timeout), truths relayed late
+            relay = runner.relay
+            summary.clock["truth_relay"] = {
+                "partial": relay.partial,
+                "late": relay.late,
+                "duplicates": relay.duplicates,
+            }
         out(f"darwin up: stopped after {result.clock.ticks} ticks: {result.clock.reason}")
     except LaunchError as exc:
         out(f"darwin up: {exc}")

@@ -22,7 +22,7 @@ import zenoh
 
 from proto import keys, runtime
 from proto.codec import ProtoError, decode, encode
-from proto.messages import Clock, RobotTruth, WorldLayout, WorldOp, WorldOpReply
+from proto.messages import Clock, RobotTruth, TruthBatch, WorldLayout, WorldOp, WorldOpReply
 from proto.stamp import Stamper
 from twin.layout import Layout, LayoutError, apply_op, initial_layout, to_wire
 from twin.scenario import Scenario, ScenarioError, load_scenario, with_robot_count
@@ -90,7 +90,16 @@ class WorldKeeper:
         return reply, (self.layout_msg(cause) if changed else None)
 
 
-def serve(session: zenoh.Session, keeper: WorldKeeper, run: str, stop, log, ready=lambda: None) -> None:
+def serve(
+    session: zenoh.Session,
+    keeper: WorldKeeper,
+    run: str,
+    stop,
+    log,
+    ready=lambda: None,
+    truth_relay: bool = False,
+) -> None:
+    """`truth_relay`: read the robots' poses from the lockstep clock's TruthBatch (one a tick)."""
     world_key = keys.world(run)
     publisher = runtime.reliable_publisher(session, world_key)
     # zenoh callbacks only append to the inbox; the loop blocks on it (issue 7: no polling)
@@ -98,7 +107,8 @@ def serve(session: zenoh.Session, keeper: WorldKeeper, run: str, stop, log, read
     layout_q = inbox.queryable(session, world_key, 256)
     op_q = inbox.queryable(session, keys.world_op(run), 256)
     # poses and the tick matter only when an op comes: they queue quietly (no wake-up per sample)
-    truth_sub = inbox.subscribe(session, keys.all_truth(run), 1024, wake=False)
+    truth_key = keys.truths(run) if truth_relay else keys.all_truth(run)
+    truth_sub = inbox.subscribe(session, truth_key, 1024, wake=False)
     clock_sub = inbox.subscribe(session, keys.clock(run), 16, wake=False)
     token = runtime.declare_alive(session, run, "world", "world")
     try:
@@ -115,9 +125,13 @@ def serve(session: zenoh.Session, keeper: WorldKeeper, run: str, stop, log, read
             for sample in runtime.drain(truth_sub):
                 busy = True
                 try:
-                    rid = keys.parse(str(sample.key_expr)).robot_id
-                    t = decode(RobotTruth, sample.payload.to_bytes(), robot_id=rid)
-                    keeper.robot_xy[t.robot_id] = (t.x_m, t.y_m)
+                    if truth_relay:
+                        truths = decode(TruthBatch, sample.payload.to_bytes()).truths
+                    else:
+                        rid = keys.parse(str(sample.key_expr)).robot_id
+                        truths = [decode(RobotTruth, sample.payload.to_bytes(), robot_id=rid)]
+                    for t in truths:
+                        keeper.robot_xy[t.robot_id] = (t.x_m, t.y_m)
                 except (ProtoError, keys.KeyExprError) as exc:
                     keeper.counters.add("malformed_truth")
                     log.warning("dropped truth frame: %s", exc)
@@ -164,6 +178,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", required=True, help="scenario file or shipped name")
     parser.add_argument("--robots", type=int, help="robot count K (twin.scenario.with_robot_count)")
     parser.add_argument("--seed", type=int, help="accepted like every process's; the keeper draws nothing")
+    parser.add_argument(
+        "--truth-relay",
+        action="store_true",
+        help="read the robots' poses from the lockstep clock's relay (darwin up sets it)",
+    )
     runtime.add_run_args(parser)
     runtime.add_zenoh_args(parser)
     args = parser.parse_args(argv)
@@ -187,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
             ready=lambda: print(
                 f"world keeper ready: run {args.run}, revision {keeper.layout.revision}", flush=True
             ),
+            truth_relay=args.truth_relay,
         )
     log.info("stopped; counters %s", keeper.counters.counts)
     return 0

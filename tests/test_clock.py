@@ -202,3 +202,44 @@ def test_lockstep_ignores_stale_and_foreign_acks():
 def test_bad_config_names_the_setting(kw, needle):
     with pytest.raises(ValueError, match=needle):
         ClockConfig(**kw)
+
+
+def test_the_truth_relay_sends_each_tick_once_complete_or_late_and_late_truths_alone():
+    from scenarios.clock import TruthRelay
+
+    def truth(rid: str, tick: int) -> RobotTruth:
+        return RobotTruth(
+            h=_h(rid, tick), robot_id=rid, x_m=0.0, y_m=0.0, yaw_rad=0.0,
+            lv_mps=0.0, av_radps=0.0, collided=False, reached=False,
+        )  # fmt: skip
+
+    relay, robots = TruthRelay(timeout_s=0.4), {"r0", "r1"}
+    assert relay.awaited(robots) == 2
+    assert relay.offer(truth("r0", 0), robots, 0.0) == [] and relay.due(robots, 0.1) == []
+    assert relay.offer(truth("r0", 0), robots, 0.0) == [] and relay.duplicates == 1  # named once per batch
+    assert relay.awaited(robots) == 1
+    ((tick, truths),) = relay.offer(truth("r1", 0), robots, 0.1)  # complete: out at once
+    assert tick == 0 and [t.robot_id for t in truths] == ["r0", "r1"] and relay.due(robots, 0.1) == []
+    relay.offer(truth("r0", 1), robots, 1.0)  # r1 is slow: the batch goes out at the timeout without it
+    assert relay.due(robots, 1.3) == []
+    ((tick, truths),) = relay.due(robots, 1.41)
+    assert tick == 1 and [t.robot_id for t in truths] == ["r0"] and relay.partial == 1
+    ((tick, truths),) = relay.offer(truth("r1", 1), robots, 1.5)  # late: relayed at once, alone
+    assert tick == 1 and [t.robot_id for t in truths] == ["r1"] and relay.late == 1
+
+
+def test_darwin_up_has_the_children_read_the_relay_from_eight_robots_in_lockstep():
+    from scenarios.cmd_up import RELAY_MIN_ROBOTS, UpConfig, build_specs, relays_truth, resolve
+
+    def flagged(cfg: UpConfig) -> set[str]:
+        sc, path = resolve(cfg)
+        return {s.role for s in build_specs(cfg, sc, path, "runA", "tcp/x:1") if "--truth-relay" in s.argv}
+
+    few = UpConfig(scenario="s2", robots=RELAY_MIN_ROBOTS - 1, sink=False)
+    many = UpConfig(scenario="s2", robots=RELAY_MIN_ROBOTS, sink=False)
+    assert flagged(few) == set() and not relays_truth(few, resolve(few)[0])
+    assert flagged(many) == {"world", "ap", "robot"}  # the edge never reads truth
+    forced = UpConfig(scenario="s2", robots=2, sink=False, truth_relay=True)
+    assert flagged(forced) == {"world", "ap", "robot"}
+    real_time = UpConfig(scenario="s2", robots=RELAY_MIN_ROBOTS, sink=False, rtf=1.0)
+    assert flagged(real_time) == set()  # the clock relays in lockstep only

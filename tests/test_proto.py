@@ -27,6 +27,7 @@ from proto.messages import (
     LinkState,
     Obstacle,
     RobotTruth,
+    TruthBatch,
     Uplink,
     WorldLayout,
     WorldOp,
@@ -88,13 +89,10 @@ def uplinks(draw):
     )
 
 
-STRATEGIES = {
-    Clock: st.builds(
-        Clock, h=headers, dt_s=floats(1e-6, 10), stop=st.booleans(), acks=st.sampled_from(["all", "edge"])
-    ),
-    RobotTruth: st.builds(
+def truths(header_strategy):
+    return st.builds(
         RobotTruth,
-        h=headers,
+        h=header_strategy,
         robot_id=ids,
         x_m=coord,
         y_m=coord,
@@ -105,6 +103,25 @@ STRATEGIES = {
         reached=st.booleans(),
         cmd_seq=counts,
         stopped_by_watchdog=st.booleans(),
+    )
+
+
+STRATEGIES = {
+    Clock: st.builds(
+        Clock, h=headers, dt_s=floats(1e-6, 10), stop=st.booleans(), acks=st.sampled_from(["all", "edge"])
+    ),
+    RobotTruth: truths(headers),
+    # a relayed batch: every truth of the batch's own run, each robot once
+    TruthBatch: headers.flatmap(
+        lambda h: st.builds(
+            TruthBatch,
+            h=st.just(h),
+            truths=st.lists(
+                truths(headers.map(lambda th: msgspec.structs.replace(th, run=h.run))),
+                max_size=3,
+                unique_by=lambda t: t.robot_id,
+            ),
+        )
     ),
     Uplink: uplinks(),
     Command: st.builds(
@@ -505,3 +522,15 @@ def test_reliable_publishers_block_and_express_is_a_switch(monkeypatch):
             batched.undeclare()
         finally:
             inbox.close()
+
+
+def test_a_truth_batch_names_each_robot_once_and_carries_only_its_runs_truths():
+    truth = next(m for _, m in SAMPLES if isinstance(m, RobotTruth))
+    batch = TruthBatch(h=Stamper(truth.h.run, "clock", 1).header(truth.h.tick, "truths"), truths=[truth])
+    assert decode(TruthBatch, encode(batch)).truths == [truth]
+    assert keys.parse(keys.truths("runA")) == keys.ParsedKey("runA", "truths")
+    with pytest.raises(ProtoError, match=r"truths\[1\].robot_id.*'r0' appears twice"):
+        decode(TruthBatch, encode(msgspec.structs.replace(batch, truths=[truth, truth])))
+    foreign = msgspec.structs.replace(truth, h=msgspec.structs.replace(truth.h, run="elsewhere"))
+    with pytest.raises(ProtoError, match=r"truths\[0\].h': a truth of another schema version or run"):
+        decode(TruthBatch, encode(msgspec.structs.replace(batch, truths=[foreign])))
