@@ -427,6 +427,8 @@ VARIANTS = {
     "now": {},
     "plain": {"DARWIN_NICE": "off"},  # every child at the launcher's priority
     "robots5": {"DARWIN_NICE": "robot=5,world=10,sink=10"},  # the robots lowered as well
+    # the latency path first: robots well below the APs, the edge and the router
+    "robots10": {"DARWIN_NICE": "robot=10,ap=3,world=15,sink=15"},
     "express": {"DARWIN_ZENOH_EXPRESS": "1"},  # as shipped, plus express puts
     "settle": {},  # as shipped, and the clock starts 2 s after every child is ready
 }

@@ -290,6 +290,29 @@ class EdgeCore:
         log.warning("%s", text)
         return self.event(tick, "error", robot_id, text)
 
+    def warm_up(self) -> None:
+        """Pay the first-use costs before "ready", not in tick 0 (issue 7: tick 0 was the worst
+        real-time tick, ~250 ms, and so the whole run's p99): oneDNN builds its matmul primitives
+        per batch shape on the first actor pass of that shape (every batch size 1..K occurs with
+        `--batch-inference`), and Module 1's numpy paths load on the first frame. Pure: the results
+        are thrown away, no state of the edge changes."""
+        if self.policy is not None:
+            sizes = range(1, len(self.robots) + 1) if self.settings.batch_inference else (1,)
+            for n in sizes:
+                self.policy.raw(np.zeros((n, self.policy.obs_dim), dtype=np.float32))
+        start = next(iter(self.scenario.robots), None)
+        x_m, y_m = (start.start.x_m, start.start.y_m) if start is not None else (0.0, 0.0)
+        for range_m in (1.0, 100.0):  # a wall of hits all around, then nothing in range
+            laser = np.full(LASER_RAYS, range_m, dtype=np.float32)
+            camera = np.full(CAMERA_BINS, min(range_m, CAMERA_MAX_M), dtype=np.float32)
+            dets = detect_frame(
+                x_m, y_m, 0.0, laser, camera, self.static_map,
+                method=self.settings.detect_method,  # type: ignore[arg-type]
+                params=self.detect_params,
+            )  # fmt: skip
+            views = [twin_mod.LaserView(x_m, y_m, 0.0, laser)]
+            twin_mod.update(twin_mod.TwinInstance(), dets, 0, views=views)
+
     def ack(self, tick: int, without_robots=(), without_aps=()) -> tuple[str, Ack]:
         msg = Ack(
             h=self.stamper.header(tick, "ack"),
@@ -1047,6 +1070,7 @@ class EdgeService:
         switch_s = sys.getswitchinterval()
         sys.setswitchinterval(min(switch_s, SWITCH_INTERVAL_S))
         try:
+            core.warm_up()
             self.out("edge ready")
             while not self.stop.is_set():
                 got = False

@@ -334,6 +334,9 @@ def serve(cfg: AgentConfig, stop, log: logging.Logger, out=print) -> int:
         agent = RobotAgent(session, cfg, stop, log)
         agent.fetch_layout()
         agent.pump()
+        # first-use costs (ray-cast caches, numpy paths) before "ready", not in tick 0: a noiseless
+        # sense draws nothing from the seeded streams and changes no state
+        agent.core.world.sense(agent.core.rid, None, noiseless=True)
         out(f"robot {cfg.robot_id} ready", flush=True)
         if cfg.rtf is None:
             agent.run_clocked()

@@ -316,6 +316,44 @@ def test_edge_commands_are_the_shared_decision_of_each_robots_frame(tmp_path, ba
             assert (c.lv_mps, c.av_radps) == (d.lv_mps, d.av_radps)
 
 
+@pytest.mark.parametrize("batch", [False, True])
+def test_warm_up_before_ready_changes_no_command_and_no_twin(tmp_path, batch):
+    """EdgeCore.warm_up (first-use costs paid before "ready", not in tick 0) is pure: a warmed-up
+    edge sends the same commands and builds the same twin as a cold one, bit for bit."""
+    from edge.env import DarwinEnv
+    from edge.policy import Policy
+    from edge.service import EdgeCore, EdgeSettings
+    from edge.training import new_agent, policy_meta
+    from scenarios.experiments.fig12 import world_frames
+    from twin.scenario import load_scenario, with_robot_count
+
+    sc = with_robot_count(load_scenario("s2"), 3)
+    ckpt = tmp_path / "p.pt"
+    new_agent(DarwinEnv(sc), seed=4, hidden=(64, 64)).save(ckpt, policy_meta(DarwinEnv(sc)))
+    settings = EdgeSettings(run="wu", scenario=sc, strategy="best", policy_path=ckpt, batch_inference=batch)
+    frames = world_frames(sc, "wu", 3)
+
+    def run(warm: bool):
+        core = EdgeCore(settings, policy=Policy.load(ckpt), boot=1)
+        if warm:
+            core.warm_up()
+        cmds = []
+        for ups, links in frames:
+            for u in ups:
+                core.on_uplink(u)
+            for ls in links:
+                core.on_link(ls)
+            out = core.process_tick(ups[0].h.tick).publish
+            cmds += [
+                (m.robot_id, m.lv_mps, m.av_radps, m.ap_id, m.stop) for _, m in out if isinstance(m, Command)
+            ]
+        return cmds, [(o.cx_m, o.cy_m, o.w_m, o.h_m) for o in core.instance.confirmed()]
+
+    cold, warm = run(False), run(True)
+    assert len(cold[0]) == 3 * len(sc.robots)
+    assert warm == cold
+
+
 def test_each_robot_is_served_as_soon_as_its_frame_is_in_and_once_per_tick():
     from edge.service import EdgeCore, EdgeSettings
     from scenarios.experiments.fig12 import world_frames
