@@ -362,7 +362,8 @@ class LatencyProbe:
             from scenarios.exchange import ping
 
             for _ in range(30):
-                self.rtt_ms += [r.rtt_ms for r in ping(self.session, run) if r.ok and r.kind == "Ack"]
+                # one message a round trip: a burst of every type would queue the Ack behind the rest
+                self.rtt_ms += [r.rtt_ms for r in ping(self.session, run, kinds=("Ack",)) if r.ok]
         finally:
             echo.terminate()
             echo.wait(timeout=10)

@@ -23,13 +23,13 @@ ECHO_SUFFIX = "-echo"
 
 
 def serve_echo(session: zenoh.Session, run: str, stop, counters: runtime.Counters) -> None:
-    sub = runtime.fifo_subscriber(session, f"{keys.run_prefix(run)}/**")
+    # event-driven (proto.runtime.Inbox), so a round trip measures zenoh, not two poll intervals
+    inbox = runtime.Inbox()
+    sub = inbox.subscribe(session, f"{keys.run_prefix(run)}/**")
     token = runtime.declare_alive(session, run, "test", "echo")
     try:
         while not stop.is_set():
-            got = False
             for sample in runtime.drain(sub):
-                got = True
                 key = str(sample.key_expr)
                 try:
                     parsed = keys.parse(key)
@@ -43,11 +43,10 @@ def serve_echo(session: zenoh.Session, run: str, stop, counters: runtime.Counter
                 counters.add(parsed.kind)
                 echo_key = keys.run_prefix(run + ECHO_SUFFIX) + key[len(keys.run_prefix(run)) :]
                 session.put(echo_key, encode(msg))
-            if not got:
-                stop.wait(0.002)
+            inbox.wait(0.05)  # bounded: `stop` is checked at least this often
     finally:
         token.undeclare()
-        sub.undeclare()
+        inbox.close()
 
 
 @dataclass(frozen=True)
@@ -59,12 +58,16 @@ class PingResult:
     note: str = ""
 
 
-def ping(session: zenoh.Session, run: str, timeout_s: float = 5.0) -> list[PingResult]:
-    """Publish every message type once and wait for each echo; returns one result per message."""
-    sub = runtime.fifo_subscriber(session, f"{keys.run_prefix(run + ECHO_SUFFIX)}/**")
+def ping(
+    session: zenoh.Session, run: str, timeout_s: float = 5.0, kinds: tuple[str, ...] | None = None
+) -> list[PingResult]:
+    """Publish every message type once (or only those named in `kinds`, e.g. ("Ack",) for one
+    clean round trip) and wait for each echo; returns one result per message."""
+    inbox = runtime.Inbox()
+    sub = inbox.subscribe(session, f"{keys.run_prefix(run + ECHO_SUFFIX)}/**")
     try:
         _wait_for_echo_server(session, run, timeout_s)
-        messages = sample_messages(run)
+        messages = [(k, m) for k, m in sample_messages(run) if kinds is None or type(m).__name__ in kinds]
         sent: dict[int, tuple[str, object, float]] = {}
         for i, (key, msg) in enumerate(messages):
             sent[i] = (key, msg, time.perf_counter())
@@ -75,7 +78,7 @@ def ping(session: zenoh.Session, run: str, timeout_s: float = 5.0) -> list[PingR
         while pending and time.monotonic() < deadline:
             sample = sub.try_recv()
             if sample is None:
-                time.sleep(0.001)
+                inbox.wait(min(0.05, max(0.0, deadline - time.monotonic())))
                 continue
             echo = decode_any(sample.payload.to_bytes())
             for i, (key, msg, t0) in list(pending.items()):
@@ -89,7 +92,7 @@ def ping(session: zenoh.Session, run: str, timeout_s: float = 5.0) -> list[PingR
             results.append(PingResult(type(msg).__name__, key, False, float("nan"), "no echo"))
         return results
     finally:
-        sub.undeclare()
+        inbox.close()
 
 
 def _wait_for_echo_server(session: zenoh.Session, run: str, timeout_s: float) -> None:
