@@ -16,7 +16,10 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 
-SCHEMA_VERSION = 1
+# 2 (issue 7): LinkBatch per AP and tick instead of LinkState per robot, TruthBatch, Clock.acks and
+# the edge's Ack naming the parties it closed a tick without. A process of an older build is
+# rejected by name ("unknown schema version 1") instead of waiting on keys nobody publishes.
+SCHEMA_VERSION = 2
 
 MAX_LASER_RAYS = 4096
 MAX_CAMERA_COLUMNS = 8192

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from proto.messages import Ack, Header, RobotTruth
+from proto.messages import SCHEMA_VERSION, Ack, Header, RobotTruth
 from scenarios.clock import ClockConfig, ClockRunner, Lockstep, Party
 
 
 def _h(sender: str, tick: int) -> Header:
-    return Header(v=1, run="t", sender=sender, boot=1, tick=tick, seq=tick + 1)
+    return Header(v=SCHEMA_VERSION, run="t", sender=sender, boot=1, tick=tick, seq=tick + 1)
 
 
 class FakeTime:

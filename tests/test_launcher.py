@@ -323,9 +323,9 @@ def test_party_names_match_the_ack_roles():
 
 
 def _hdr(tick: int, sender: str = "x"):
-    from proto.messages import Header
+    from proto.messages import SCHEMA_VERSION, Header
 
-    return Header(v=1, run="s", sender=sender, boot=1, tick=tick, seq=tick + 1)
+    return Header(v=SCHEMA_VERSION, run="s", sender=sender, boot=1, tick=tick, seq=tick + 1)
 
 
 def test_summary_outage_ratio_collisions_drops_and_time_to_adapt(tmp_path):

@@ -11,14 +11,14 @@ import pytest
 from ap_emulator.core import ApCore
 from edge.env import DarwinParallelEnv, EnvConfig
 from edge.strategies import ap_distances_m, closest_ap
-from proto.messages import Command, Header, RobotTruth
+from proto.messages import SCHEMA_VERSION, Command, Header, RobotTruth
 from robot_agent.core import RobotCore, truth_msg
 from scenarios.summary import RunSummary
 from twin.scenario import Pose2D, load_scenario
 
 
 def _truth(tick: int, ap_id: str, cmd_seq: int) -> RobotTruth:
-    h = Header(v=1, run="s", sender="robot-r0", boot=1, tick=tick, seq=tick + 1)
+    h = Header(v=SCHEMA_VERSION, run="s", sender="robot-r0", boot=1, tick=tick, seq=tick + 1)
     return RobotTruth(h=h, robot_id="r0", x_m=0.0, y_m=0.0, yaw_rad=0.0, lv_mps=0.0, av_radps=0.0,
                       collided=False, reached=False, ap_id=ap_id, cmd_seq=cmd_seq)  # fmt: skip
 

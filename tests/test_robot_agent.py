@@ -15,7 +15,18 @@ import pytest
 
 from proto import keys, runtime
 from proto.codec import decode, encode
-from proto.messages import Ack, Clock, Command, Header, Obstacle, RobotTruth, Uplink, WorldOp, WorldOpReply
+from proto.messages import (
+    SCHEMA_VERSION,
+    Ack,
+    Clock,
+    Command,
+    Header,
+    Obstacle,
+    RobotTruth,
+    Uplink,
+    WorldOp,
+    WorldOpReply,
+)
 from proto.stamp import Stamper
 from robot_agent.core import RobotCore, truth_msg
 from tests.helpers import REPO, free_port
@@ -78,7 +89,7 @@ def test_core_applies_the_newest_due_command_and_holds_future_ones():
     t3 = core.step_to(3)
     assert t3["yaw_rad"] == pytest.approx(0.1) and t3["x_m"] == pytest.approx(0.04)
     # A replay of an old frame and a frame of another run are refused and counted.
-    old = Command(h=Header(v=1, run=RUN, sender="edge", boot=1, tick=1, seq=1), robot_id="r0",
+    old = Command(h=Header(v=SCHEMA_VERSION, run=RUN, sender="edge", boot=1, tick=1, seq=1), robot_id="r0",
                   lv_mps=0.2, av_radps=0.0, ap_id="ap1", for_tick=4)  # fmt: skip
     assert core.offer_command(old) == "stale_seq"
     other = Stamper("other-run", "edge", boot=1)
@@ -338,7 +349,7 @@ def test_robot_process_follows_clock_and_commands_over_zenoh(children, router):
             session.put(keys.cmd(RUN, "r0"), b"\x93garbage")
             other = Stamper("elsewhere", "edge", boot=1)
             side.cmd_pub.put(encode(_cmd(other, 13, 0.2, 0.0)))
-            replay = Command(h=Header(v=1, run=RUN, sender="edge", boot=1, tick=1, seq=1), robot_id="r0",
+            replay = Command(h=Header(v=SCHEMA_VERSION, run=RUN, sender="edge", boot=1, tick=1, seq=1), robot_id="r0",
                              lv_mps=0.2, av_radps=0.0, ap_id="ap1", for_tick=13)  # fmt: skip
             side.cmd_pub.put(encode(replay))
             truth, _ = side.tick(13)
