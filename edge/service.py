@@ -246,7 +246,14 @@ class EdgeCore:
             initial_assoc[spec.id] = ap
         self.gate = Gate(self.run, list(self.robots), list(self.ap_ids), initial_assoc=initial_assoc)
         self.instance = twin_mod.TwinInstance()
-        self.trigger = Trigger(settings.trigger_tolerance, cooldown_ticks=settings.trigger_cooldown_ticks)
+        # floor: Module 2 ignores tracks centred off the map (a wall registered off itself by the
+        # odometry's heading drift, never a layout change: twin.similarity.Trigger, issue #7)
+        m = sc.map
+        self.trigger = Trigger(
+            settings.trigger_tolerance,
+            cooldown_ticks=settings.trigger_cooldown_ticks,
+            floor=(m.x_min_m, m.x_max_m, m.y_min_m, m.y_max_m),
+        )
         self.times = StageTimes()
         self.errors: dict[str, int] = {}
         self.triggers = 0

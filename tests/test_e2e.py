@@ -303,6 +303,9 @@ def test_c_a_cli_move_is_detected_triggers_once_and_the_retrained_policy_is_swap
     # Roaming off: the untrained actor parks r0 at (0.3-0.5, 0) in front of D, where AP2 is in outage
     # and AP1 in outage 2 ticks in 3; with roaming its radio joins AP1 and the frames that then pass
     # make Module 2 fire again (6 triggers for one move, measured), which is not what this checks.
+    # Cause: the odometry heading drifts at rest (gyro bias), so the twin sees the far walls and
+    # shelves turn about r0; the walls' ghosts off the floor no longer count (Trigger(floor=...)),
+    # the turned shelf A still does (4 -> 2 triggers measured; docs/detection.md "Re-firing").
     run, moved = _run_with_move(
         tmp_path,
         5,

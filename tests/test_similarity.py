@@ -218,3 +218,86 @@ def test_settle_ticks_absorb_the_twin_being_built():
     assert ev is not None and ev.vanished == ("T2",)
     with pytest.raises(ValueError, match="settle_ticks"):
         Trigger(settle_ticks=-1)
+
+
+def test_floor_leaves_tracks_centred_off_the_map_out_of_module_2():
+    floor = (-2.5, 2.5, -1.5, 1.5)
+    trig = Trigger(cooldown_ticks=0, floor=floor)
+    assert trig.step(0, [B("T1", -1.5, 1.0)]) is None
+    ghost = B("T4", -2.1, -1.9)  # a piece of the south-west corner registered beyond the walls
+    assert trig.step(1, [B("T1", -1.5, 1.0), ghost]) is None and trig.off_floor_ignored == 1
+    assert trig.step(2, [B("T1", -1.5, 1.0), B("T4", -2.0, -1.8, 0.67, 0.67)]) is None
+    ev = trig.step(3, [B("T1", -1.5, 1.0), B("T5", 1.0, 0.0)])  # on the floor: a real appearance
+    assert ev is not None and ev.appeared == ("T5",)
+    trig.rebase([B("T1", -1.5, 1.0), B("T5", 1.0, 0.0), ghost])
+    assert [o.id for o in trig.reference] == ["T1", "T5"]
+    # without a floor the ghost is an obstacle like any other
+    plain = Trigger(cooldown_ticks=0)
+    plain.step(0, [B("T1", -1.5, 1.0)])
+    assert plain.step(1, [B("T1", -1.5, 1.0), ghost]).appeared == ("T4",)
+
+
+@pytest.mark.parametrize(
+    "floor", [(0.0, 1.0, 0.0), (1.0, 0.0, 0.0, 1.0), (0.0, math.nan, 0.0, 1.0), "abcd", 3.0]
+)
+def test_floor_rejects_a_malformed_rectangle_by_name(floor):
+    with pytest.raises(ValueError, match="floor"):
+        Trigger(floor=floor)
+
+
+def _turn_in_front_of_moved_d(ticks: int, *, floor: bool, second_move_at: int | None = None) -> list:
+    """Issue #7 note (Module 2 fired 6 times for one move): S2, shelf D moved across r0's path at
+    tick 5 (the e2e (c) CLI move), r0 then stands at (0.5, 0) in front of it turning slowly (as the
+    untrained actor parks it), sensed by the world with noise. The twin gets the pose as odometry
+    reports it: heading off the truth by the gyro bias (`odom_yaw_drift_radps` per second, the
+    scenario's 0.0005 rad/s), which turns the far walls off the map. With `second_move_at`, shelf A
+    is moved too at that tick. Returns the trigger events (the first two ticks only build the twin)."""
+    from twin.detect import StaticMap, params_for, walls_array
+    from twin.scenario import Pose2D, load_scenario
+    from twin.twin_instance import RobotFrame, TwinInstance, observe
+    from twin.world import World
+
+    sc = load_scenario("s2")
+    world = World(sc)
+    world.add_robot("r0", Pose2D(0.0, 0.0, 0.0), kinematic=True)
+    static_map = StaticMap(walls_array(sc.map.all_walls()))
+    m = sc.map
+    trig = Trigger(
+        cooldown_ticks=10,
+        settle_ticks=2,
+        floor=(m.x_min_m, m.x_max_m, m.y_min_m, m.y_max_m) if floor else None,
+    )
+    rng = np.random.default_rng(0)
+    instance, events, yaw_rad = TwinInstance(), [], 0.0
+    for tick in range(ticks):
+        if tick == 5:
+            world.move_obstacle("D", 1.0, 0.0)
+        if tick == second_move_at:
+            world.move_obstacle("A", -1.0, 0.6)
+        x_m = 0.0 if tick < 5 else 0.5
+        world.set_robot_pose("r0", Pose2D(x_m, 0.0, yaw_rad))
+        laser, camera = world.sense("r0", rng)
+        odom_yaw_rad = yaw_rad + sc.robot_model.odom_yaw_drift_radps * sc.dt_s * tick
+        frame = RobotFrame("r0", x_m, 0.0, odom_yaw_rad, laser, camera)
+        instance, _ = observe(instance, [frame], tick, static_map, detect_params=params_for(sc))
+        ev = trig.step(tick, instance.confirmed())
+        if ev is not None:
+            events.append(ev)
+        yaw_rad = (yaw_rad + 0.001) % (2.0 * math.pi)  # 0.01 rad/s, turning in place
+    return events
+
+
+def test_one_move_fires_once_while_the_robot_turns_in_front_of_the_shelf():
+    # 80 s: without the floor rule, wall pieces registered beyond the south and north walls
+    # (tracks centred near (-2.1, -1.9) and (-1.05, 1.83), first at ~35 s) appear and change
+    # shape, and each fired again (6 triggers for the one move, measured).
+    before = _turn_in_front_of_moved_d(800, floor=False)
+    assert len(before) > 1 and all(e.tick > 300 for e in before[1:]), [(e.tick, e.appeared) for e in before]
+    (ev,) = _turn_in_front_of_moved_d(800, floor=True)
+    assert 5 < ev.tick < 20 and len(ev.appeared) == 1, ev
+
+
+def test_a_second_real_move_later_still_fires():
+    first, second = _turn_in_front_of_moved_d(400, floor=True, second_move_at=200)
+    assert first.tick < 20 and 200 < second.tick < 215, (first, second)
+    assert second.appeared or second.moved, second

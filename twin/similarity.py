@@ -200,6 +200,19 @@ def _changes_summary(
     return appeared, vanished, moved
 
 
+def _checked_floor(floor: Sequence[float] | None) -> tuple[float, float, float, float] | None:
+    """`floor` as (x_min_m, x_max_m, y_min_m, y_max_m) floats, or a ValueError naming it."""
+    if floor is None:
+        return None
+    try:
+        x0, x1, y0, y1 = (float(v) for v in floor)
+    except (TypeError, ValueError):
+        raise ValueError(f"floor {floor!r} must be (x_min_m, x_max_m, y_min_m, y_max_m)") from None
+    if not all(map(math.isfinite, (x0, x1, y0, y1))) or not (x0 < x1 and y0 < y1):
+        raise ValueError(f"floor {floor!r} must be finite with x_min_m < x_max_m and y_min_m < y_max_m")
+    return x0, x1, y0, y1
+
+
 class Trigger:
     """Module 2 (Sec. 4.2): start a policy update when the twin changed by more than a tolerance.
 
@@ -218,6 +231,19 @@ class Trigger:
     reported as appeared). Instances are compared by tracker id: rebase with twin instances, never
     with scenario boxes (their ids differ, so everything would count as appeared and vanished). After a firing the trigger stays quiet for `cooldown_ticks` so that one
     change spread over a few ticks raises one event, not several.
+
+    `floor` = (x_min_m, x_max_m, y_min_m, y_max_m), the map's outer rectangle (known in advance,
+    Sec. 4.1): Module 2 then compares only the obstacles whose centre lies inside it, and the
+    reference holds only those. Rule and reason (issue #7, Module 2 re-firing for one move): every
+    obstacle of a layout lies wholly inside the floor (`twin.layout` refuses anything else) and no
+    sensor sees through the outer walls, so a track centred outside the floor is never a layout
+    change. It is a piece of outer wall that Module 1 registered off the wall because the robot's
+    odometry heading has drifted (the gyro bias turns it `odom_yaw_drift_radps` per second even
+    at rest, twin.odometry): after ~35 s of a robot turning in front of a moved shelf on S2 the
+    far walls' points lie more than `wall_tol_m` off the map, they are boxed as a shelf beyond
+    the wall, and each such ghost appearing (or changing shape) fired the trigger again (3 extra
+    triggers for one move in the e2e (c) run, 6 in another). Off-floor tracks stay in the twin
+    (they do no harm to training: no robot reaches them); Module 2 just does not see them.
     """
 
     def __init__(
@@ -230,6 +256,7 @@ class Trigger:
         reference: Sequence[IdBoxLike] | None = None,
         per_obstacle_iou: float | None = DEFAULT_PER_OBSTACLE_IOU,
         settle_ticks: int = 0,
+        floor: tuple[float, float, float, float] | None = None,
     ):
         if not 0.0 <= tolerance <= 1.0 or math.isnan(tolerance):
             raise ValueError(f"tolerance {tolerance!r} outside [0, 1]")
@@ -239,6 +266,8 @@ class Trigger:
             raise ValueError(f"per_obstacle_iou {per_obstacle_iou!r} outside [0, 1]")
         if settle_ticks < 0:
             raise ValueError(f"settle_ticks {settle_ticks!r} must be >= 0")
+        self.floor = _checked_floor(floor)
+        self.off_floor_ignored = 0  # confirmed tracks left out of Module 2 because off the floor
         self.per_obstacle_iou = per_obstacle_iou
         self.settle_ticks = int(settle_ticks)
         self.fed = 0  # instances seen so far
@@ -246,7 +275,7 @@ class Trigger:
         self.form: SimilarityForm = form
         self.moved_iou = float(moved_iou)
         self.cooldown_ticks = int(cooldown_ticks)
-        self.reference: tuple[IdBoxLike, ...] | None = None if reference is None else tuple(reference)
+        self.reference: tuple[IdBoxLike, ...] | None = None if reference is None else self.on_floor(reference)
         self.previous: tuple[IdBoxLike, ...] | None = None
         self.quiet_until_tick: int | None = None
         self.last_s_previous = 1.0
@@ -254,16 +283,25 @@ class Trigger:
         self.last_worst_iou = 1.0  # lowest per-obstacle IoU against the reference (appear/vanish: 0)
 
     def rebase(self, reference: Sequence[IdBoxLike]) -> None:
-        """The policy now in use was trained on `reference`."""
-        self.reference = tuple(reference)
+        """The policy now in use was trained on `reference` (its obstacles on the floor)."""
+        self.reference = self.on_floor(reference)
 
     def update(self, instance: InstanceLike) -> TriggerEvent | None:
         """Feed the twin instance D_t (`twin.twin_instance.TwinInstance`): its confirmed obstacles."""
         return self.step(instance.tick, instance.confirmed())
 
+    def on_floor(self, instance: Sequence[IdBoxLike]) -> tuple[IdBoxLike, ...]:
+        """The obstacles of `instance` that can be part of the layout: with `floor` set, those whose
+        centre lies inside it (see the class docstring); all of them without."""
+        if self.floor is None:
+            return tuple(instance)
+        x0, x1, y0, y1 = self.floor
+        return tuple(o for o in instance if x0 < o.cx_m < x1 and y0 < o.cy_m < y1)
+
     def step(self, tick: int, instance: Sequence[IdBoxLike]) -> TriggerEvent | None:
         """Feed D_t; returns an event when a policy update should start."""
-        current = tuple(instance)
+        current = self.on_floor(instance)
+        self.off_floor_ignored = len(instance) - len(current)
         self.fed += 1
         if self.fed <= self.settle_ticks:
             # The twin is still being built (tracks confirm after two detections): follow it quietly.
