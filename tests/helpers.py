@@ -8,12 +8,26 @@ import socket
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from proto.runtime import free_tcp_port as free_port  # noqa: F401 - re-exported for tests
 
 REPO = Path(__file__).resolve().parent.parent
 os.environ.setdefault("CI", "true")  # Rerun analytics off in every child
+
+
+@contextmanager
+def loopback_pair():
+    """A router session and a client session connected to it over loopback (free port), both
+    closed on exit: (router, client)."""
+    from proto import runtime
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = runtime.ZenohOptions(mode="router", connect=(), listen=(endpoint,))
+    client = runtime.ZenohOptions(mode="client", connect=(endpoint,))
+    with runtime.open_session(router) as rs, runtime.open_session(client) as cs:
+        yield rs, cs
 
 
 def port_is_free(port: int) -> bool:

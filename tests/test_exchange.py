@@ -8,7 +8,7 @@ import time
 from proto import runtime
 from proto.messages import MESSAGE_TYPES
 from scenarios.exchange import ping
-from tests.helpers import free_port, port_is_free
+from tests.helpers import free_port, loopback_pair, port_is_free
 
 
 def test_every_message_type_crosses_processes_and_sigterm_stops_within_2s(children):
@@ -61,10 +61,7 @@ def test_client_without_router_fails_with_a_clear_error():
 def test_inbox_wakes_on_arrival_keeps_order_and_drops_the_oldest_on_overflow():
     """proto.runtime.Inbox (issue 7): callbacks only append; wait() returns at once on an arrival,
     each channel keeps arrival order, a full channel drops its oldest and counts it."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = runtime.ZenohOptions(mode="router", connect=(), listen=(endpoint,))
-    client = runtime.ZenohOptions(mode="client", connect=(endpoint,))
-    with runtime.open_session(router) as rs, runtime.open_session(client) as cs:
+    with loopback_pair() as (rs, cs):
         inbox = runtime.Inbox()
         try:
             big = inbox.subscribe(rs, "inbox/big", 1000)

@@ -491,12 +491,9 @@ def test_reliable_publishers_block_and_express_is_a_switch(monkeypatch):
     import time
 
     from proto import runtime
-    from tests.helpers import free_port
+    from tests.helpers import loopback_pair
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = runtime.ZenohOptions(mode="router", connect=(), listen=(endpoint,))
-    client = runtime.ZenohOptions(mode="client", connect=(endpoint,))
-    with runtime.open_session(router) as rs, runtime.open_session(client) as cs:
+    with loopback_pair() as (rs, cs):
         inbox = runtime.Inbox()
         try:
             ch = inbox.subscribe(rs, "rt/**")
