@@ -282,6 +282,45 @@ def null_party_ticks_per_s(scenario: str, k: int, steps: int, tmp: Path) -> floa
     return result.clock.ticks_per_s
 
 
+COUNT_TICKS = 100  # the separate lockstep run in which every put is counted
+
+
+class PutCounter:
+    """Every put of a run, seen once by one wildcard subscriber on the launcher's router, by key
+    kind (clock, truth, truths, uplink, cmd, links, ack, event, ...). Liveliness tokens are not
+    puts. It adds one delivery per put, so it runs apart from the timed runs."""
+
+    def __init__(self) -> None:
+        self.session = None
+        self.counts: dict[str, int] = {}
+        self.lock = threading.Lock()
+
+    def attach(self, launcher, endpoint: str, run_id: str) -> None:
+        import zenoh
+
+        self.session = zenoh.open(runtime.zenoh_config(runtime.ZenohOptions(connect=(endpoint,))))
+
+        def on_put(sample) -> None:
+            try:
+                kind = keys.parse(str(sample.key_expr)).kind
+            except keys.KeyExprError:
+                kind = "other"
+            with self.lock:
+                self.counts[kind] = self.counts.get(kind, 0) + 1
+
+        self.session.declare_subscriber(f"{keys.run_prefix(run_id)}/**", on_put)
+        time.sleep(0.2)  # the subscription reaches the router before tick 0
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.close()
+
+    def line(self, ticks: int) -> str:
+        per_tick = {kind: n / max(ticks, 1) for kind, n in sorted(self.counts.items())}
+        parts = ", ".join(f"{kind} {n:.1f}" for kind, n in per_tick.items())
+        return f"puts per tick ({COUNT_TICKS}-tick run, counted apart): {parts}; total {sum(per_tick.values()):.1f}"
+
+
 class LatencyProbe:
     """Arrival times of uplinks and commands at one client session (callbacks only stamp)."""
 
@@ -607,6 +646,12 @@ def main(argv: list[str] | None = None) -> int:
                     if k == 4:
                         verdict = "meets" if live["ticks_per_s"] >= 200 else "misses"
                         print(f"      K = 4 target >= 200 ticks/s: {verdict} ({live['ticks_per_s']:.0f})")
+            counter = PutCounter()
+            try:
+                counted = live_run(sc, k, COUNT_TICKS, policy, tmp, on_ready=counter.attach)
+            finally:
+                counter.close()
+            print(f"      {counter.line(counted['ticks'])}")
         rows = []
         for _ in range(max(0, args.rt_repeats) if args.rt_k > 0 else 0):
             for sink in [False, True] if args.rt_sink else [False]:
