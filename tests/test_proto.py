@@ -106,6 +106,16 @@ def truths(header_strategy):
     )
 
 
+# the fields a LinkState and a LinkBatch entry share (one robot's link on one AP)
+LINK_FIELDS = dict(
+    robot_id=ids,
+    snr_db=floats(-200, 200),
+    associated=st.booleans(),
+    outage=st.booleans(),
+    in_handover=st.booleans(),
+    until_tick=counts,
+)
+
 STRATEGIES = {
     Clock: st.builds(
         Clock, h=headers, dt_s=floats(1e-6, 10), stop=st.booleans(), acks=st.sampled_from(["all", "edge"])
@@ -134,31 +144,13 @@ STRATEGIES = {
         for_tick=counts,
         stop=st.booleans(),
     ),
-    LinkState: st.builds(
-        LinkState,
-        h=headers,
-        ap_id=ids,
-        robot_id=ids,
-        snr_db=floats(-200, 200),
-        associated=st.booleans(),
-        outage=st.booleans(),
-        in_handover=st.booleans(),
-        until_tick=counts,
-    ),
+    LinkState: st.builds(LinkState, h=headers, ap_id=ids, **LINK_FIELDS),
     LinkBatch: st.builds(
         LinkBatch,
         h=headers,
         ap_id=ids,
         links=st.lists(
-            st.builds(
-                LinkEntry,
-                robot_id=ids,
-                snr_db=floats(-200, 200),
-                associated=st.booleans(),
-                outage=st.booleans(),
-                in_handover=st.booleans(),
-                until_tick=counts,
-            ),
+            st.builds(LinkEntry, **LINK_FIELDS),
             max_size=4,
             unique_by=lambda e: e.robot_id,
         ),
