@@ -322,6 +322,43 @@ class DarwinParallelEnv:
             p = self.sample_free_point(rng, taken)
         return p
 
+    def _add_robot(self, rid: str, start: Pose2D, target: Point2D, stream_seed: int) -> _Robot:
+        self.world.add_robot(rid, start, target=target)
+        assoc = self._initial_ap(start)
+        tracker = LinkTracker(self.scenario.aps, self.dt_s, self.outage_db, initial_assoc=assoc)
+        return _Robot(
+            rid=rid,
+            target=target,
+            tracker=tracker,
+            sensors_rng=stream(stream_seed, "sensors", rid),
+            rf_rng=stream(stream_seed, "rf", rid),
+            odom=Odometry(self.scenario.robot_model, start),
+            odom_rng=_NormalsAhead(stream(stream_seed, "odom", rid)),
+            prev=Decision(0.0, 0.0, assoc, False, 0.0, 0.0),
+            roam=RoamRule(self.roam_after_ticks, self.outage_db) if self.roam_after_ticks else None,
+            pose=start,
+            odom_pose=start,
+        )
+
+    def respawn(self, rid: str) -> np.ndarray:
+        """Training with K robots (edge.learner's VecEnv of robots): robot `rid`, whose trial
+        ended, starts a new one alone from a random connected start to a random target, with fresh
+        noise streams drawn from the env's generator; the other robots drive on. Returns its state."""
+        if rid not in self._robots:
+            raise ValueError(f"respawn: unknown robot {rid!r}")
+        rng = self.np_random
+        self.world.remove_robot(rid)
+        taken = [(o.pose.x_m, o.pose.y_m) for k, o in self._robots.items() if k != rid]
+        p = self._connected_start(rng, taken)
+        start = Pose2D(p.x_m, p.y_m, float(rng.uniform(-math.pi, math.pi)))
+        target = self.sample_free_point(rng, [(start.x_m, start.y_m)])
+        r = self._robots[rid] = self._add_robot(rid, start, target, int(rng.integers(2**62)))
+        r.last_cmd_tick = self._tick
+        self._sense(r, self.world.robot_pose(rid), False)
+        r.dist_m = math.hypot(target.x_m - start.x_m, target.y_m - start.y_m)
+        self.agents = [a for a in self.possible_agents if not self._robots[a].done]
+        return self._state(r)
+
     # -- reset / step -----------------------------------------------------------------------------
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
@@ -380,22 +417,7 @@ class DarwinParallelEnv:
                 if not math.isfinite(v):
                     raise ValueError(f"robot {rid}: {what} is not finite ({v})")
             taken.append((start.x_m, start.y_m))
-            self.world.add_robot(rid, start, target=target)
-            assoc = self._initial_ap(start)
-            tracker = LinkTracker(self.scenario.aps, self.dt_s, self.outage_db, initial_assoc=assoc)
-            self._robots[rid] = _Robot(
-                rid=rid,
-                target=target,
-                tracker=tracker,
-                sensors_rng=stream(self.stream_seed, "sensors", rid),
-                rf_rng=stream(self.stream_seed, "rf", rid),
-                odom=Odometry(self.scenario.robot_model, start),
-                odom_rng=_NormalsAhead(stream(self.stream_seed, "odom", rid)),
-                prev=Decision(0.0, 0.0, assoc, False, 0.0, 0.0),
-                roam=RoamRule(self.roam_after_ticks, self.outage_db) if self.roam_after_ticks else None,
-                pose=start,
-                odom_pose=start,
-            )
+            self._robots[rid] = self._add_robot(rid, start, target, self.stream_seed)
         self.agents = list(self.possible_agents)
         obs: dict[str, np.ndarray] = {}
         infos: dict[str, dict[str, Any]] = {}

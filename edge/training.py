@@ -23,6 +23,7 @@ import torch
 
 from edge.ddpg import DdpgAgent, DdpgConfig
 from edge.env import DarwinEnv, DarwinParallelEnv, EnvConfig
+from edge.learner import policy_meta  # noqa: F401 - also imported from here
 from edge.policy import Policy, action_size
 from edge.state import state_size
 from twin.scenario import Box, Point2D, Scenario
@@ -63,22 +64,6 @@ def new_agent(env: DarwinEnv | DarwinParallelEnv, seed: int, **overrides: Any) -
     core = _core(env)
     cfg = DdpgConfig(obs_dim=state_size(core.n_aps), act_dim=action_size(core.n_aps), seed=seed, **overrides)
     return DdpgAgent(cfg)
-
-
-def policy_meta(env: DarwinEnv | DarwinParallelEnv) -> dict[str, Any]:
-    core = _core(env)
-    return {
-        "n_aps": core.n_aps,
-        "ap_ids": [a.id for a in core.scenario.aps],
-        "lv_max_mps": core.lv_max_mps,
-        "av_max_radps": core.av_max_radps,
-        "strategy": core.strategy,
-        "omega": core.omega,
-        "kappa": core.kappa,
-        "outage_db": core.outage_db,
-        "scenario": core.scenario.name,
-        "dt_s": core.dt_s,
-    }
 
 
 @dataclass
