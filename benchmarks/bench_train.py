@@ -1,307 +1,102 @@
-"""Training throughput (issue #6): DDPG updates/s, env steps/s while training, full-run wall time.
+"""Training from scratch, per algorithm and network size, measured side by side in one run.
 
-    .venv/bin/python benchmarks/bench_train.py [--rounds 5] [--updates 20] [--trials 1] [--max-steps 200]
-    .venv/bin/python benchmarks/bench_train.py --full     # also RUN `darwin train --trials 100` as timed
+    .venv/bin/python benchmarks/bench_train.py [--scenario s2] [--steps 30000] [--seed 0]
+    .venv/bin/python benchmarks/bench_train.py --quick     # 2 small variants, 3,000 steps (a smoke run)
 
-1. The update alone, 3 x 500 actor + critic, measured in interleaved rounds (one block of each
-   variant per round, median and minimum over rounds) so that the other engineers' load hits every
-   variant alike. Two baselines are kept here verbatim: the pre-issue-#6 update (`legacy_update`:
-   fp32 autograd, Adam's per-tensor loop, the critic's weight gradients of the actor loss, a
-   per-tensor Polyak loop) and the first #6 round (`autocast_update`, commit d0f22b0: bf16
-   autocast + fused Adam, the previous default). Variants: the new default (hand-written bf16
-   passes, `edge.ddpg.ManualMlp`), 1 and 2 torch threads, fp32, and the schedule levers that keep
-   the replay ratio per sample (batch 256 every 2 env steps, batch 512 every 4). Printed: ms per
-   update, updates/s, ms per env step (an update shared by update_every steps), the ratios to both
-   baselines and the full-run wall time ESTIMATED from them.
-2. Training with the real loop (`edge.training.train_trials`, warm-up skipped so every due step
-   updates), alternately the baselines, the new default (1 and 2 threads) and the levers: env
-   robot-steps/s and updates/s during training, the full 100-trial x 2,000-step run ESTIMATED from
-   them (2,000 random warm-up steps at the env's rate, then the trained rate; the worst case: no
-   trial ends early), with the ratios.
-3. `--full`: the real `darwin train --scenario s2 --trials 100` run, timed (trials end early on
-   arrival or collision, so its step count is the real one).
-The load average is printed with every block: the machine has 2 cores shared by several engineers.
+For each variant (edge.learner.LearnerConfig: td3 / sac at [256, 256], ddpg at the paper's
+3 x 500 and at [256, 256]) it trains from scratch for --steps env steps on the scenario with
+`darwin train`'s settings, evaluates on 20 held-out trials every --eval-every steps and prints:
+
+- env steps to reach 95 % success with 0 collisions (the first evaluation that does; "-" if none);
+- ms per gradient update, measured alone on a filled buffer (median of 5 blocks of 50);
+- wall time of the run and the best evaluation (success, mean steps).
+
+The variants run one after another in the same process (1 torch thread), so they share the
+machine's load alike; the load average is printed with every row. The suite never runs this.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
-import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from edge.ddpg import DdpgAgent, DdpgConfig, bf16_is_native  # noqa: E402
-from edge.training import make_env, train_trials  # noqa: E402
+from edge.env import DarwinEnv  # noqa: E402
+from edge.learner import LearnerConfig, make_learner  # noqa: E402
 from twin.scenario import load_scenario  # noqa: E402
 
-OBS_DIM, ACT_DIM = 82, 4  # S2: M = 2 APs (docs/module3.md, State)
+VARIANTS = {
+    "td3 256x256": LearnerConfig(algo="td3"),
+    "sac 256x256": LearnerConfig(algo="sac"),
+    "ddpg 500x500x500 (paper)": LearnerConfig.paper_ddpg(),
+    "ddpg 256x256": LearnerConfig(algo="ddpg", noise=0.1),
+    "td3 500x500x500": LearnerConfig(algo="td3", net_arch=(500, 500, 500)),
+}
+QUICK = {
+    "td3 64x64": LearnerConfig(algo="td3", net_arch=(64, 64)),
+    "ddpg 64x64": LearnerConfig(algo="ddpg", net_arch=(64, 64), noise=0.1),
+}
 
 
 def load() -> str:
-    return "load avg " + " ".join(f"{x:.1f}" for x in os.getloadavg())
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
-def legacy_update(agent: DdpgAgent, opts: tuple[torch.optim.Adam, torch.optim.Adam]) -> dict[str, float]:
-    """The update as it was before issue #6 (commit 0d0bf95), the baseline of every ratio."""
-    c = agent.config
-    actor_opt, critic_opt = opts
-    b = agent.buffer
-    idx = agent.rng.integers(0, b.size, size=c.batch_size)
-    obs, act, rew, nxt, term = (
-        torch.from_numpy(a[idx]) for a in (b.obs, b.act, b.rew, b.next_obs, b.terminated)
-    )
-    with torch.no_grad():
-        y = c.reward_scale * rew + c.gamma * (1.0 - term) * agent.critic_target(nxt, agent.actor_target(nxt))
-    q = agent.critic(obs, act)
-    critic_loss = torch.nn.functional.mse_loss(q, y)
-    critic_opt.zero_grad(set_to_none=True)
-    critic_loss.backward()
-    critic_opt.step()
-    actor_loss = -agent.critic(obs, agent.actor(obs)).mean()
-    actor_opt.zero_grad(set_to_none=True)
-    actor_loss.backward()
-    actor_opt.step()
-    with torch.no_grad():
-        for net, tgt in ((agent.actor, agent.actor_target), (agent.critic, agent.critic_target)):
-            for p, pt in zip(net.parameters(), tgt.parameters(), strict=True):
-                pt.mul_(1.0 - c.tau).add_(p, alpha=c.tau)
-    agent.state.updates += 1
-    return {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach())}
-
-
-def use_legacy(agent: DdpgAgent) -> DdpgAgent:
-    """Make `agent.update` the legacy one, with Adam's per-tensor loop as torch's CPU default was."""
-    opts = (
-        torch.optim.Adam(agent.actor.parameters(), lr=agent.config.actor_lr, foreach=False),
-        torch.optim.Adam(agent.critic.parameters(), lr=agent.config.critic_lr, foreach=False),
-    )
-    agent.update = lambda actor=True: legacy_update(agent, opts)  # type: ignore[method-assign]
-    return agent
-
-
-def _fp32_head(net: torch.nn.Sequential, x: torch.Tensor) -> torch.Tensor:
-    """The autocast update's forward: hidden layers under autocast, the output layer in fp32."""
-    *body, head = net
-    for layer in body:
-        x = layer(x)
-    with torch.autocast("cpu", enabled=False):
-        return head(x.float())
-
-
-def autocast_update(agent: DdpgAgent) -> dict[str, float]:
-    """The update of issue #6's first round (commit d0f22b0), the baseline of the "x autocast"
-    ratios: autograd under bf16 autocast (every weight cast at every use), fused Adam, the actor's
-    gradient w.r.t. the actor only, one `_foreach_lerp_` (no BC term: not benchmarked)."""
-    c = agent.config
-    actor = lambda x: torch.tanh(_fp32_head(agent.actor.net, x))  # noqa: E731
-    critic = lambda x, a: _fp32_head(agent.critic.net, torch.cat([x, a], -1)).squeeze(-1)  # noqa: E731
-    actor_t = lambda x: torch.tanh(_fp32_head(agent.actor_target.net, x))  # noqa: E731
-    critic_t = lambda x, a: _fp32_head(agent.critic_target.net, torch.cat([x, a], -1)).squeeze(-1)  # noqa: E731
-    bf16 = agent.update_dtype == torch.bfloat16
-    obs, act, rew, nxt, term = agent.buffer.sample(c.batch_size, agent.rng)
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-        with torch.no_grad():
-            y = c.reward_scale * rew + c.gamma * (1.0 - term) * critic_t(nxt, actor_t(nxt))
-        critic_loss = torch.nn.functional.mse_loss(critic(obs, act), y)
-    for p, g in zip(agent.critic_params, torch.autograd.grad(critic_loss, agent.critic_params), strict=True):
-        p.grad = g
-    agent.critic_opt.step()
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-        actor_loss = -critic(obs, actor(obs)).mean()
-    for p, g in zip(agent.actor_params, torch.autograd.grad(actor_loss, agent.actor_params), strict=True):
-        p.grad = g
-    agent.actor_opt.step()
-    with torch.no_grad():
-        torch._foreach_lerp_(agent._target_params, agent._online_params, c.tau)
-    agent.state.updates += 1
-    return {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach())}
-
-
-def use_autocast(agent: DdpgAgent) -> DdpgAgent:
-    agent.update = lambda actor=True: autocast_update(agent)  # type: ignore[method-assign]
-    return agent
-
-
-def filled(cfg: DdpgConfig, n: int = 2000) -> DdpgAgent:
-    agent = DdpgAgent(cfg)
-    rng = np.random.default_rng(0)
-    for _ in range(n):
-        o = rng.random(OBS_DIM, dtype=np.float32)
-        agent.buffer.add(o, rng.uniform(-1, 1, ACT_DIM), float(rng.normal(0, 50)), o, False)
-    agent.state.env_steps = max(n, cfg.learning_starts)
-    return agent
-
-
-def lever_config(update_every: int, **kw: Any) -> DdpgConfig:
-    """The schedule lever that keeps the replay ratio per sample: an update every k env steps on a
-    k x 128 batch (docs/module3.md: not the default)."""
-    return DdpgConfig(
-        obs_dim=OBS_DIM, act_dim=ACT_DIM, update_every=update_every, batch_size=128 * update_every, **kw
-    )
-
-
-def full_run_min(env_s: float, per_step_s: float, full_steps: int, warm: int) -> float:
-    """Minutes of a 100 x 2,000-step run: the random warm-up at the env's rate, then every step
-    costs env + its share of updates (the worst case: no trial ends early)."""
-    return (warm * env_s + (full_steps - warm) * per_step_s) / 60
-
-
-def bench_levers(rounds: int, n_updates: int, env_s: float) -> None:
-    f32 = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM, update_dtype="float32")
-    new = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM)
-    # name: (agent, torch threads); the agent's update_every says how many env steps share an update
-    variants: dict[str, tuple[DdpgAgent, int]] = {
-        "pre-#6: fp32 autograd, loop Adam (baseline)": (use_legacy(filled(f32)), 1),
-        "#6a: bf16 autocast, fused Adam (old default)": (use_autocast(filled(new)), 1),
-        "#6a, 2 threads": (use_autocast(filled(new)), 2),
-        "new: hand-written bf16 (default)": (filled(new), 1),
-        "new, 2 threads": (filled(new), 2),
-        "new, fp32": (filled(f32), 1),
-        "new, batch 256 / update_every 2": (filled(lever_config(2)), 1),
-        "new, batch 512 / update_every 4": (filled(lever_config(4)), 1),
-        "new, batch 256 / update_every 2, 2 threads": (filled(lever_config(2)), 2),
-    }
-    times: dict[str, list[float]] = {k: [] for k in variants}
-    for agent, threads in variants.values():
-        torch.set_num_threads(threads)
-        agent.update()  # first call: oneDNN primitive creation
-    for _ in range(rounds):
-        for name, (agent, threads) in variants.items():
-            torch.set_num_threads(threads)
-            t0 = time.perf_counter()
-            for _ in range(n_updates):
-                agent.update()
-            times[name].append((time.perf_counter() - t0) / n_updates)
-    torch.set_num_threads(1)
-    med = {k: float(np.median(v)) for k, v in times.items()}
-    # cost per env step: an update shared by update_every steps
-    per_step = {k: med[k] / variants[k][0].config.update_every for k in med}
-    base = per_step["pre-#6: fp32 autograd, loop Adam (baseline)"]
-    old = per_step["#6a: bf16 autocast, fused Adam (old default)"]
-    full_steps, warm = 200_000, new.learning_starts
-    print(f"\n1. the update alone, 3 x 500, median of {rounds} interleaved rounds of {n_updates} ({load()})")
-    print(
-        f"   AMX-BF16 native: {bf16_is_native()}; torch {torch.__version__}; env step alone {env_s * 1e3:.2f} ms"
-    )
-    print(
-        f"   {'variant':46s} {'ms/upd':>7s} {'min':>6s} {'upd/s':>6s} {'ms/step':>7s} {'x pre6':>6s} "
-        f"{'x 6a':>5s} {'full run':>9s}"
-    )
-    for k, v in med.items():
-        minutes = full_run_min(env_s, env_s + per_step[k], full_steps, warm)
-        print(
-            f"   {k:46s} {v * 1e3:7.2f} {min(times[k]) * 1e3:6.2f} {1 / v:6.0f} {per_step[k] * 1e3:7.2f} "
-            f"{base / per_step[k]:6.2f} {old / per_step[k]:5.2f} {minutes:6.1f} min"
-        )
-    print("   (full run: ESTIMATE from env alone + ms/step, 200,000 steps, no trial ending early)")
-
-
-def timed_training(agent: DdpgAgent, env: Any, trials: int, seed: int) -> tuple[float, int, int]:
-    steps0, updates0 = agent.state.env_steps, agent.state.updates
-    t0 = time.perf_counter()
-    train_trials(agent, env, trials, seed=seed)
-    return time.perf_counter() - t0, agent.state.env_steps - steps0, agent.state.updates - updates0
-
-
-def env_step_s(env: Any, n: int = 300) -> float:
-    """The env alone (random actions, no learning): seconds per robot-step."""
-    env.reset(seed=1)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        _, _, term, trunc, _ = env.step(env.action_space.sample())
-        if term or trunc:
-            env.reset()
-    return (time.perf_counter() - t0) / n
-
-
-def bench_training(scenario: str, trials: int, max_steps: int, rounds: int) -> None:
-    sc = load_scenario(scenario)
-    env = make_env(sc, max_steps=max_steps)
-    full_steps = 100 * sc.max_steps
-    new_cfg = DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM)
-    # name: (agent, torch threads)
-    agents: dict[str, tuple[DdpgAgent, int]] = {
-        "pre-#6 fp32": (
-            use_legacy(filled(DdpgConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM, update_dtype="float32"))),
-            1,
-        ),
-        "#6a autocast": (use_autocast(filled(new_cfg)), 1),
-        "new default": (filled(new_cfg), 1),
-        "new, 2 threads": (filled(new_cfg), 2),
-        # the schedule lever (docs/module3.md: not the default)
-        "new, batch 256 / every 2": (filled(lever_config(2)), 1),
-        "new, batch 512 / every 4": (filled(lever_config(4)), 1),
-    }
-    acc = {k: [0.0, 0, 0] for k in agents}
-    env_s: list[float] = []
-    for r in range(rounds):
-        env_s.append(env_step_s(env))
-        for name, (agent, threads) in agents.items():
-            torch.set_num_threads(threads)
-            dt, steps, updates = timed_training(agent, env, trials, seed=r)
-            acc[name][0] += dt
-            acc[name][1] += steps
-            acc[name][2] += updates
-    torch.set_num_threads(1)
-    warm = new_cfg.learning_starts
-    env_alone = float(np.median(env_s))
-    print(
-        f"\n2. training, {scenario}, {rounds} rounds x {trials} trials of <= {max_steps} steps each, "
-        f"alternately ({load()})"
-    )
-    print(f"   env alone: {1 / env_alone:,.0f} robot-steps/s ({env_alone * 1e3:.2f} ms)")
-    minutes = {}
-    for name, (dt, steps, updates) in acc.items():
-        minutes[name] = full_run_min(env_alone, dt / max(steps, 1), full_steps, warm)
-        print(
-            f"   {name:24s}: {steps} steps, {updates} updates in {dt:.1f} s -> {steps / dt:,.0f} env steps/s, "
-            f"{updates / dt:,.1f} updates/s, {dt / max(steps, 1) * 1e3:.2f} ms/step; full run "
-            f"{minutes[name]:.1f} min [ESTIMATE, {full_steps:,} steps, no trial ending early]"
-        )
-    for name in list(agents)[2:]:
-        verdict = "met" if minutes[name] <= 10 else "MISSED"
-        print(
-            f"   {name:24s}: x{minutes['pre-#6 fp32'] / minutes[name]:.1f} pre-#6, "
-            f"x{minutes['#6a autocast'] / minutes[name]:.2f} #6a; target <= 10 min: {verdict}"
-        )
-
-
-def run_full(scenario: str) -> None:
-    from scenarios import cmd_train
-
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "full.pt"
-        t0 = time.perf_counter()
-        code = cmd_train.main(["--scenario", scenario, "--trials", "100", "--out", str(out), "--quiet"])
-        wall = time.perf_counter() - t0
-        log = (Path(str(out) + ".log.csv")).read_text().splitlines()
-    print(f"\n3. darwin train --scenario {scenario} --trials 100: exit {code}, {wall / 60:.1f} min MEASURED")
-    print(f"   {len(log) - 1} trial rows in the log; see the JSON above for env steps and updates ({load()})")
+def ms_per_update(learner: object, n: int = 50, blocks: int = 5) -> float:
+    """Gradient steps alone on the learner's filled buffer (SB3's train())."""
+    model = learner.model  # type: ignore[attr-defined]
+    times = []
+    for _ in range(blocks):
+        t = time.perf_counter()
+        model.train(gradient_steps=n, batch_size=model.batch_size)
+        times.append((time.perf_counter() - t) / n * 1e3)
+    return statistics.median(times)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds per comparison")
-    p.add_argument("--updates", type=int, default=20, help="updates per variant and round")
-    p.add_argument("--trials", type=int, default=1, help="training trials per variant and round")
-    p.add_argument("--max-steps", type=int, default=200, help="step cap of those trials")
     p.add_argument("--scenario", default="s2")
-    p.add_argument("--full", action="store_true", help="also run and time the full 100-trial training")
+    p.add_argument("--steps", type=int, default=30_000, help="env steps per variant")
+    p.add_argument("--eval-every", type=int, default=2_500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--only", default=None, help="comma-separated variant names (default: all)")
+    p.add_argument("--quick", action="store_true", help="two small variants, 3,000 steps, eval every 1,000")
     args = p.parse_args()
     torch.set_num_threads(1)
-    env_s = env_step_s(make_env(load_scenario(args.scenario), max_steps=args.max_steps))
-    bench_levers(args.rounds, args.updates, env_s)
-    bench_training(args.scenario, args.trials, args.max_steps, max(2, (args.rounds + 1) // 2))
-    if args.full:
-        run_full(args.scenario)
+    variants = QUICK if args.quick else VARIANTS
+    steps, every = (3_000, 1_000) if args.quick else (args.steps, args.eval_every)
+    if args.only:
+        names = [n.strip() for n in args.only.split(",")]
+        variants = {n: variants[n] for n in names}
+    scenario = load_scenario(args.scenario)
+    print(
+        f"{scenario.name}: {steps} env steps per variant, eval every {every} on 20 held-out trials, seed {args.seed}"
+    )
+    head = f"{'variant':<26} {'steps to 95%':>12} {'ms/update':>9} {'wall s':>7} {'best ok':>7} {'best steps':>10}  load"
+    print(head)
+    print("-" * len(head))
+    for name, cfg in variants.items():
+        from dataclasses import replace
+
+        learner = make_learner(lambda: DarwinEnv(scenario), replace(cfg, seed=args.seed))
+        t = time.perf_counter()
+        rows = learner.learn(steps, eval_every=every, eval_trials=20)
+        wall = time.perf_counter() - t
+        hit = next((r["env_steps"] for r in rows if r["success_rate"] >= 0.95 and r["collisions"] == 0), None)
+        ms = ms_per_update(learner)
+        best = learner.state.best or {}
+        print(
+            f"{name:<26} {hit if hit is not None else '-':>12} {ms:>9.2f} {wall:>7.0f} "
+            f"{best.get('success_rate', 0):>7.2f} {best.get('avg_steps', 0):>10.1f}  {load()}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

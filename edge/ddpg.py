@@ -12,14 +12,10 @@ Checkpoints are plain torch state dicts plus a JSON-safe config, loaded with `we
 `save_checkpoint` writes a temporary file in the same directory and `os.replace`s it, so an
 interrupted save leaves the previous file intact.
 
-Update speed (issue #6, docs/module3.md "Training wall time"): the update's forward and backward
-passes are written out (`ManualMlp`, no autograd in the update), feature-major (a column per sample:
-the layout oneDNN's AMX matmuls run fastest in), with the hidden layers in bfloat16 where the CPU
-has AMX-BF16 (`DdpgConfig.update_dtype`): bf16 shadows of the fp32 master weights, cast once per
-pass; fp32 Adam (torch's fused CPU kernel) and fp32 output layers (Q reaches thousands; bf16 keeps 8
-mantissa bits). Only the gradients the update needs are computed (not the critic's weights in the
-actor loss, nor the inputs of the first layers); the Polyak update is one `torch._foreach_lerp_`.
-Inference (`act`, `edge.policy.Policy`) stays the plain fp32 nn.Module.
+This is the old hand-written learner, kept for callers that still build a `DdpgAgent` (the live
+retrainer's fallback, the experiments); training goes through `edge.learner` (stable-baselines3),
+which learns where this one did not (docs/module3.md, "Why the old learner did not learn"). The
+checkpoint format and `Actor` stay: they are the serving policy every learner writes.
 """
 
 from __future__ import annotations
@@ -67,16 +63,14 @@ class DdpgConfig:
     # are on one scale (DDPG + BC loss, Nair et al. 2018; the normalisation of TD3+BC, Fujimoto and
     # Gu 2021). 0 = plain DDPG. It keeps fine-tuning from forgetting the demonstrations.
     bc_weight: float = 0.0
-    # Precision of the update's hidden layers: "auto" = bfloat16 where the CPU runs it natively
-    # (AMX-BF16 through oneDNN: the 3 x 500 matmuls ~3x faster than fp32) and the layers are wide
-    # (BF16_MIN_WIDTH), else float32; "float32" / "bfloat16" force one.
-    # Weights, Adam and the output layers stay fp32 either way; acting is always fp32.
+    # accepted for old checkpoints and callers; the update is plain fp32 autograd
     update_dtype: str = "auto"
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.update_dtype not in UPDATE_DTYPES:
-            raise ValueError(f"update_dtype {self.update_dtype!r} is not one of {', '.join(UPDATE_DTYPES)}")
+        sizes = (self.obs_dim, self.act_dim, *self.hidden)
+        if not all(type(n) is int and n > 0 for n in sizes):
+            raise ValueError(f"obs_dim, act_dim and hidden must be positive integers, got {sizes}")
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -89,34 +83,6 @@ class DdpgConfig:
         d["hidden"] = tuple(d.get("hidden", (500, 500, 500)))
         known = set(cls.__dataclass_fields__)
         return cls(**{k: v for k, v in d.items() if k in known})
-
-
-UPDATE_DTYPES = ("auto", "float32", "bfloat16")
-
-
-def bf16_is_native() -> bool:
-    """True where oneDNN runs bfloat16 matmuls in hardware (AMX tiles, AVX512-BF16); elsewhere
-    torch emulates bf16 and it is slower than fp32."""
-    try:
-        return bool(torch.cpu._is_amx_tile_supported()) and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):  # an older torch or a build without oneDNN
-        return False
-
-
-# "auto" picks bf16 only for layers this wide: at 64 units the casts cost more than the matmuls
-# save (measured with the autocast update: 30 seeded trials of a 2 x 64 net took 11.7 s in bf16,
-# 7.4 s in fp32); it also keeps the seeded learning test of tests/test_training.py in fp32.
-BF16_MIN_WIDTH = 256
-
-
-def resolve_update_dtype(name: str, hidden: tuple[int, ...] = ()) -> torch.dtype:
-    """The dtype of the update's matmuls for DdpgConfig.update_dtype `name` and layer widths."""
-    if name == "auto":
-        wide = max(hidden, default=0) >= BF16_MIN_WIDTH
-        return torch.bfloat16 if wide and bf16_is_native() else torch.float32
-    if name not in UPDATE_DTYPES:
-        raise ValueError(f"update_dtype {name!r} is not one of {', '.join(UPDATE_DTYPES)}")
-    return torch.bfloat16 if name == "bfloat16" else torch.float32
 
 
 def make_adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
@@ -146,82 +112,6 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
         last = h
     layers.append(nn.Linear(last, n_out))
     return nn.Sequential(*layers)
-
-
-class ManualMlp:
-    """Forward and backward of one `mlp()` network written out, for the update (issue #6).
-
-    Why not autograd + autocast: on the 3 x 500 update they cost about as much as the matmuls
-    (docs/module3.md, "Training wall time"): autocast casts every weight at every use and
-    backward casts the gradients back, and autograd runs the graph op by op, including gradients
-    nobody needs (the critic's weights in the actor loss, the first layer's input). Here the hidden
-    layers compute in `dtype` from shadow copies of the fp32 master weights, cast once per forward
-    pass (never cached across passes: whatever wrote the masters, an optimizer step, the Polyak
-    lerp, a retraining swap, the pass sees it); the output layer computes in fp32 from the master
-    weights (Q reaches the thousands, bf16 keeps 8 mantissa bits). Gradients land in fp32 buffers
-    that Adam reads as `.grad`. `tests/test_ddpg.py` checks it against plain fp32 autograd.
-    """
-
-    def __init__(self, net: nn.Sequential, dtype: torch.dtype):
-        self.net = net
-        linears = [m for m in net if isinstance(m, nn.Linear)]
-        self.params = [p for layer in linears for p in (layer.weight, layer.bias)]
-        self.head_w, self.head_b = linears[-1].weight.detach(), linears[-1].bias.detach()
-        self.n_hidden = len(linears) - 1
-        self.dtype = dtype
-        self.masters = [p.detach() for p in self.params[:-2]]  # hidden layers: w1, b1, w2, b2, ...
-        # fp32: the masters themselves; bf16: copies cast by every forward()
-        fp32 = dtype == torch.float32
-        self.shadows = self.masters if fp32 else [torch.empty_like(m, dtype=dtype) for m in self.masters]
-        self.grads = [torch.zeros_like(p) for p in self.params]
-
-    def forward(self, x_t: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """Inputs as columns, `x_t` (n_in, batch) -> (output (n_out, batch) in fp32, the
-        activations [x_t, h1_t, ..., hL_t] in `dtype` that backward() needs).
-
-        Feature-major on purpose: oneDNN packs the right-hand operand of each matmul for AMX at
-        every call, so W @ h_t (a 500 x 128 activation packed) runs in ~80 us where h @ W.T (the
-        500 x 500 weight packed) takes ~130 us (1 thread, bf16, batch 128)."""
-        if self.shadows is not self.masters:
-            torch._foreach_copy_(self.shadows, self.masters)
-        h = x_t.to(self.dtype).contiguous()
-        acts = [h]
-        for i in range(self.n_hidden):
-            h = torch.addmm(self.shadows[2 * i + 1].unsqueeze(1), self.shadows[2 * i], h).relu_()
-            acts.append(h)
-        return torch.addmm(self.head_b.unsqueeze(1), self.head_w, h.float()), acts
-
-    def backward(
-        self,
-        acts: list[torch.Tensor],
-        d_out_t: torch.Tensor,
-        *,
-        weight_grads: bool,
-        input_rows: slice | None = None,
-    ) -> torch.Tensor | None:
-        """Backpropagate d_out_t = dLoss/d(output) (n_out, batch), fp32. With `weight_grads` the
-        parameter gradients go to self.grads; returns dLoss/d(input)[input_rows] (fp32, rows are
-        input features; None without input_rows)."""
-        if weight_grads:
-            torch.mm(d_out_t, acts[-1].float().t(), out=self.grads[-2])
-            torch.sum(d_out_t, 1, out=self.grads[-1])
-        d = torch.mm(self.head_w.t(), d_out_t).to(self.dtype)
-        d_in = None
-        for i in range(self.n_hidden - 1, -1, -1):
-            d = torch.ops.aten.threshold_backward(d, acts[i + 1], 0)  # ReLU: zero where h = 0
-            if weight_grads:
-                self.grads[2 * i].copy_(torch.mm(d, acts[i].t()))
-                torch.sum(d, 1, dtype=torch.float32, out=self.grads[2 * i + 1])
-            if i > 0:
-                d = torch.mm(self.shadows[2 * i].t(), d)
-            elif input_rows is not None:
-                d_in = torch.mm(self.shadows[0][:, input_rows].t(), d).float()
-        return d_in
-
-    def step(self, opt: torch.optim.Optimizer) -> None:
-        for p, g in zip(self.params, self.grads, strict=True):
-            p.grad = g
-        opt.step()
 
 
 class Actor(nn.Module):
@@ -317,8 +207,7 @@ class DdpgAgent:
         self._target_params = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
         self.actor_opt = make_adam(self.actor_params, config.actor_lr)
         self.critic_opt = make_adam(self.critic_params, config.critic_lr)
-        self.update_dtype = resolve_update_dtype(config.update_dtype, config.hidden)
-        self._kernels: dict[str, ManualMlp] = {}  # the update's hand-written passes, by network
+        self.update_dtype = torch.float32
         self.buffer = ReplayBuffer(config.obs_dim, config.act_dim, config.buffer_size)
         self.state = TrainState()
         self.demo_obs: torch.Tensor | None = None  # (N, obs_dim) demonstrated states
@@ -350,80 +239,47 @@ class DdpgAgent:
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
     # -- learning -------------------------------------------------------------------------------
-    def _manual(self, name: str) -> ManualMlp:
-        """The hand-written kernel of network `name` ("actor", "critic_target", ...)."""
-        net = getattr(self, name).net
-        kernel = self._kernels.get(name)
-        if kernel is None or kernel.net is not net:  # built once; rebuilt if the module was replaced
-            kernel = self._kernels[name] = ManualMlp(net, self.update_dtype)
-        return kernel
-
-    @torch.no_grad()
     def update(self, actor: bool = True) -> dict[str, float]:
         """One DDPG step on a minibatch; `actor=False` fits the critic only (a warm-up after
         behaviour cloning, so a random critic does not drag a demonstrated actor away).
 
         Order as in Lillicrap et al. (Alg. 1) and CleanRL: the critic steps first, the actor's
-        gradient then goes through the updated critic, then both targets move by tau. Forward and
-        backward are written out (`ManualMlp`); `tests/test_ddpg.py` checks them against autograd."""
+        gradient then goes through the updated critic, then both targets move by tau."""
         c = self.config
         b = c.batch_size
         obs, act, rew, nxt, term = self.buffer.sample(b, self.rng)
-        actor_k, critic_k = self._manual("actor"), self._manual("critic")
+        with torch.no_grad():  # y = r + gamma (1 - terminated) Q'(s', mu'(s'))
+            y = c.reward_scale * rew + c.gamma * (1.0 - term) * self.critic_target(
+                nxt, self.actor_target(nxt)
+            )
+        q = self.critic(obs, act)
+        critic_loss = (q - y).square().mean()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
 
-        # critic: y = r + gamma (1 - terminated) Q'(s', mu'(s')), loss = mean (Q(s, a) - y)^2;
-        # every pass is feature-major (ManualMlp.forward): a row per feature, a column per sample
-        nxt_t = nxt.t()
-        a_next_t = torch.tanh(self._manual("actor_target").forward(nxt_t)[0])
-        q_next = self._manual("critic_target").forward(torch.cat([nxt_t, a_next_t]))[0][0]
-        y = c.reward_scale * rew + c.gamma * (1.0 - term) * q_next
-        q_out, q_acts = critic_k.forward(torch.cat([obs, act], dim=1).t())
-        td = q_out[0] - y
-        critic_loss = td.square().mean()
-        critic_k.backward(q_acts, (2.0 / b) * td.unsqueeze(0), weight_grads=True)
-        critic_k.step(self.critic_opt)
-
-        # actor: loss = -mean Q(s, mu(s)) through the updated critic (+ the BC term with demos)
         use_bc = c.bc_weight > 0.0 and self.demo_obs is not None and self.demo_act is not None
-        actor_in = obs
+        q_pi = self.critic(obs, self.actor(obs))
         if use_bc:
+            # DDPG + BC (Nair et al. 2018) with Q divided by mean |Q| (TD3+BC)
             assert self.demo_obs is not None and self.demo_act is not None
             idx = torch.from_numpy(self.rng.integers(0, self.demo_obs.shape[0], size=b))
-            demo_act_t = torch.index_select(self.demo_act, 0, idx).t()
-            actor_in = torch.cat([obs, torch.index_select(self.demo_obs, 0, idx)])  # one pass for both
-        z_t, a_acts = actor_k.forward(actor_in.t())
-        pi_all_t = torch.tanh(z_t)
-        pi_t = pi_all_t[:, :b]
-        qpi_out, qpi_acts = critic_k.forward(torch.cat([obs.t(), pi_t]))
-        q_pi = qpi_out[0]
-        if use_bc:
-            # DDPG + BC (Nair et al. 2018) with Q divided by mean |Q| (TD3+BC); the divisor is a constant
-            q_scale = q_pi.abs().mean().clamp_min(1e-6)
-            demo_pi_t = pi_all_t[:, b:]
-            bc = (demo_pi_t - demo_act_t).square().mean()
-            actor_loss = -q_pi.mean() / q_scale + c.bc_weight * bc
-            d_q = -1.0 / (b * float(q_scale))
+            demo_pi = self.actor(torch.index_select(self.demo_obs, 0, idx))
+            bc = (demo_pi - torch.index_select(self.demo_act, 0, idx)).square().mean()
+            actor_loss = -q_pi.mean() / q_pi.detach().abs().mean().clamp_min(1e-6) + c.bc_weight * bc
         else:
             actor_loss = -q_pi.mean()
-            d_q = -1.0 / b
         if actor:
-            # the critic's input gradient only: its weight gradients of this loss are not needed
-            d_pi_t = critic_k.backward(
-                qpi_acts, torch.full((1, b), d_q), weight_grads=False, input_rows=slice(c.obs_dim, None)
-            )
-            assert d_pi_t is not None
-            if use_bc:
-                d_demo_t = (2.0 * c.bc_weight / demo_pi_t.numel()) * (demo_pi_t - demo_act_t)
-                d_pi_t = torch.cat([d_pi_t, d_demo_t], dim=1)
-            actor_k.backward(a_acts, d_pi_t * (1.0 - pi_all_t.square()), weight_grads=True)  # tanh'
-            actor_k.step(self.actor_opt)
-
-        torch._foreach_lerp_(self._target_params, self._online_params, c.tau)  # Polyak
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.actor_opt.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(self._target_params, self._online_params, c.tau)  # Polyak
         self.state.updates += 1
         return {
-            "critic_loss": float(critic_loss),
-            "actor_loss": float(actor_loss),
-            "q_mean": float(q_out.mean()),
+            "critic_loss": float(critic_loss.detach()),
+            "actor_loss": float(actor_loss.detach()),
+            "q_mean": float(q.detach().mean()),
         }
 
     def ready(self) -> bool:
@@ -555,4 +411,13 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         DdpgConfig.from_json(ck["config"])
     except (TypeError, KeyError, ValueError) as exc:
         raise CheckpointError(f"{path}: bad config in checkpoint: {exc}") from None
+    for part in ("actor", "critic", "actor_target", "critic_target"):
+        weights = ck.get(part)
+        if weights is None:
+            continue
+        if not isinstance(weights, dict):
+            raise CheckpointError(f"{path}: {part} is not a state dict")
+        for k, v in weights.items():
+            if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all()):
+                raise CheckpointError(f"{path}: non-finite weights in {part}.{k}")
     return ck

@@ -142,16 +142,20 @@ class _TrainEnv(gym.Wrapper):
 
     def __init__(self, env: DarwinEnv, max_steps: int, reward_scale: float):
         super().__init__(env)
-        self._cap, self._scale, self._t = int(max_steps), float(reward_scale), 0
+        self._cap, self._scale, self._t, self._ret = int(max_steps), float(reward_scale), 0, 0.0
 
     def reset(self, **kw: Any) -> Any:
-        self._t = 0
+        self._t, self._ret = 0, 0.0
         return self.env.reset(**kw)
 
     def step(self, action: np.ndarray) -> Any:
         obs, r, term, trunc, info = self.env.step(action)
         self._t += 1
-        return obs, r * self._scale, term, trunc or (not term and self._t >= self._cap), info
+        self._ret += r
+        trunc = trunc or (not term and self._t >= self._cap)
+        if term or trunc:  # what SB3's Monitor reports: the trial's unscaled return and length
+            info = {**info, "episode": {"r": self._ret, "l": self._t, "t": 0.0}}
+        return obs, r * self._scale, term, trunc, info
 
 
 def _robots_vec_env_class() -> type:
@@ -171,6 +175,7 @@ def _robots_vec_env_class() -> type:
             self._actions: np.ndarray | None = None
             self._obs: dict[str, np.ndarray] = {}
             self._t = dict.fromkeys(self.ids, 0)
+            self._ret = dict.fromkeys(self.ids, 0.0)
             self._seed: int | None = None
 
         def reset(self) -> np.ndarray:
@@ -178,6 +183,7 @@ def _robots_vec_env_class() -> type:
             self._seed = None
             self._obs = dict(obs)
             self._t = dict.fromkeys(self.ids, 0)
+            self._ret = dict.fromkeys(self.ids, 0.0)
             return np.stack([self._obs[r] for r in self.ids])
 
         def step_async(self, actions: np.ndarray) -> None:
@@ -192,6 +198,7 @@ def _robots_vec_env_class() -> type:
             rews, dones, infos = np.zeros(n, np.float32), np.zeros(n, bool), []
             for i, rid in enumerate(self.ids):
                 self._t[rid] += 1
+                self._ret[rid] += rew[rid]
                 t_out = bool(trunc[rid]) or (not term[rid] and self._t[rid] >= self._cap)
                 inf = dict(info[rid])
                 rews[i] = rew[rid] * self._scale
@@ -199,8 +206,9 @@ def _robots_vec_env_class() -> type:
                     dones[i] = True
                     inf["terminal_observation"] = nxt[rid]
                     inf["TimeLimit.truncated"] = t_out and not term[rid]
+                    inf["episode"] = {"r": self._ret[rid], "l": self._t[rid], "t": 0.0}
                     self._obs[rid] = self.core.respawn(rid)
-                    self._t[rid] = 0
+                    self._t[rid], self._ret[rid] = 0, 0.0
                 else:
                     self._obs[rid] = nxt[rid]
                 obs[i] = self._obs[rid]

@@ -17,7 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "rf": ("scenarios.cmd_rf", "RF campaigns: campaign, stats, plot"),
     "sense": ("scenarios.cmd_sense", "laser and camera readings at a pose, without processes"),
     "twin": ("scenarios.cmd_twin", "Module 1 detection on one frame, without processes"),
-    "train": ("scenarios.cmd_train", "train a DDPG policy in the twin"),
+    "train": ("scenarios.cmd_train", "train a policy by RL (DDPG, TD3, SAC) in the twin"),
     "eval": ("scenarios.cmd_eval", "evaluate a policy"),
     "experiment": (
         "scenarios.cmd_experiment",

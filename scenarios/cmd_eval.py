@@ -56,6 +56,7 @@ def sidecar(args: argparse.Namespace, res: dict[str, Any]) -> dict[str, Any]:
         "train_wall_s": meta.get("wall_s"),
         "trained": {k: ts.get(k) for k in ("env_steps", "updates", "trials")},
         "network": ck["config"],
+        "learner": ck.get("learner"),
         "env": {k: meta.get(k) for k in ("scenario", "strategy", "omega", "kappa", "outage_db", "dt_s")},
         "eval_command": "darwin eval " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else []),
         "eval_versions": versions(),

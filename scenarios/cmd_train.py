@@ -1,10 +1,17 @@
-"""`darwin train`: train a DDPG policy (Module 3) in the in-process twin of a scenario.
+"""`darwin train`: train a policy by RL (Module 3) in the in-process twin of a scenario, from scratch.
 
-    darwin train --scenario s2 --strategy best --trials 100 --seed 0 --out runs/s2.pt
+    darwin train --scenario s2                       # TD3, seed 0, runs/s2-td3-seed0.{ckpt,pt}
+    darwin train --scenario s2 --algo ddpg --device cpu --seed 1 --steps 60000
+    darwin train --scenario s2 --resume              # continue the checkpoint where it stopped
 
-Writes the full, resumable checkpoint to --out (atomically, every 10 trials and at the end), a
-per-trial log next to it (`<out>.log.csv`) and, with --policy-out, the actor-only file the edge
-loads. Bad input prints one line naming the cause and exits 2.
+The learner is `edge.learner` (stable-baselines3 DDPG / TD3 / SAC). Every --eval-every env steps it
+evaluates the actor on --eval-trials held-out trials (seed 500; `darwin eval` uses 1000), keeps the
+best actor in --policy-out (the file the edge and `darwin up` load) and saves the resumable
+checkpoint --out atomically; each evaluation is a row of `<out>.evals.jsonl` (the learning curve).
+It stops after --steps, or earlier once the best evaluation is 100 % success with 0 collisions and
+--patience later evaluations did not beat it. Ctrl-C stops it without a traceback; the last
+checkpoint stays intact and `--resume` continues from it. Bad input prints one line naming the
+cause and exits 2.
 """
 
 from __future__ import annotations
@@ -12,11 +19,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 from scenarios.experiments.common import ArgError, check_range, fail, versions
+
+# env steps per algorithm (robot-steps, all robots counted) that reach >= 95 % on S1-S4 from
+# scratch with the defaults (docs/module3.md, "Learner"); --patience usually stops well before
+DEFAULT_STEPS = {"td3": 40_000, "sac": 40_000, "ddpg": 60_000}
 
 
 def add_env_args(p: argparse.ArgumentParser, strategy_default: str) -> None:
@@ -45,172 +55,160 @@ def add_env_args(p: argparse.ArgumentParser, strategy_default: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="darwin train", description="train a DDPG policy in the twin")
+    p = argparse.ArgumentParser(prog="darwin train", description="train a policy by RL in the twin")
     p.add_argument("--scenario", required=True, help="scenario file or shipped name (s1..s4)")
+    p.add_argument("--algo", default="td3", help="ddpg | td3 | sac (default td3)")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda (auto: cuda where torch sees a GPU)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="env steps in all (default: " + ", ".join(f"{a} {n}" for a, n in DEFAULT_STEPS.items()) + ")",
+    )
     add_env_args(p, strategy_default="the scenario's")
     p.add_argument(
-        "--trials",
-        type=int,
-        default=100,
-        help="DDPG training trials (Sec. 5.2: 100; 0 with --demos: BC only)",
-    )
-    p.add_argument("--max-steps", type=int, default=None, help="step limit per trial (default scenario's)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="checkpoint path (written atomically)")
-    p.add_argument("--policy-out", default=None, help="also write the actor-only policy file here")
-    p.add_argument("--resume", action="store_true", help="continue from --out if it exists")
-    p.add_argument("--init", default=None, help="start from these weights (fine-tuning)")
-    p.add_argument("--learning-starts", type=int, default=None, help="random warm-up steps")
-    p.add_argument("--update-every", type=int, default=None, help="env steps per gradient update (1)")
-    p.add_argument(
-        "--update-dtype",
-        choices=["auto", "float32", "bfloat16"],
-        default=None,
-        help="matmul precision of the DDPG update (auto: bfloat16 where the CPU has AMX-BF16; acting is fp32)",
+        "--out", default=None, help="resumable checkpoint (default runs/<scenario>-<algo>-seed<S>.ckpt)"
     )
     p.add_argument(
-        "--threads",
-        type=int,
-        default=1,
-        help="torch threads (1; 2 helps an idle 2-core machine only: a busy one stalls at every barrier)",
+        "--policy-out", default=None, help="the best actor, as the edge loads it (default <out>.pt)"
     )
+    p.add_argument("--resume", action="store_true", help="continue from --out")
     p.add_argument(
-        "--demos",
-        type=int,
-        default=0,
-        help="warm-start with this many A* + pure-pursuit demonstration trials (behaviour cloning)",
+        "--net-arch", default=None, help="hidden widths, e.g. 256,256 (td3/sac) or 500,500,500 (ddpg)"
     )
-    p.add_argument("--bc-steps", type=int, default=2000, help="behaviour-cloning minibatches after --demos")
-    p.add_argument("--critic-warmup", type=int, default=1000, help="critic-only updates after --demos")
-    p.add_argument(
-        "--bc-weight",
-        type=float,
-        default=None,
-        help="BC term of the actor loss with --demos (0 = plain DDPG)",
-    )
-    p.add_argument("--noise", type=float, default=None, help="exploration noise sigma in action units (0.2)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (td3/sac 1e-3, ddpg 1e-4)")
+    p.add_argument("--batch-size", type=int, default=None, help="minibatch (256)")
+    p.add_argument("--learning-starts", type=int, default=None, help="random warm-up steps (100)")
+    p.add_argument("--train-max-steps", type=int, default=None, help="step cap of a training trial (400)")
+    p.add_argument("--noise", type=float, default=None, help="Gaussian exploration sigma (td3 0, ddpg 0.1)")
     p.add_argument("--reward-scale", type=float, default=None, help="critic reward scale (1.0)")
-    p.add_argument("--log", default=None, help="training log (.csv or .jsonl; default <out>.log.csv)")
+    p.add_argument("--eval-every", type=int, default=2500, help="env steps between evaluations")
+    p.add_argument("--eval-trials", type=int, default=20, help="held-out trials per evaluation")
     p.add_argument(
-        "--snapshots", default=None, help="keep an actor-only policy here every --checkpoint-every trials"
+        "--patience", type=int, default=2, help="stop this many evaluations after a 100 %% best (0: never)"
     )
-    p.add_argument("--checkpoint-every", type=int, default=10, help="trials between checkpoints")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
+def learner_config(args: argparse.Namespace) -> Any:
+    from edge.learner import LearnerConfig
+
+    changes: dict[str, Any] = {"seed": args.seed, "device": args.device}
+    if args.net_arch is not None:
+        try:
+            changes["net_arch"] = tuple(int(w) for w in args.net_arch.split(","))
+        except ValueError:
+            raise ArgError(f"--net-arch {args.net_arch!r} is not comma-separated widths") from None
+    for flag, key in (
+        ("lr", "lr"),
+        ("batch_size", "batch_size"),
+        ("learning_starts", "learning_starts"),
+        ("train_max_steps", "train_max_steps"),
+        ("noise", "noise"),
+        ("reward_scale", "reward_scale"),
+    ):
+        v = getattr(args, flag)
+        if v is not None:
+            changes[key] = v
+    if args.algo == "ddpg":
+        return LearnerConfig.paper_ddpg(**changes)
+    return LearnerConfig(algo=args.algo, **changes)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    from edge.learner import ALGOS, resolve_device
+
+    if args.algo not in ALGOS:
+        raise ArgError(f"--algo {args.algo!r} is not one of {', '.join(ALGOS)}")
+    resolve_device(args.device)  # unknown device or cuda without a GPU: one line, before any work
     check_range("--omega", args.omega, 0.0, 100.0)
     check_range("--kappa", args.kappa, 0.0, 100.0)
     check_range("--outage-db", args.outage_db, -50.0, 100.0)
-    check_range("--trials", args.trials, 0, 1_000_000)
-    if args.trials == 0 and not args.demos:
-        raise ArgError("--trials 0 trains nothing; give --demos N (behaviour cloning only) or --trials >= 1")
-    check_range("--seed", args.seed, 0, 2**63 - 1)
-    check_range("--max-steps", args.max_steps, 1, 10_000_000)
-    check_range("--learning-starts", args.learning_starts, 0, 10_000_000)
-    check_range("--checkpoint-every", args.checkpoint_every, 1, 1_000_000)
-    check_range("--update-every", args.update_every, 1, 1000)
+    check_range("--seed", args.seed, 0, 2**32 - 1)
+    check_range("--steps", args.steps, 1, 100_000_000)
+    check_range("--eval-every", args.eval_every, 1, 100_000_000)
+    check_range("--eval-trials", args.eval_trials, 1, 10_000)
+    check_range("--patience", args.patience, 0, 1_000_000)
     check_range("--threads", args.threads, 1, 256)
-    check_range("--reward-scale", args.reward_scale, 1e-6, 1e6)
-    check_range("--demos", args.demos, 0, 100_000)
-    check_range("--bc-weight", args.bc_weight, 0.0, 1e6)
-    check_range("--noise", args.noise, 0.0, 2.0)
-    check_range("--bc-steps", args.bc_steps, 0, 10_000_000)
-    check_range("--critic-warmup", args.critic_warmup, 0, 10_000_000)
+    cfg = learner_config(args)  # LearnerConfig validates the rest (ValueError: one line)
 
+    import torch
+
+    from edge.env import DarwinEnv, EnvConfig
+    from edge.learner import load_learner, make_learner
     from twin.scenario import load_scenario
 
+    torch.set_num_threads(args.threads)
     scenario = load_scenario(args.scenario)
-
-    from edge.ddpg import DdpgAgent
-    from edge.training import make_env, new_agent, policy_meta, set_torch_threads, train_trials
-
-    set_torch_threads(args.threads)
-    env = make_env(
-        scenario,
+    env_cfg = EnvConfig(
         strategy=args.strategy,
         omega=args.omega,
         kappa=args.kappa,
         outage_db=args.outage_db,
-        max_steps=args.max_steps,
         initial_ap=args.initial_ap,
         assoc_control=args.assoc_control,
     )
-    out = Path(args.out)
-    overrides: dict[str, Any] = {}
-    if args.learning_starts is not None:
-        overrides["learning_starts"] = args.learning_starts
-    if args.update_every is not None:
-        overrides["update_every"] = args.update_every
-    if args.update_dtype is not None:
-        overrides["update_dtype"] = args.update_dtype
-    if args.reward_scale is not None:
-        overrides["reward_scale"] = args.reward_scale
-    if args.bc_weight is not None:
-        overrides["bc_weight"] = args.bc_weight
-    if args.noise is not None:
-        overrides["exploration_noise"] = args.noise
-    if args.resume and out.is_file():
-        agent = DdpgAgent.load(out, **overrides)
-    elif args.init:
-        agent = DdpgAgent.load(args.init, seed=args.seed, **overrides)
+
+    def factory() -> DarwinEnv:
+        return DarwinEnv(scenario, config=env_cfg)
+
+    name = Path(args.scenario).stem.lower()
+    out = Path(args.out or f"runs/{name}-{args.algo}-seed{args.seed}.ckpt")
+    policy_out = Path(args.policy_out or out.with_suffix(".pt"))
+    steps = args.steps or DEFAULT_STEPS[args.algo]
+    if args.resume:
+        if not out.is_file():
+            raise ArgError(f"--resume: {out} does not exist (run without --resume first)")
+        learner = load_learner(out, factory, device=args.device)
+        if learner.cfg.algo != args.algo:
+            raise ArgError(f"--resume: {out} was trained with --algo {learner.cfg.algo}, not {args.algo}")
     else:
-        agent = new_agent(env, args.seed, **overrides)
-    if agent.config.obs_dim != env.observation_space.shape[0]:
-        raise ArgError(
-            f"checkpoint state size {agent.config.obs_dim} does not fit this scenario "
-            f"({env.observation_space.shape[0]})"
-        )
+        learner = make_learner(factory, cfg)
     meta = {
-        **policy_meta(env),
         "command": "darwin train " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else []),
         "seed": args.seed,
         "versions": versions(),
+        "algo": learner.cfg.algo,
     }
-    log = args.log or str(out) + ".log.csv"
-    t0 = time.perf_counter()
-    demo_stats = None
-    if args.demos:
-        from edge.training import demonstrate
+    log = Path(str(out) + ".evals.jsonl")
+    log.parent.mkdir(parents=True, exist_ok=True)
+    if not args.resume and log.exists():
+        log.unlink()
 
-        demo_stats = demonstrate(
-            agent, env, args.demos, seed=args.seed, bc_steps=args.bc_steps, critic_warmup=args.critic_warmup
-        )
-        meta["demos"] = demo_stats
-    t_trials = time.perf_counter()
-    rows = train_trials(
-        agent,
-        env,
-        args.trials,
-        seed=args.seed,
+    def on_eval(row: dict[str, Any]) -> None:
+        with log.open("a", encoding="utf-8") as f:
+            f.write(json.dumps(row) + "\n")
+
+    remaining = max(0, steps - learner.env_steps)
+    learner.learn(
+        remaining,
+        eval_every=args.eval_every,
+        eval_trials=args.eval_trials,
+        patience=args.patience or None,
+        checkpoint=out,
+        policy_out=policy_out,
+        meta={**meta, "learner": learner.cfg.to_json()},
         progress=not args.quiet,
-        log_path=log,
-        checkpoint_path=out,
-        checkpoint_every=args.checkpoint_every,
-        meta=meta,
-        snapshot_dir=args.snapshots,
+        total=steps,
+        on_eval=on_eval,
     )
-    wall_s = time.perf_counter() - t0
-    trials_s = time.perf_counter() - t_trials
-    train_steps = sum(r["steps"] for r in rows)
-    if args.policy_out:
-        agent.export_policy(args.policy_out, {**meta, "wall_s": wall_s})
-    last = rows[-20:]
+    best = learner.state.best or {}
     return {
-        "trials": len(rows),
-        "wall_s": wall_s,
-        "env_steps": agent.state.env_steps,
-        "updates": agent.state.updates,
-        "train_steps": train_steps,  # robot-steps of these trials (they end early on arrival/collision)
-        "train_steps_per_s": train_steps / max(trials_s, 1e-9),  # env + updates, demos excluded
-        "update_dtype": str(agent.update_dtype).removeprefix("torch."),
-        "threads": args.threads,
-        "last20_success": sum(r["arrived"] for r in last) / max(len(last), 1),
-        "last20_return": sum(r["return"] for r in last) / max(len(last), 1),
-        "demos": demo_stats,
+        "algo": learner.cfg.algo,
+        "device": str(learner.model.device),
+        "env_steps": learner.env_steps,
+        "updates": learner.updates,
+        "wall_s": learner.state.wall_s,
+        "best_env_steps": best.get("env_steps"),
+        "best_success": best.get("success_rate"),
+        "best_collisions": best.get("collisions"),
+        "best_avg_steps": best.get("avg_steps"),
         "checkpoint": str(out),
-        "log": log,
+        "policy": str(policy_out),
+        "evals": str(log),
     }
 
 
@@ -218,6 +216,13 @@ def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     try:
         result = run(args)
+    except KeyboardInterrupt:
+        out = args.out or f"runs/{Path(args.scenario).stem.lower()}-{args.algo}-seed{args.seed}.ckpt"
+        print(
+            f"darwin train: interrupted; the last checkpoint {out} is intact (--resume continues)",
+            file=sys.stderr,
+        )
+        return 130
     except Exception as exc:  # noqa: BLE001 - every failure becomes one line and exit 2
         return fail("darwin train", exc)
     print(json.dumps(result, indent=1))

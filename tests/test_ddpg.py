@@ -150,41 +150,6 @@ def test_bc_term_pulls_the_actor_to_the_demonstrations(tmp_path: Path) -> None:
 SHIPPED = Path(__file__).resolve().parents[1] / "scenarios" / "policies" / "s2.pt"
 
 
-def test_acting_is_fp32_and_the_plain_mlp_whatever_the_update_dtype() -> None:
-    """Issue #6 made the update bf16 where AMX exists; inference must stay the fp32 MLP it was."""
-    obs = np.random.default_rng(0).random((20, 82), dtype=np.float32)
-    for dtype in ddpg.UPDATE_DTYPES:
-        agent = DdpgAgent.load(SHIPPED, update_dtype=dtype)
-        with torch.no_grad():
-            plain = torch.tanh(agent.actor.net(torch.from_numpy(obs))).numpy()  # the pre-#6 forward
-        np.testing.assert_array_equal(agent.act(obs), plain)
-        np.testing.assert_array_equal(Policy.load(SHIPPED).raw(obs), plain)
-
-
-def test_bf16_update_tracks_fp32_and_the_dtype_is_recorded(tmp_path: Path) -> None:
-    losses = {}
-    for dtype in ("float32", "bfloat16"):
-        agent = DdpgAgent(DdpgConfig(**{**SMALL, "hidden": (256, 256)}, update_dtype=dtype, seed=5))  # type: ignore[arg-type]
-        agent.buffer = _filled(5).buffer
-        assert agent.update_dtype == getattr(torch, dtype)
-        losses[dtype] = [agent.update() for _ in range(3)]
-        agent.save(tmp_path / f"{dtype}.pt", META)
-        ck = load_checkpoint(tmp_path / f"{dtype}.pt")
-        assert ck["config"]["update_dtype"] == dtype and ck["update_dtype"] == dtype
-        assert DdpgAgent.load(tmp_path / f"{dtype}.pt").update_dtype == getattr(torch, dtype)
-    for lf, lb in zip(losses["float32"], losses["bfloat16"], strict=True):
-        # bf16 keeps 8 mantissa bits in the hidden layers; the fp32 output layers keep Q exact enough
-        assert lb["critic_loss"] == pytest.approx(lf["critic_loss"], rel=0.05)
-        assert lb["q_mean"] == pytest.approx(lf["q_mean"], rel=0.05, abs=1e-3)
-    with pytest.raises(ValueError, match="update_dtype 'fp8' is not one of auto, float32, bfloat16"):
-        DdpgConfig(obs_dim=6, act_dim=4, update_dtype="fp8")
-    # "auto": bf16 only where the CPU runs it natively and the layers are wide enough to gain
-    small = ddpg.resolve_update_dtype("auto", (64, 64))
-    wide = ddpg.resolve_update_dtype("auto", (500, 500, 500))
-    assert small == torch.float32
-    assert wide == (torch.bfloat16 if ddpg.bf16_is_native() else torch.float32)
-
-
 def test_loading_an_old_optimizer_state_keeps_the_fused_kernel(tmp_path: Path) -> None:
     agent = _filled()
     # a checkpoint as written before issue #6: Adam's default flags (fused / foreach None)
@@ -204,114 +169,45 @@ def test_loading_an_old_optimizer_state_keeps_the_fused_kernel(tmp_path: Path) -
         DdpgAgent(back.config).update()
 
 
-def _reference_update(agent: DdpgAgent, opts: tuple[torch.optim.Adam, torch.optim.Adam]) -> None:
-    """The plain fp32 autograd DDPG update (as before issue #6), on the agent's own batches."""
-    c, actor_opt, critic_opt = agent.config, *opts
-    obs, act, rew, nxt, term = agent.buffer.sample(c.batch_size, agent.rng)
-    with torch.no_grad():
-        y = c.reward_scale * rew + c.gamma * (1.0 - term) * agent.critic_target(nxt, agent.actor_target(nxt))
-    critic_opt.zero_grad()
-    torch.nn.functional.mse_loss(agent.critic(obs, act), y).backward()
-    critic_opt.step()
-    actor_opt.zero_grad()
-    q_pi = agent.critic(obs, agent.actor(obs))
-    if c.bc_weight > 0.0 and agent.demo_obs is not None and agent.demo_act is not None:
-        idx = torch.from_numpy(agent.rng.integers(0, agent.demo_obs.shape[0], size=c.batch_size))
-        bc = torch.nn.functional.mse_loss(agent.actor(agent.demo_obs[idx]), agent.demo_act[idx])
-        (-q_pi.mean() / q_pi.detach().abs().mean().clamp_min(1e-6) + c.bc_weight * bc).backward()
-    else:
-        (-q_pi.mean()).backward()
-    actor_opt.step()
-    with torch.no_grad():
-        for net, tgt in ((agent.actor, agent.actor_target), (agent.critic, agent.critic_target)):
-            for p, pt in zip(net.parameters(), tgt.parameters(), strict=True):
-                pt.lerp_(p, c.tau)
+def _policy_file(tmp_path: Path, name: str = "p.pt") -> Path:
+    agent = DdpgAgent(DdpgConfig(**SMALL))  # type: ignore[arg-type]
+    path = tmp_path / name
+    agent.export_policy(path, META)
+    return path
 
 
-def _rel_err(x: torch.Tensor, ref: torch.Tensor) -> float:
-    return float((x - ref).norm() / ref.norm().clamp_min(1e-30))
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_policy_with_non_finite_weights_is_refused_naming_the_file(tmp_path: Path, value: float) -> None:
+    path = _policy_file(tmp_path)
+    ck = torch.load(path, weights_only=True)
+    ck["actor"]["net.2.weight"][3, 1] = value
+    torch.save(ck, path)
+    with pytest.raises(CheckpointError, match=r"p\.pt: non-finite weights in actor\.net\.2\.weight"):
+        Policy.load(path)
 
 
-@pytest.mark.parametrize(
-    ("dtype", "bc_weight", "tol"), [("float32", 0.0, 1e-4), ("float32", 2.0, 1e-4), ("bfloat16", 0.0, 0.3)]
-)
-def test_hand_written_update_matches_autograd(dtype: str, bc_weight: float, tol: float) -> None:
-    """Issue #6: the update's forward and backward are written out (ManualMlp). Same seed, same
-    batches, 5 updates: how far every tensor of the four nets moved matches the plain fp32
-    autograd update, relative to that move (measured: fp32 <= 3e-6, bf16 0.01-0.15, where Adam
-    turns the rounding of near-zero gradients into whole steps)."""
-    cfg = {**SMALL, "hidden": (256, 256), "bc_weight": bc_weight}
-    fast = DdpgAgent(DdpgConfig(**cfg, update_dtype=dtype, seed=5))  # type: ignore[arg-type]
-    ref = DdpgAgent(DdpgConfig(**cfg, update_dtype="float32", seed=5))  # type: ignore[arg-type]
-    fast.buffer = ref.buffer = _filled(5).buffer
-    demos = np.random.default_rng(2).uniform(-1, 1, size=(40, 10)).astype(np.float32)
-    for agent in (fast, ref):  # the BC term (edge.training.demonstrate) when bc_weight > 0
-        agent.set_demonstrations(demos[:, :6], demos[:, 6:])
-    opts = (
-        torch.optim.Adam(ref.actor.parameters(), lr=1e-4),
-        torch.optim.Adam(ref.critic.parameters(), lr=1e-4),
-    )
-    names = ("actor", "critic", "actor_target", "critic_target")
-    start = {n: [p.detach().clone() for p in getattr(fast, n).parameters()] for n in names}
-    for _ in range(5):
-        fast.update()
-        _reference_update(ref, opts)
-    for n in names:
-        params = zip(getattr(fast, n).parameters(), getattr(ref, n).parameters(), start[n], strict=True)
-        for p, q, s0 in params:
-            assert _rel_err(p.detach() - s0, q.detach() - s0) < tol, n
-    actor_before = [p.detach().clone() for p in fast.actor.parameters()]
-    fast.update(actor=False)  # critic only (the warm-up after behaviour cloning)
-    assert all(torch.equal(p, q) for p, q in zip(fast.actor.parameters(), actor_before, strict=True))
+def test_policy_with_wrong_shapes_is_refused_naming_the_file(tmp_path: Path) -> None:
+    path = _policy_file(tmp_path)
+    ck = torch.load(path, weights_only=True)
+    ck["actor"]["net.0.weight"] = torch.zeros(32, 7)  # obs_dim 6 in the config
+    torch.save(ck, path)
+    with pytest.raises(CheckpointError, match=r"p\.pt: actor weights do not fit"):
+        Policy.load(path)
+    ck["config"]["hidden"] = "wide"
+    torch.save(ck, path)
+    with pytest.raises(CheckpointError, match=r"p\.pt"):
+        Policy.load(path)
 
 
-def test_bf16_gradients_match_fp32_autograd() -> None:
-    """One backward pass of a 3-layer critic in bf16 against fp32 autograd: every weight, bias and
-    input gradient within 10% (relative norm; measured 0.6-6%, as the autocast update had)."""
-    torch.manual_seed(0)
-    net = ddpg.mlp(10, (256, 256), 1)
-    kernel = ddpg.ManualMlp(net, torch.bfloat16)
-    x = torch.randn(64, 10)
-    d_out = torch.randn(64, 1)
-    out, acts = kernel.forward(x.t())  # feature-major: a column per sample
-    d_in = kernel.backward(acts, d_out.t(), weight_grads=True, input_rows=slice(6, None))
-    xr = x.clone().requires_grad_(True)
-    expect = net(xr)
-    assert _rel_err(out.t(), expect.detach()) < 0.02
-    *grads, gx = torch.autograd.grad((expect * d_out).sum(), [*net.parameters(), xr])
-    assert d_in is not None and _rel_err(d_in.t(), gx[:, 6:]) < 0.1
-    for g, ref in zip(kernel.grads, grads, strict=True):
-        assert _rel_err(g, ref) < 0.1
+def test_truncated_policy_is_refused_naming_the_file(tmp_path: Path) -> None:
+    path = _policy_file(tmp_path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match=r"p\.pt: not a readable checkpoint"):
+        Policy.load(path)
 
 
-def test_update_sees_weights_changed_outside_it() -> None:
-    """The bf16 shadow weights follow their fp32 masters: after a load_state_dict (a retraining
-    swap, fine-tuning) or another optimizer's step (torch's fused Adam bumps no version counter)
-    the next update computes with the new weights, exactly as an agent built with them."""
-    cfg = {**SMALL, "hidden": (256, 256)}
-    a = DdpgAgent(DdpgConfig(**cfg, update_dtype="bfloat16", seed=1))  # type: ignore[arg-type]
-    b = DdpgAgent(DdpgConfig(**cfg, update_dtype="bfloat16", seed=2))  # type: ignore[arg-type]
-    a.buffer = b.buffer = _filled(1).buffer
-    a.update()  # a's shadows now hold a's weights
-    x = torch.from_numpy(np.random.default_rng(0).normal(size=(16, 6)).astype(np.float32))
-    bc = torch.optim.Adam(b.actor.parameters(), lr=1e-2, fused=True)
-    b.actor(x).square().sum().backward()
-    bc.step()
-    for name in ("actor", "critic", "actor_target", "critic_target"):
-        getattr(a, name).load_state_dict(getattr(b, name).state_dict())
-    a.rng, b.rng = np.random.default_rng(9), np.random.default_rng(9)
-    a.actor_opt, a.critic_opt = b.actor_opt, b.critic_opt  # b's fresh moments on a's parameters too
-    a.actor_opt.param_groups[0]["params"] = a.actor_params
-    a.critic_opt.param_groups[0]["params"] = a.critic_params
-    first = a.update()
-    b2 = DdpgAgent(DdpgConfig(**cfg, update_dtype="bfloat16", seed=2))  # type: ignore[arg-type]
-    b2.buffer = b.buffer
-    b2.actor.load_state_dict(b.actor.state_dict())
-    b2.rng = np.random.default_rng(9)
-    assert first == b2.update()
-    opt = torch.optim.Adam(a.actor.parameters(), lr=1e-2, fused=True)
-    a.actor(x).square().sum().backward()
-    opt.step()  # in place, no version bump
-    out, _ = a._manual("actor").forward(x.t())
-    with torch.no_grad():
-        assert torch.allclose(out.t(), a.actor.net(x), atol=0.02 * float(a.actor.net(x).abs().max()))
+def test_shipped_policies_load() -> None:
+    for path in sorted(SHIPPED.parent.glob("s*.pt")):
+        pol = Policy.load(path)
+        assert pol.obs_dim == 82 and pol.n_aps == 2, path

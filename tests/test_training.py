@@ -1,25 +1,31 @@
-"""Training works end to end: a short seeded DDPG run in the env beats untrained actors by far more
-than untrained actors differ among themselves, and `darwin train` / `darwin eval` refuse bad input."""
+"""Training works end to end: the learner (edge.learner) learns from scratch on a small floor,
+`darwin train` resumes, survives Ctrl-C with its checkpoint intact, and refuses bad input in one
+line; `darwin eval` evaluates what it wrote."""
 
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from edge.env import DarwinEnv, EnvConfig
-from edge.training import evaluate, new_agent, train_trials
+from edge.ddpg import CheckpointError
+from edge.env import DarwinEnv, DarwinParallelEnv, EnvConfig
+from edge.learner import LearnerConfig, fine_tune, load_learner, make_learner
+from edge.policy import Policy
+from edge.training import evaluate
 from scenarios import cmd_eval, cmd_train
 from twin.scenario import Pose2D, load_scenario
 
-# A small network and a short horizon keep this test to a few tens of seconds on one core; the
-# shipped policy uses the paper's 3 x 500 (edge.ddpg.DdpgConfig defaults).
-SMALL = dict(
-    hidden=(64, 64), batch_size=64, learning_starts=300, buffer_size=20_000, actor_lr=1e-3, critic_lr=1e-3
-)
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--net-arch", "32,32", "--eval-trials", "1", "--batch-size", "32", "--learning-starts", "50"]
 
 
 @pytest.fixture(scope="module")
@@ -43,58 +49,192 @@ def _trials(env: DarwinEnv, n: int, seed: int) -> list[dict]:
     return out
 
 
-def test_short_training_beats_every_untrained_seed(empty_s2) -> None:
+# The learning test: TD3 from scratch on the empty S2 floor (no shelves, no outage, 100-step
+# trials), 2,000 env steps of a 64 x 64 net. Passes when at least K of the N seeds reach the bound.
+K_OF_N = (2, 3)
+LEARN_STEPS = 2_000
+
+
+def test_td3_learns_from_scratch_on_a_small_floor_for_k_of_n_seeds(empty_s2) -> None:
     torch.set_num_threads(1)
-    trials = _trials(empty_s2(), 8, seed=99)
-    untrained = [
-        evaluate(new_agent(empty_s2(), s, **SMALL), empty_s2(), 8, options_list=trials)["summary"][
-            "avg_return"
-        ]
-        for s in (10, 11, 12)
-    ]
-    agent = new_agent(empty_s2(), 0, **SMALL)
-    rows = train_trials(agent, empty_s2(), 30, seed=0)
-    assert len(rows) == 30 and agent.state.updates > 0
-    trained = evaluate(agent, empty_s2(), 8, options_list=trials)["summary"]["avg_return"]
-    spread = max(untrained) - min(untrained)
-    # measured: untrained about -2240 (spread 85 over three seeds), trained -435 (gain 4.3 x the
-    # bound below; -447 and 4.2 x before issue #6, -335 and 4.5 x with its autocast update: the
-    # hand-written update rounds differently); the gain must dwarf what changing the seed alone
-    # does, and be a real share of the return. Training seeds 1 and 2 fail it under every update
-    # setting (docs/module3.md, "Training wall time"): 0 is not arbitrary.
-    gain = trained - max(untrained)
-    assert gain > 5 * spread and gain > 0.2 * abs(max(untrained)), (trained, untrained)
+    trials = _trials(empty_s2(), 10, seed=99)
+    passed, results = 0, []
+    for seed in range(K_OF_N[1]):
+        cfg = LearnerConfig(
+            net_arch=(64, 64), batch_size=128, learning_starts=200, train_max_steps=100, seed=seed
+        )
+        learner = make_learner(empty_s2, cfg)
+        before = evaluate(learner.export_policy(), empty_s2(), 10, options_list=trials)["summary"]
+        learner.learn(LEARN_STEPS, eval_every=0)
+        after = evaluate(learner.export_policy(), empty_s2(), 10, options_list=trials)["summary"]
+        results.append(
+            (seed, before["success_rate"], after["success_rate"], before["avg_return"], after["avg_return"])
+        )
+        # an untrained actor reaches none of these targets; a learned one most of them
+        passed += int(after["success_rate"] >= 0.5 and after["collisions"] <= 2)
+    assert passed >= K_OF_N[0], results
 
 
-def test_train_then_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out, pol = tmp_path / "c.pt", tmp_path / "p.pt"
-    argv = ["--scenario", "s2", "--trials", "2", "--max-steps", "30", "--learning-starts", "20"]
-    argv += ["--update-dtype", "bfloat16"]  # the update's precision; acting stays fp32
-    assert cmd_train.main([*argv, "--out", str(out), "--policy-out", str(pol), "--quiet"]) == 0
-    assert out.is_file() and pol.is_file() and Path(str(out) + ".log.csv").is_file()
-    result = json.loads(capsys.readouterr().out)
-    assert result["update_dtype"] == "bfloat16" and result["train_steps"] == 60
+def test_parallel_robots_train_as_one_vec_env() -> None:
+    core = DarwinParallelEnv(load_scenario("s2"), robot_ids=["r0", "r1", "r2"])
+    learner = make_learner(
+        core, LearnerConfig(net_arch=(16, 16), learning_starts=20, batch_size=16, train_max_steps=30)
+    )
+    assert learner.vec_env.num_envs == 3
+    learner.learn(90, eval_every=0)
+    assert learner.env_steps == 90 and learner.model.replay_buffer.pos == 30  # 3 robots a row
+    assert len(core.agents) == 3  # finished robots were respawned, none parked
+
+
+@pytest.mark.parametrize(
+    ("change", "cause"),
+    [
+        ({"algo": "ppo"}, "unknown algo 'ppo'"),
+        ({"device": "tpu"}, "unknown device 'tpu'"),
+        ({"net_arch": ()}, "net_arch must be"),
+        ({"net_arch": (0, 4)}, "net_arch must be"),
+        ({"lr": 0.0}, "lr must be in"),
+        ({"lr": float("nan")}, "lr must be a finite number"),
+        ({"batch_size": 0}, "batch_size must be in"),
+        ({"gamma": 1.5}, "gamma must be in"),
+        ({"noise": -0.1}, "noise must be in"),
+        ({"train_max_steps": 0}, "train_max_steps must be in"),
+        ({"seed": -1}, "seed must be in"),
+    ],
+)
+def test_learner_config_refuses_bad_values(change: dict, cause: str) -> None:
+    with pytest.raises(ValueError, match=cause.replace("(", r"\(")):
+        LearnerConfig(**change)
+
+
+def test_paper_ddpg_is_sec_5_2() -> None:
+    cfg = LearnerConfig.paper_ddpg()
+    assert (cfg.algo, cfg.net_arch, cfg.lr) == ("ddpg", (500, 500, 500), 1e-4)
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
+def test_every_algo_exports_the_policy_the_edge_loads(tmp_path: Path, algo: str) -> None:
+    env = DarwinEnv(load_scenario("s2"))
+    learner = make_learner(env, LearnerConfig(algo=algo, net_arch=(16, 16), learning_starts=10, batch_size=8))
+    learner.learn(30, eval_every=0)
+    obs, _ = env.reset(seed=3)
+    path = tmp_path / "p.pt"
+    learner.write_policy(path)
+    pol = Policy.load(path)
+    with torch.no_grad():  # the file's actor is the model's deterministic action
+        want, _ = learner.model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(pol.raw(obs), want, atol=1e-5)
+    tuned = fine_tune(
+        path,
+        lambda: DarwinEnv(load_scenario("s2")),
+        20,
+        LearnerConfig(algo=algo, net_arch=(16, 16), learning_starts=10, batch_size=8),
+        eval_every=0,
+    )
+    assert tuned.env_steps == 20
+
+
+def test_learner_checkpoint_refuses_bad_files(tmp_path: Path) -> None:
+    env = DarwinEnv(load_scenario("s2"))
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_learner(tmp_path / "none.ckpt", env)
+    bad = tmp_path / "bad.ckpt"
+    bad.write_bytes(b"\x00" * 10)
+    with pytest.raises(CheckpointError, match=r"bad\.ckpt: not a readable checkpoint"):
+        load_learner(bad, env)
+    learner = make_learner(env, LearnerConfig(net_arch=(16, 16), learning_starts=10, batch_size=8))
+    learner.learn(20, eval_every=0)
+    good = tmp_path / "good.ckpt"
+    learner.save(good)
+    data = good.read_bytes()
+    (tmp_path / "cut.ckpt").write_bytes(data[: len(data) // 3])
+    with pytest.raises(CheckpointError, match=r"cut\.ckpt: not a readable checkpoint"):
+        load_learner(tmp_path / "cut.ckpt", env)
+    ck = torch.load(good, weights_only=True)
+    ck["best_actor"] = {"net.0.weight": torch.full((2, 2), float("nan"))}
+    torch.save(ck, tmp_path / "nan.ckpt")
+    with pytest.raises(CheckpointError, match=r"nan\.ckpt: non-finite weights"):
+        load_learner(tmp_path / "nan.ckpt", env)
+    with pytest.raises(CheckpointError, match="cannot change"):
+        load_learner(good, env, net_arch=(8,))
+
+
+def test_train_resume_then_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "c.ckpt"
+    argv = ["--scenario", "s2", *TINY, "--eval-every", "100", "--out", str(out), "--patience", "0"]
+    assert cmd_train.main([*argv, "--steps", "200", "--quiet"]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert first["env_steps"] == 200 and Path(first["policy"]).is_file()
+    assert cmd_train.main([*argv, "--steps", "300", "--resume"]) == 0
+    cap = capsys.readouterr()
+    result = json.loads(cap.out)
+    assert result["env_steps"] == 300 and result["updates"] > first["updates"]
+    assert "200/300" in cap.err  # the progress bar starts at the resumed position
+    rows = [json.loads(x) for x in Path(result["evals"]).read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [100, 200, 300]
     res = tmp_path / "e.json"
-    assert cmd_eval.main(["--scenario", "s2", "--policy", str(pol), "--trials", "2", "--json", str(res)]) == 0
+    assert (
+        cmd_eval.main(["--scenario", "s2", "--policy", result["policy"], "--trials", "2", "--json", str(res)])
+        == 0
+    )
     summary = json.loads(res.read_text())["summary"]
     for key in ("success_rate", "collisions", "avg_steps", "avg_step_reward", "ap_share", "outage_ratio"):
         assert key in summary
     assert "share on ap1" in capsys.readouterr().out
 
 
+def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) -> None:
+    out = tmp_path / "c.ckpt"
+    cmd = [sys.executable, "-m", "scenarios.cli", "train", "--scenario", "s1", *TINY]
+    cmd += ["--eval-every", "100", "--steps", "100000", "--out", str(out), "--quiet", "--patience", "0"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not out.is_file() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        assert out.is_file(), proc.communicate(timeout=30)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
+    assert "the last checkpoint" in stderr and "intact" in stderr
+    learner = load_learner(out, DarwinEnv(load_scenario("s1")))
+    assert learner.env_steps >= 100 and learner.env_steps % 100 == 0
+    Policy.load(out.with_suffix(".pt"))
+
+
 @pytest.mark.parametrize(
     ("argv", "cause"),
     [
-        (["--scenario", "s2", "--trials", "-1", "--out", "x.pt"], "--trials -1 out of range"),
-        (["--scenario", "s2", "--trials", "0", "--out", "x.pt"], "--trials 0 trains nothing"),
-        (["--scenario", "s2", "--omega", "-1", "--out", "x.pt"], "--omega -1.0 out of range"),
-        (["--scenario", "s2", "--threads", "0", "--out", "x.pt"], "--threads 0 out of range"),
-        (["--scenario", "nope", "--out", "x.pt"], "nope"),
+        (["--scenario", "s2", "--algo", "ppo"], "--algo 'ppo' is not one of ddpg, td3, sac"),
+        (["--scenario", "s2", "--device", "tpu"], "unknown device 'tpu'"),
+        (["--scenario", "s2", "--steps", "0"], "--steps 0 out of range"),
+        (["--scenario", "s2", "--omega", "-1"], "--omega -1.0 out of range"),
+        (["--scenario", "s2", "--threads", "0"], "--threads 0 out of range"),
+        (["--scenario", "s2", "--net-arch", "3,x"], "--net-arch '3,x'"),
+        (["--scenario", "s2", "--lr", "-1"], "lr must be in"),
+        (["--scenario", "s2", "--resume", "--out", "/nonexistent/x.ckpt"], "does not exist"),
+        (["--scenario", "nope"], "nope"),
     ],
 )
 def test_train_refuses_bad_input(argv: list[str], cause: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert cmd_train.main(argv) == 2
-    assert cause in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert cause in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_cuda_without_a_gpu_is_one_line_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cmd_train.main(["--scenario", "s2", "--device", "cuda"]) == 2
+    err = capsys.readouterr().err
+    assert "torch sees no GPU" in err and len(err.strip().splitlines()) == 1
 
 
 def test_eval_refuses_a_missing_policy(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
