@@ -503,7 +503,7 @@ class Learner:
         eval_every: int = 2_500,
         eval_trials: int = 20,
         eval_seed: int = 500,
-        eval_max_steps: int | None = 800,
+        eval_max_steps: int | None = 400,
         patience: int | None = None,
         checkpoint: str | Path | None = None,
         policy_out: str | Path | None = None,

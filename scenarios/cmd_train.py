@@ -26,7 +26,7 @@ from scenarios.experiments.common import ArgError, check_range, fail, versions
 
 # env steps per algorithm (robot-steps, all robots counted) that reach >= 95 % on S1-S4 from
 # scratch with the defaults (docs/module3.md, "Learner"); --patience usually stops well before
-DEFAULT_STEPS = {"td3": 40_000, "sac": 40_000, "ddpg": 60_000}
+DEFAULT_STEPS = {"td3": 20_000, "sac": 30_000, "ddpg": 60_000}
 
 
 def add_env_args(p: argparse.ArgumentParser, strategy_default: str) -> None:
