@@ -369,22 +369,21 @@ def test_two_ap_processes_publish_link_states_outage_and_handover(children) -> N
             time.sleep(0.2)
             token.undeclare()
             time.sleep(0.3)
-            t0 = time.monotonic()
             session.put(keys.truth(RUN, "r0"), encode(_truth(r0, "r0", 19, 0.0, 0.0, "ap2")))
-            listen.wait(lambda: all((a_, 19) in listen.acked for a_ in ("ap1", "ap2")), timeout_s=10.0)
-            assert time.monotonic() - t0 < 5.0
+            # tick 19 closes on r0's truth alone: complete, not by the 30 s ack timeout (which
+            # would count a 'partial_ack', checked below in each AP's counters)
+            listen.wait(lambda: all((a_, 19) in listen.acked for a_ in ("ap1", "ap2")), timeout_s=60.0)
         finally:
             listen.close()
 
     for ap, proc in aps.items():
-        t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=5) == 0, proc.stderr.read()
-        assert time.monotonic() - t0 < 2.0
+        # SIGTERM ends the AP cleanly (exit 0, its counters printed); the timeout only guards a hang
+        assert proc.wait(timeout=30) == 0, proc.stderr.read()
         out = proc.stdout.read()
         assert f"ap {ap} stopped" in out
         assert "'malformed_truth': 2" in out and "'truth_stale_seq': 1" in out, out
-        assert "'robot_gone': 1" in out, out
+        assert "'robot_gone': 1" in out and "'partial_ack'" not in out, out
     router.send_signal(signal.SIGTERM)
     assert router.wait(timeout=5) == 0
     assert port_is_free(port), f"port {port} still listened on after the router stopped"

@@ -1,27 +1,29 @@
-"""Module 1's outputs, bit for bit: a golden record of twin.detect on a few hundred seeded frames.
+"""Module 1's outputs on a few hundred frozen frames: a portable golden record of twin.detect.
 
-Speed work on twin/detect.py must not move a single bit (issue 5): the trigger's tolerance was
-calibrated on exact outputs. This file builds seeded frames in S1-S4 and the warehouse (noisy and
-clean, float32 as the wire carries them and float64, other robots in view, one-face views, empty,
-zero-reading and camera-less frames, a narrow camera, explicit column angles), runs every public
-entry (detect_frame as the edge calls it with `params_for(scenario)`, both methods, each sensor
-alone, the clusters) and compares a SHA-256 of each case's outputs, every float as float.hex and
-its Python type, with the digests in tests/detect_golden.json.
+Speed work on twin/detect.py must not move its outputs (issue 5): the trigger's tolerance was
+calibrated on them. The frames were built once with twin.sensors in S1-S4 and the warehouse (noisy
+and clean, float32 as the wire carries them and float64, other robots in view, one-face views,
+empty, zero-reading and camera-less frames, a narrow camera, explicit column angles) and are frozen
+in tests/data/detect_golden_inputs.npz (ranges in whole mm), so a change of twin.sensors, or a CPU whose `sin` rounds
+otherwise, leaves twin.detect's inputs alone. Every public entry runs on them (detect_frame as the
+edge calls it with `params_for(scenario)`, both methods, each sensor alone, the clusters); the
+discrete outputs (box counts, sources, methods, point counts, partial flags, cluster index arrays)
+must match exactly and the floats within TOLERANCES (tests/golden.py). The record,
+tests/detect_golden.json with tests/data/detect_golden_outputs.npz, names the numpy / torch versions
+and CPU features it was made with. A bit-exact digest of every float (float.hex) is checked only by
+`pytest -m bitexact`, for speed work on one machine.
 
-Each case also records a digest of its inputs, so a change of twin.sensors (which builds the
-frames) is told apart from a change of twin.detect. Regenerate only at a commit whose detection is
-known good:
+Re-record the outputs (only at a commit whose detection is known good) from the frozen inputs:
 
-    .venv/bin/python tests/test_detect_golden.py --write [--dump /tmp/golden.txt]
+    python -m tests.test_detect_golden --record [--new-inputs] [--dump /tmp/golden.txt]
 
-`--dump` writes every case's canonical text, to diff two versions line by line.
+`--new-inputs` rebuilds the frames through twin.sensors first (new cases); `--dump` writes every
+case's exact text, to diff two versions line by line.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
-import json
 import math
 import sys
 from collections.abc import Iterator
@@ -33,9 +35,21 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from tests.golden import (  # noqa: E402
+    DATA_DIR,
+    Flat,
+    Golden,
+    Tol,
+    digest,
+    exact_text,
+    flatten_many,
+    load_arrays,
+    pack_ranges,
+    save_arrays,
+    unpack_ranges,
+)
 from twin import detect  # noqa: E402
 from twin.detect import (  # noqa: E402
-    Detection,
     DetectParams,
     StaticMap,
     camera_objects,
@@ -51,7 +65,6 @@ from twin.scenario import Scenario, load_scenario  # noqa: E402
 from twin.seeds import stream  # noqa: E402
 from twin.sensors import CAMERA_MAX_M, LASER_MAX_M, PreparedSegments, SensorRig, scan  # noqa: E402
 
-GOLDEN_PATH = Path(__file__).resolve().parent / "detect_golden.json"
 SCENARIOS = ("s1", "s2", "s3", "s4", "warehouse")
 RANDOM_FRAMES = {"s1": 30, "s2": 60, "s3": 45, "s4": 45, "warehouse": 70}
 ROBOT_RADIUS_M = 0.105
@@ -183,34 +196,80 @@ def all_cases() -> list[Case]:
     return out
 
 
-def _num(v: object) -> str:
-    """A value exactly, with its type: a float as float.hex (np.float64 would show as such)."""
-    if isinstance(v, bool | np.bool_):
-        return f"{type(v).__name__}:{bool(v)}"
-    if isinstance(v, float):  # includes np.float64, whose type name differs
-        return f"{type(v).__name__}:{float(v).hex()}"
-    return f"{type(v).__name__}:{v}"
+INPUTS_PATH = DATA_DIR / "detect_golden_inputs.npz"
+GOLDEN = Golden("detect_golden")
+
+# Inputs are frozen, so what moves between CPUs is only twin.detect's own arithmetic: numpy's
+# sin / cos / arctan2 / hypot kernels (AVX-512, AVX2 and x86-64-v2 differ by up to a few ulps) and
+# reductions whose order the SIMD width sets, on coordinates of at most ~60 m (ulp 7e-15 m).
+# Boxes are min / max / means of such points, so their error stays a few ulps of the coordinate;
+# 1e-9 m is 10^5 of those and a million times below the 1 mm that any threshold in twin.detect
+# (gaps, merge distances, priors) could care about. Measured AVX2 vs x86-64-v2: see
+# docs/notes/2026-12-22-portability.md.
+_LENGTH = Tol(1e-9, "metres from sin/cos/hypot of frozen ranges: a few ulps of <= 60 m, far below 1 mm")
+TOLERANCES = {
+    "cx_m": _LENGTH,
+    "cy_m": _LENGTH,
+    "w_m": _LENGTH,
+    "h_m": _LENGTH,
+    "range_m": _LENGTH,
+    "max_range_m": _LENGTH,
+    # min / max / mean of up to 1920 points: the mean sums n values, so n ulps at most (~1e-11 m)
+    "points_m": _LENGTH,
+    # edge directions are arctan2 of the same points: a few ulps of pi (4e-16), bound far below
+    # the 1 mrad (a tenth of a camera column) at which a silhouette test could flip
+    "edge_lo_rad": Tol(1e-12, "arctan2 of frozen points: a few ulps of pi, far below a camera column"),
+    "edge_hi_rad": Tol(1e-12, "arctan2 of frozen points: a few ulps of pi, far below a camera column"),
+}
 
 
-def _det_text(d: Detection) -> str:
-    fields = (d.cx_m, d.cy_m, d.w_m, d.h_m, d.range_m, d.n_points, d.partial)
-    return f"{d.source}/{d.method}(" + ",".join(_num(v) for v in fields) + ")"
+def freeze_inputs(cases: list[Case]) -> None:
+    arrays: dict[str, np.ndarray] = {"names": np.array([c.name for c in cases], dtype=np.str_)}
+    for c in cases:
+        arrays[f"{c.name}|scenario"] = np.array(c.scenario)
+        arrays[f"{c.name}|pose"] = np.array([c.x_m, c.y_m, c.yaw_rad])
+        for key in ("laser_m", "camera_m"):
+            if getattr(c, key) is not None:
+                arrays.update(pack_ranges(f"{c.name}|{key}", getattr(c, key)))
+        for key in ("circles", "angles_rad"):  # few values: kept exactly
+            if getattr(c, key) is not None:
+                arrays[f"{c.name}|{key}"] = np.asarray(getattr(c, key), dtype=np.float64)
+    save_arrays(INPUTS_PATH, arrays)
 
 
-def _arr_text(a: np.ndarray) -> str:
-    return f"{a.dtype.str}{a.shape}:{hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()[:16]}"
+def frozen_cases() -> list[Case]:
+    """The frames the record was made on, as float64 arrays (ranges in whole mm, see pack_ranges)."""
+    z = load_arrays(INPUTS_PATH)
+    out = []
+    for name in z["names"].tolist():
+        x, y, yaw = z[f"{name}|pose"].tolist()
+        laser, camera = unpack_ranges(z, f"{name}|laser_m"), unpack_ranges(z, f"{name}|camera_m")
+        circles, angles = (z.get(f"{name}|{k}") for k in ("circles", "angles_rad"))
+        out.append(Case(name, str(z[f"{name}|scenario"]), x, y, yaw, laser, camera, circles, angles))
+    return out
 
 
-def _cluster_text(c) -> str:
-    fields = (c.edge_lo_rad, c.edge_hi_rad, c.lo_nohit, c.hi_nohit, c.max_range_m)
-    return f"cl({_arr_text(c.points)},{_arr_text(c.index)}," + ",".join(_num(v) for v in fields) + ")"
+def _cluster(c) -> dict:
+    """A cluster with its points summarised (bounds and mean per axis): the boxes come from these."""
+    pts = np.asarray(c.points, dtype=np.float64).reshape(-1, 2)
+    summary = np.concatenate([pts.min(0), pts.max(0), pts.mean(0)]) if len(pts) else np.zeros(0)
+    return {
+        "n": len(pts),
+        "index": np.asarray(c.index),
+        "points_m": summary,
+        "edge_lo_rad": c.edge_lo_rad,
+        "edge_hi_rad": c.edge_hi_rad,
+        "lo_nohit": c.lo_nohit,
+        "hi_nohit": c.hi_nohit,
+        "max_range_m": c.max_range_m,
+    }
 
 
-def case_text(case: Case, walls: StaticMap, params: DetectParams) -> str:
-    """Every output of twin.detect on the case, canonical and exact."""
+def case_outputs(case: Case, walls: StaticMap, params: DetectParams) -> list[tuple[str, object]]:
+    """Every output of twin.detect on the case, labelled."""
     pose = (case.x_m, case.y_m, case.yaw_rad)
     kw = {"exclude_circles": case.circles}
-    parts = []
+    out: list[tuple[str, object]] = []
     for method in ("improved", "paper"):
         fused = detect_frame(
             *pose,
@@ -222,70 +281,81 @@ def case_text(case: Case, walls: StaticMap, params: DetectParams) -> str:
             angles_rad=case.angles_rad,
             **kw,
         )
-        parts.append(f"frame.{method}=[" + ";".join(_det_text(d) for d in fused) + "]")
-        lsr = detect_laser(*pose, case.laser_m, walls, method=method, params=params, **kw)
-        parts.append(f"laser.{method}=[" + ";".join(_det_text(d) for d in lsr) + "]")
+        out.append((f"frame.{method}", fused))
+        out.append(
+            (f"laser.{method}", detect_laser(*pose, case.laser_m, walls, method=method, params=params, **kw))
+        )
         if case.camera_m is not None:
             cam = detect_camera(
                 *pose, case.camera_m, walls, method=method, params=params, angles_rad=case.angles_rad, **kw
             )
-            parts.append(f"camera.{method}=[" + ";".join(_det_text(d) for d in cam) + "]")
+            out.append((f"camera.{method}", cam))
     # The default parameters (S1-S4's shelf prior) too, and the clusters behind the boxes.
-    dflt = detect_frame(*pose, case.laser_m, case.camera_m, walls, angles_rad=case.angles_rad, **kw)
-    parts.append("frame.default=[" + ";".join(_det_text(d) for d in dflt) + "]")
+    out.append(
+        (
+            "frame.default",
+            detect_frame(*pose, case.laser_m, case.camera_m, walls, angles_rad=case.angles_rad, **kw),
+        )
+    )
+    exact_clusters = []
     lc = laser_objects(*pose, case.laser_m, walls, params, case.circles)
-    parts.append("laser.clusters=[" + ";".join(_cluster_text(c) for c in lc) + "]")
+    out.append(("laser.clusters", [_cluster(c) for c in lc]))
+    exact_clusters.append(lc)
     if case.camera_m is not None:
         cc = camera_objects(*pose, case.camera_m, walls, params, case.circles, case.angles_rad)
-        parts.append("camera.clusters=[" + ";".join(_cluster_text(c) for c in cc) + "]")
-    return "\n  ".join(parts)
+        out.append(("camera.clusters", [_cluster(c) for c in cc]))
+        exact_clusters.append(cc)
+    # the bit-exact digest sees every point of every cluster, not only the summary
+    out.append(("clusters.exact", [[(c.points, c.index) for c in cl] for cl in exact_clusters]))
+    return out
 
 
-def input_digest(case: Case) -> str:
-    h = hashlib.sha256()
-    h.update(np.array([case.x_m, case.y_m, case.yaw_rad]).tobytes())
-    for a in (case.laser_m, case.camera_m, case.circles, case.angles_rad):
-        h.update(b"none" if a is None else np.ascontiguousarray(a, dtype=np.float64).tobytes())
-    return h.hexdigest()[:24]
-
-
-def compute() -> dict[str, tuple[str, str, str]]:
-    """case name -> (input digest, output digest, output text)."""
+def compute(cases: list[Case] | None = None) -> dict[str, tuple[Flat, str, str]]:
+    """case name -> (portable outputs, bit-exact digest, exact text)."""
     maps: dict[str, tuple[StaticMap, DetectParams]] = {}
     out = {}
-    for case in all_cases():
+    for case in frozen_cases() if cases is None else cases:
         if case.scenario not in maps:
             sc = load_scenario(case.scenario)
             maps[case.scenario] = (StaticMap(walls_array(sc.map.all_walls())), params_for(sc))
         walls, params = maps[case.scenario]
-        text = case_text(case, walls, params)
-        out[case.name] = (input_digest(case), hashlib.sha256(text.encode()).hexdigest()[:24], text)
+        labelled = case_outputs(case, walls, params)
+        text = "\n  ".join(f"{k}={exact_text(v)}" for k, v in labelled)
+        portable = flatten_many([(k, v) for k, v in labelled if k != "clusters.exact"])
+        out[case.name] = (portable, digest(text), text)
     return out
 
 
 @pytest.fixture(scope="module")
-def now() -> dict[str, tuple[str, str, str]]:
-    return compute()  # a few seconds: computed once for both tests
+def now() -> dict[str, tuple[Flat, str, str]]:
+    return compute()  # a few seconds: computed once for the tests below
 
 
-def test_detect_outputs_bit_identical(now):
-    golden = json.loads(GOLDEN_PATH.read_text(encoding="utf-8"))["cases"]
-    assert sorted(now) == sorted(golden), "the set of golden cases changed: regenerate (see the docstring)"
-    moved_inputs = [k for k, (inp, _, _) in now.items() if inp != golden[k][0]]
-    assert not moved_inputs, (
-        f"{len(moved_inputs)} cases have new inputs (twin.sensors or the scenarios changed, e.g. "
-        f"{moved_inputs[:3]}): regenerate at a commit whose twin.detect is known good (see the docstring)"
+def test_detect_outputs_match_the_golden_record(now):
+    GOLDEN.assert_matches(
+        {k: f for k, (f, _, _) in now.items()},
+        TOLERANCES,
+        "twin.detect outputs changed (re-record only at a known good commit: see the docstring)",
     )
-    moved = [k for k, (_, out, _) in now.items() if out != golden[k][1]]
-    assert not moved, f"twin.detect outputs changed in {len(moved)} of {len(now)} cases, e.g. {moved[:5]}"
+
+
+@pytest.mark.bitexact
+def test_detect_outputs_bit_identical(now):
+    problems = GOLDEN.check_exact({k: d for k, (_, d, _) in now.items()})
+    assert not problems, problems[0]
 
 
 def test_golden_covers_the_hard_cases(now):
     # The record is only as good as what it exercises: objects, partial boxes, several per frame.
-    text = "\n".join(t for _, _, t in now.values())
-    assert text.count("laser/improved(") > 300 and text.count("camera/improved(") > 300
-    assert "bool:True)" in text  # partial boxes
-    assert "frame.improved=[]" in text  # empty frames
+    lines = [line for f, _, _ in now.values() for line in f.lines]
+    laser = [ln for ln in lines if ln.startswith("laser.improved:")]
+    camera = [ln for ln in lines if ln.startswith("camera.improved:")]
+    assert (
+        sum(ln.count("Detection(") for ln in laser) > 300
+        and sum(ln.count("Detection(") for ln in camera) > 300
+    )
+    assert any("partial= bool:True" in ln for ln in lines)  # partial boxes
+    assert "frame.improved: list[0]( )" in lines  # empty frames
 
 
 # ---------------------------------------------------------------------------------------------
@@ -366,23 +436,23 @@ def test_merge_boxes_matches_all_pairs():
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="write or dump the golden record of twin.detect")
-    ap.add_argument("--write", action="store_true", help=f"overwrite {GOLDEN_PATH.name}")
-    ap.add_argument("--dump", default=None, help="write every case's canonical text to this file")
+    ap = argparse.ArgumentParser(description="record, check or dump the golden record of twin.detect")
+    ap.add_argument("--record", "--write", action="store_true", help=f"re-record {GOLDEN.json_path.name}")
+    ap.add_argument("--new-inputs", action="store_true", help="rebuild the frozen frames via twin.sensors")
+    ap.add_argument("--dump", default=None, help="write every case's exact text to this file")
     args = ap.parse_args(argv)
+    if args.new_inputs:
+        freeze_inputs(all_cases())
+        print(f"froze the inputs in {INPUTS_PATH}")
     now = compute()
     if args.dump:
         Path(args.dump).write_text("".join(f"{k}\n  {t}\n" for k, (_, _, t) in now.items()), encoding="utf-8")
-    if args.write:
-        doc = {"cases": {k: [inp, out] for k, (inp, out, _) in now.items()}}
-        GOLDEN_PATH.write_text(json.dumps(doc, indent=0, sort_keys=True) + "\n", encoding="utf-8")
-        print(f"wrote {len(now)} cases to {GOLDEN_PATH}")
-    elif GOLDEN_PATH.exists():
-        golden = json.loads(GOLDEN_PATH.read_text(encoding="utf-8"))["cases"]
-        moved = [k for k, (_, out, _) in now.items() if golden.get(k, [None, None])[1] != out]
-        print(f"{len(now)} cases, {len(moved)} differ from the golden record: {moved[:10]}")
-        return 1 if moved else 0
-    return 0
+    return GOLDEN.record_or_check(
+        {k: f for k, (f, _, _) in now.items()},
+        {k: d for k, (_, d, _) in now.items()},
+        TOLERANCES,
+        args.record,
+    )
 
 
 if __name__ == "__main__":

@@ -31,19 +31,10 @@ from scenarios.launcher import PopenFactory
 from tests.helpers import REPO, free_port
 
 
-def _missing() -> list[str]:
-    out = []
-    for mod in ("robot_agent.__main__", "ap_emulator.__main__", "edge.__main__", "twin.world", "edge.env"):
-        try:
-            if importlib.util.find_spec(mod) is None:
-                out.append(mod)
-        except ModuleNotFoundError:
-            out.append(mod)
-    return out
-
-
-MISSING = _missing()
-pytestmark = pytest.mark.skipif(bool(MISSING), reason=f"needs {', '.join(MISSING)} (not built yet)")
+def test_every_process_module_is_there():
+    # Everything is built: a missing module fails here by name (and the runs below fail), not skips.
+    mods = ("robot_agent.__main__", "ap_emulator.__main__", "edge.__main__", "twin.world", "edge.env")
+    assert [m for m in mods if importlib.util.find_spec(m) is None] == []
 
 
 @dataclass

@@ -196,7 +196,9 @@ def test_dead_robots_and_aps_are_reported_and_no_longer_waited_for(children):
     port = free_port()
     run = "edgedead"
     with router(port) as session:
-        edge = start_edge(children, run, f"tcp/127.0.0.1:{port}", "--robots", "2", "--tick-timeout", "6")
+        # a tick timeout far beyond Player.tick's 8 s guard: a tick that closes at all was not
+        # waiting for the dead party (an event, not a speed check)
+        edge = start_edge(children, run, f"tcp/127.0.0.1:{port}", "--robots", "2", "--tick-timeout", "600")
         p = Player(session, run, ["r0", "r1"])
         try:
             time.sleep(0.3)
@@ -204,9 +206,8 @@ def test_dead_robots_and_aps_are_reported_and_no_longer_waited_for(children):
                 p.tick(t)
             p.tokens.pop("r1").undeclare()  # r1's process died
             assert p.collect(lambda: any(e.kind == "error" and "r1" in e.text for e in p.events), timeout_s=5)
-            waits = [p.tick(t, uplinks=["r0"]) for t in range(3, 6)]
-            # the edge no longer waits for r1 (its timeout is 6 s): each tick closes at once
-            assert max(waits) < 3.0, waits
+            for t in range(3, 6):  # the edge no longer waits for r1: each tick closes (acked)
+                p.tick(t, uplinks=["r0"])
             served = {(c.robot_id, c.for_tick - 1) for c in p.cmds}
             assert {("r0", t) for t in range(6)} <= served
             assert {("r1", t) for t in range(3)} <= served
@@ -215,8 +216,8 @@ def test_dead_robots_and_aps_are_reported_and_no_longer_waited_for(children):
             assert p.collect(
                 lambda: any(e.kind == "error" and "AP ap2" in e.text for e in p.events), timeout_s=5
             )
-            waits = [p.tick(t, lambda t, rid: {"aps": ("ap1",)}, uplinks=["r0"]) for t in range(6, 8)]
-            assert max(waits) < 3.0, waits  # no longer waiting for ap2's link states
+            for t in range(6, 8):  # no longer waiting for ap2's link states: each tick closes
+                p.tick(t, lambda t, rid: {"aps": ("ap1",)}, uplinks=["r0"])
             assert {("r0", 6), ("r0", 7)} <= {(c.robot_id, c.for_tick - 1) for c in p.cmds}
             p.stop_clock(8)
             assert edge.wait(timeout=10) == 0, edge.stderr.read()

@@ -1,34 +1,37 @@
-"""The training env's outputs, bit for bit: a golden record of seeded random-action episodes.
+"""The training env's outputs: a portable golden record of seeded random-action episodes.
 
 Speed work on edge/env.py, edge/state.py, edge/reward.py, edge/safety.py, edge/policy.py,
-twin/odometry.py and twin/link.py must not move a single bit (issue 6): the live edge runs the same
-`build_state` and `command_from_action`, and the live/in-process determinism test
-(tests/test_e2e.py (d)) needs identical floats. This file runs seeded episodes with random actions
-on S1-S4 (strategies closest / best / learned, K = 1 and 2, outages and handovers at lambda = 15 dB,
+twin/odometry.py and twin/link.py must not move its outputs (issue 6): the live edge runs the same
+`build_state` and `command_from_action`. This file runs seeded episodes with random actions on S1-S4
+(strategies closest / best / learned, K = 1 and 2, outages and handovers at lambda = 15 dB,
 edge-side association, noiseless sensors, a moved layout, fixed starts, `DarwinEnv`, actions out of
-[-1, 1]) and compares a SHA-256 of every step's pickled (obs, reward, terminated, truncated, info)
-with the digests in tests/env_golden.json. Client-side roaming (twin.link.RoamRule) came later: the
-cases it would change are pinned to roam_after_s = 0 (ROAMING_OFF) and `roaming_cases()` were added
-to the record on their own (the old digests untouched); a step's `info["roamed"]` is hashed only
-when True, so a step without a roam keeps its recorded bytes. A second set of cases calls the shared pure functions
-(build_state, command_from_action, safety_stop, reward_terms, pool_laser, pool_camera,
-target_error) on fuzzed float32 (as the edge receives them) and float64 inputs.
+[-1, 1]). Their inputs are the scenarios and seeds (uniform draws are the same bits on every CPU).
+Every step's discrete outputs (terminated, truncated, AP index, decided / held, outage, handover,
+safety stop, watchdog, collided, arrived, roamed, tick) must match the record exactly; its floats
+(the observation's sum and sum of magnitudes, reward, pose, commands, SNR) within TOLERANCES.
+Client-side roaming (twin.link.RoamRule) came later: the cases it would change are pinned to
+roam_after_s = 0 (ROAMING_OFF) and `roaming_cases()` record roaming itself. A second set of cases
+calls the shared pure functions (build_state, command_from_action, safety_stop, reward_terms,
+pool_laser, pool_camera, target_error) on fuzzed float32 (as the edge receives them) and float64
+inputs, with every output value recorded.
 
-Each episode case also records a digest of what the twin gave the env (World.sense, World.step
-and the SNR replay, hooked on the env's own instances), so a change of twin/ is told apart from a
-change of the env. Regenerate only at a commit whose env outputs are known good:
+Each episode also records what the twin gave the env (World.sense, World.step and the SNR replay,
+hooked on the env's own instances), so a change of twin/ is told apart from a change of the env.
+The record (tests/env_golden.json with tests/data/env_golden_outputs.npz) names the numpy / torch
+versions and CPU features it was made with; `pytest -m bitexact` also checks a digest of every
+step's pickled outputs (one machine only; the live/in-process equality of tests/test_e2e.py (d) is
+checked there, in one run). Re-record only at a commit whose env outputs are known good:
 
-    .venv/bin/python tests/test_env_golden.py --write
+    python -m tests.test_env_golden --record
 
 `--dump FILE` pickles every step's outputs of every case, and `--compare FILE` reports the first
-step at which the current code differs from such a dump.
+step at which the current code differs from such a dump (both bit for bit, on one machine).
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import math
 import pickle
 import sys
@@ -39,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -47,9 +51,10 @@ from edge.policy import command_from_action  # noqa: E402
 from edge.reward import reward_terms  # noqa: E402
 from edge.safety import Command, safety_stop  # noqa: E402
 from edge.state import IDX_HEADING, build_state, pool_camera, pool_laser, target_error  # noqa: E402
+from tests.golden import Flat, Golden, Tol, flatten_many  # noqa: E402
 from twin.scenario import Pose2D, load_scenario, with_robot_count  # noqa: E402
 
-GOLDEN_PATH = Path(__file__).resolve().parent / "env_golden.json"
+GOLDEN = Golden("env_golden")
 PICKLE_PROTOCOL = 4  # fixed, so that the bytes do not follow Python's default
 # Events that the episode cases together must show at least once (else the record proves little).
 EVENTS = (
@@ -291,17 +296,20 @@ def _drop_false_roamed(info: dict[str, Any]) -> dict[str, Any]:
 
 
 class _TwinTap:
-    """Hashes what the twin hands the env (World.sense, World.step, the SNR replay) by wrapping the
-    env's own instances: independent of how the env stores or uses it."""
+    """Records what the twin hands the env (World.sense, World.step, the SNR replay) by wrapping the
+    env's own instances: independent of how the env stores or uses it. `h` hashes it bit for bit;
+    `values` keeps it portable (each frame's range sums, each pose, each SNR reading)."""
 
     def __init__(self, env: DarwinParallelEnv):
         self.h = hashlib.sha256()
+        self.values: list[tuple[str, Any]] = []
         world, radio = env.world, env.radio
         sense, step, snr = world.sense, world.step, radio.snr_db
 
         def tap_sense(*a: Any, **k: Any):
             laser, camera = sense(*a, **k)
             self.h.update(np.ascontiguousarray(laser).tobytes() + np.ascontiguousarray(camera).tobytes())
+            self.values.append(("sense", {"laser_fsum_m": _fsum(laser), "camera_fsum_m": _fsum(camera)}))
             return laser, camera
 
         def tap_step(*a: Any, **k: Any):
@@ -309,14 +317,60 @@ class _TwinTap:
             for rid in sorted(res):
                 p = res[rid].pose
                 self.h.update(repr((rid, p.x_m, p.y_m, p.yaw_rad, bool(res[rid].collided))).encode())
+                self.values.append(
+                    (
+                        "step",
+                        {
+                            "rid": rid,
+                            "x_m": p.x_m,
+                            "y_m": p.y_m,
+                            "yaw_rad": p.yaw_rad,
+                            "collided": bool(res[rid].collided),
+                        },
+                    )  # fmt: skip
+                )
             return res
 
         def tap_snr(*a: Any, **k: Any):
             v = snr(*a, **k)
             self.h.update(np.asarray(v, dtype=np.float64).tobytes())
+            self.values.append(("snr", {"snr_db": np.asarray(v, dtype=np.float64)}))
             return v
 
         world.sense, world.step, radio.snr_db = tap_sense, tap_step, tap_snr
+
+
+def _fsum(a: np.ndarray) -> float:
+    """The sum in float64 (pairwise: off by <= log2(n) ulps of the sum whatever the SIMD width)."""
+    return float(np.sum(a, dtype=np.float64))
+
+
+# Info entries left out of the portable record (to keep it small): reward_terms add up to the reward,
+# odom_pose is in the observation (recorded by its sums), pose and snr_db are what the twin gave the
+# env (recorded in the twin/ cases).
+_INFO_DERIVED = ("reward_terms", "odom_pose", "pose", "snr_db")
+
+
+def _robot_step(obs: np.ndarray, rest: tuple) -> dict[str, Any]:
+    """One robot's step (or reset) outputs, portable: the observation by its size and exact sums."""
+    out: dict[str, Any] = {"obs_n": int(obs.size), "obs_fsum": _fsum(obs), "obs_abs_fsum": _fsum(np.abs(obs))}
+    if len(rest) == 4:
+        reward, terminated, truncated, info = rest
+        out.update(reward=reward, terminated=terminated, truncated=truncated)
+    else:
+        (info,) = rest
+    out["info"] = {k: v for k, v in _without_false_roamed_info(info).items() if k not in _INFO_DERIVED}
+    return out
+
+
+def _without_false_roamed_info(info: dict[str, Any]) -> dict[str, Any]:
+    return _drop_false_roamed(info) if "roamed" in info else info
+
+
+def _portable(out: tuple, gym: bool) -> Any:
+    if gym:
+        return _robot_step(out[0], out[1:])
+    return {rid: _robot_step(out[0][rid], tuple(x[rid] for x in out[1:])) for rid in out[-1]}
 
 
 def _events(info: dict[str, Any], truncated: bool) -> Iterator[str]:
@@ -339,7 +393,8 @@ GOLDEN_CMD_TIMEOUT_S = 1.0
 
 
 def run_episode_case(case: EpisodeCase, on_step: Callable[[bytes], None] | None = None) -> dict[str, Any]:
-    """Runs one case; returns its env digest, twin digest, step count and event counts."""
+    """Runs one case; returns its bit-exact env and twin digests, its portable outputs (env and twin),
+    step count and event counts."""
     sc = load_scenario(case.scenario)
     # the record was written when S1-S4 had a 1 s watchdog (now 5 s, so an outage holds the last
     # command through a dead zone, Sec. 4.3.5): the cases keep the watchdog they were recorded with
@@ -354,10 +409,12 @@ def run_episode_case(case: EpisodeCase, on_step: Callable[[bytes], None] | None 
     h = hashlib.sha256()
     events: Counter[str] = Counter()
     steps = 0
+    portable: list[tuple[str, Any]] = []
 
     def record(out: tuple) -> None:
         b = _step_bytes(out)
         h.update(b)
+        portable.append((f"#{len(portable)}", _portable(out, case.gym)))
         if on_step is not None:
             on_step(b)
 
@@ -407,7 +464,14 @@ def run_episode_case(case: EpisodeCase, on_step: Callable[[bytes], None] | None 
                 for rid in out[4]:
                     steps += 1
                     events.update(_events(out[4][rid], out[3][rid]))
-    return {"env": h.hexdigest(), "twin": tap.h.hexdigest(), "steps": steps, "events": dict(events)}
+    return {
+        "env": h.hexdigest(),
+        "twin": tap.h.hexdigest(),
+        "steps": steps,
+        "events": dict(events),
+        "env_outputs": flatten_many(portable),
+        "twin_outputs": flatten_many(tap.values),
+    }
 
 
 # -- the shared pure functions on fuzzed inputs -----------------------------------------------------
@@ -513,57 +577,143 @@ def function_cases() -> dict[str, list[tuple]]:
     return out
 
 
+# What moves between CPUs is numpy's sin / cos / exp kernels (AVX-512, AVX2 and x86-64-v2 differ by
+# an ulp or a few) and the order of additions in SIMD reductions, inside World.sense, build_state and
+# the reward; pymunk and the RF replay are scalar C / Python. Measured: AVX2 and x86-64-v2 give the
+# same bits, and the record made on an AVX-512 Xeon matched here bit for bit
+# (docs/notes/2026-12-22-portability.md). The bounds below leave room for a few ulps per value and
+# for an episode's closed loop carrying them over 250 steps, and stay far below what the env's
+# thresholds (0.12 m collision, 0.2 m arrival, 1 dB SNR) or a regression would move.
+_M = Tol(1e-9, "pymunk poses and distances, float64: a few ulps of <= 5 m carried over <= 250 steps")
+_RAD = Tol(1e-9, "float64 angles: a few ulps of pi carried over <= 250 steps")
+_CMD = Tol(1e-9, "commands decoded from seeded actions in float64: a few ulps of <= 2.84")
+_DB = Tol(1e-9, "SNR replayed from the campaign (float64 arithmetic): a few ulps of <= 60 dB")
+_UNIT32 = Tol(1e-6, "float32 state entries in [-1, 1]: a few float32 ulps (6e-8 at 1)")
+_OBS_SUM = Tol(1e-4, "sum of <= 100 float32 state entries, each a few float32 ulps off at most")
+_REWARD = Tol(1e-6, "float64 reward terms of magnitude <= ~300 from float32 laser inputs: far below 1e-3")
+TOLERANCES = {
+    # episodes
+    "obs_fsum": _OBS_SUM,
+    "obs_abs_fsum": _OBS_SUM,
+    "reward": _REWARD,
+    "x_m": _M,
+    "y_m": _M,
+    "dist_m": _M,
+    "yaw_rad": _RAD,
+    "lv_mps": _CMD,
+    "av_radps": _CMD,
+    "proposed_lv_mps": _CMD,
+    "proposed_av_radps": _CMD,
+    "snr_db": _DB,
+    # what the twin gave the env: sums of a frame's ranges (360 of <= 3.5 m, or up to 1920 of <= 100 m,
+    # each a few ulps off at most; the float64 sum adds log2(n) ulps of the sum, <= 3e-10 m)
+    "laser_fsum_m": Tol(1e-9, "sum of 360 ranges <= 3.5 m, each a few ulps off at most"),
+    "camera_fsum_m": Tol(1e-7, "sum of <= 1920 ranges <= 100 m, each a few ulps off at most"),
+    # the shared functions
+    "obs": _UNIT32,
+    "pooled_laser_m": Tol(1e-6, "a minimum over float32 or float64 ranges: the input itself, a few ulps"),
+    "pooled_camera_m": Tol(1e-5, "a minimum over float32 or float64 ranges <= 100 m: a few float32 ulps"),
+    "target_error": _M,
+    "lv_in": _CMD,
+    "av_in": _CMD,
+    **{
+        k: _REWARD
+        for k in (
+            "progress",
+            "arrival",
+            "obstacle",
+            "laser",
+            "linear",
+            "angular",
+            "omega",
+            "phi",
+            "nav",
+            "network",
+            "total",
+            "omega_db",
+            "phi_db",
+            "total_db",
+        )
+    },  # fmt: skip
+}
+
+
+# The names of each shared function's recorded values (the quantities their tolerances are stated for).
+_FUNCTION_OUTPUTS = {
+    "state": ("obs",),
+    "pool": ("pooled_laser_m", "pooled_camera_m", "target_error"),
+    "command": ("strategy", "decision"),
+    "safety": ("lv_in", "av_in", "stopped"),
+    "reward": ("terms", "as_dict"),
+}
+
+
 def compute(on_step: Callable[[str, bytes], None] | None = None) -> dict[str, Any]:
-    record: dict[str, Any] = {"episodes": {}, "functions": {}}
+    """{"cases": {name: Flat}, "exact": {name: digest}, "summary": {...}}: every episode twice (its
+    env outputs and what the twin gave it) and every shared function."""
+    cases: dict[str, Flat] = {}
+    exact: dict[str, str] = {}
+    summary: dict[str, Any] = {"episodes": {}}
     for case in episode_cases():
         cb = None if on_step is None else (lambda b, n=case.name: on_step(n, b))
-        record["episodes"][case.name] = run_episode_case(case, cb)
+        r = run_episode_case(case, cb)
+        cases[f"episode/{case.name}"], exact[f"episode/{case.name}"] = r["env_outputs"], r["env"][:24]
+        cases[f"twin/{case.name}"], exact[f"twin/{case.name}"] = r["twin_outputs"], r["twin"][:24]
+        summary["episodes"][case.name] = {"steps": r["steps"], "events": r["events"]}
     for name, values in function_cases().items():
-        record["functions"][name] = hashlib.sha256(b"".join(_step_bytes(v) for v in values)).hexdigest()
-    return record
+        keys = _FUNCTION_OUTPUTS[name]
+        cases[f"function/{name}"] = flatten_many(
+            (f"#{i}", dict(zip(keys, v, strict=True))) for i, v in enumerate(values)
+        )
+        exact[f"function/{name}"] = hashlib.sha256(b"".join(_step_bytes(v) for v in values)).hexdigest()[:24]
+    return {"cases": cases, "exact": exact, "summary": summary}
 
 
-def _golden() -> dict[str, Any]:
-    return json.loads(GOLDEN_PATH.read_text(encoding="utf-8"))
+_HOW = "re-record with `python -m tests.test_env_golden --record` only at a known good commit"
 
 
-_HOW = "regenerate with `.venv/bin/python tests/test_env_golden.py --write` only at a known good commit"
+@pytest.fixture(scope="module")
+def env_now() -> dict[str, Any]:
+    return compute()
 
 
-def test_env_outputs_bit_identical() -> None:
-    golden = _golden()
-    now = compute()
-    assert set(now["episodes"]) == set(golden["episodes"]), f"the cases changed; {_HOW}"
-    twin_moved = [n for n, g in golden["episodes"].items() if now["episodes"][n]["twin"] != g["twin"]]
-    assert not twin_moved, (
-        f"the twin (World.sense / World.step / SNR replay) gives the env other values in {twin_moved}: "
-        f"a change in twin/, not in the env; {_HOW}"
+def test_env_outputs_match_the_golden_record(env_now) -> None:
+    problems, _ = GOLDEN.check(env_now["cases"], TOLERANCES)
+    twin = [p for p in problems if p.startswith("twin/")]
+    assert not twin, (
+        f"the twin (World.sense / World.step / SNR replay) gives the env other values: a change in twin/, "
+        f"not in the env; {_HOW}:\n" + "\n".join(twin[:10])
     )
-    env_moved = [n for n, g in golden["episodes"].items() if now["episodes"][n]["env"] != g["env"]]
-    assert not env_moved, f"env outputs differ from the golden record in {env_moved}"
-    fn_moved = [n for n, g in golden["functions"].items() if now["functions"][n] != g]
-    assert not fn_moved, f"shared Module 3 functions give other outputs: {fn_moved}"
+    assert not problems, (
+        f"env or shared-function outputs differ from the golden record; {_HOW}:\n" + "\n".join(problems[:10])
+    )
+
+
+@pytest.mark.bitexact
+def test_env_outputs_bit_identical(env_now) -> None:
+    problems = GOLDEN.check_exact(env_now["exact"])
+    assert not problems, problems[0]
 
 
 def test_golden_covers_the_hard_cases() -> None:
-    golden = _golden()
+    episodes = GOLDEN.doc()["summary"]["episodes"]
     seen: Counter[str] = Counter()
-    for g in golden["episodes"].values():
+    for g in episodes.values():
         seen.update(g["events"])
     missing = [e for e in EVENTS if seen[e] == 0]
     assert not missing, f"no episode case shows {missing}"
-    assert sum(g["steps"] for g in golden["episodes"].values()) >= 2000
+    assert sum(g["steps"] for g in episodes.values()) >= 2000
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="write, dump or compare the env's golden record")
-    ap.add_argument("--write", action="store_true", help=f"write {GOLDEN_PATH.name}")
+    ap = argparse.ArgumentParser(description="record, check, dump or compare the env's golden record")
+    ap.add_argument("--record", "--write", action="store_true", help=f"re-record {GOLDEN.json_path.name}")
     ap.add_argument("--dump", type=Path, help="pickle every step's outputs of every case to this file")
     ap.add_argument("--compare", type=Path, help="report the first step that differs from a --dump file")
     args = ap.parse_args(argv)
     steps: list[tuple[str, bytes]] = []
-    record = compute(lambda name, b: steps.append((name, b)))
-    for name, g in record["episodes"].items():
+    now = compute(lambda name, b: steps.append((name, b)))
+    for name, g in now["summary"]["episodes"].items():
         ev = ", ".join(f"{k} {v}" for k, v in sorted(g["events"].items()))
         print(f"{name:38s} {g['steps']:4d} robot-steps  {ev}")
     if args.dump:
@@ -581,10 +731,7 @@ def main(argv: list[str] | None = None) -> int:
             print("  now: ", pickle.loads(steps[i][1]))
             return 1
         print("identical to the dump" if len(ref) == len(steps) else "")
-    if args.write:
-        GOLDEN_PATH.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-        print(f"wrote {GOLDEN_PATH}")
-    return 0
+    return GOLDEN.record_or_check(now["cases"], now["exact"], TOLERANCES, args.record, now["summary"])
 
 
 if __name__ == "__main__":

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import hashlib
-import json
 import math
 import sys
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +14,19 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from scenarios.experiments.fig9 import loop_pose, move_trials, static_run  # noqa: E402
+from tests.golden import (  # noqa: E402
+    DATA_DIR,
+    Flat,
+    Golden,
+    Tol,
+    digest,
+    exact_text,
+    flatten_many,
+    load_arrays,
+    pack_ranges,
+    save_arrays,
+    unpack_ranges,
+)
 from twin.detect import Detection, StaticMap, params_for, walls_array  # noqa: E402
 from twin.geometry import scene_segments  # noqa: E402
 from twin.scenario import Box, load_scenario, with_robot_count  # noqa: E402
@@ -190,38 +201,51 @@ def test_partial_detections_confirm_presence_but_never_shape_or_start_a_track():
 
 
 # ---------------------------------------------------------------------------------------------
-# Golden record (issue 7): the twin instance D_t and Module 2 bit for bit, so that speed work on
-# `update` and the trigger cannot move a single float. Seeded runs in S1-S4 and the warehouse with
+# Golden record (issue 7): the twin instance D_t and Module 2 on frozen inputs, so that speed work on
+# `update` and the trigger cannot move their outputs. Seeded runs in S1-S4 and the warehouse with
 # 16 robots (robots walking, an obstacle moved, one removed, one added, noisy float32 frames,
-# odometry off the truth), plus synthetic detections and laser views that reach the rare branches
-# (partial boxes, groups of new detections, rays along the axes where the slab test divides by 0).
-# Each case hashes its inputs apart from its outputs (every float as float.hex with its type), so
-# a change of twin.sensors or twin.detect is told apart from a change of the tracker. Regenerate
-# only at a commit whose tracker and trigger are known good:
+# odometry off the truth) were built once through twin.sensors and twin.detect; what `observe`
+# hands `update` each tick (the detections and the laser views) is frozen in
+# tests/data/twin_golden_inputs.npz, so a change of the sensors, of detection, or a CPU whose `sin`
+# rounds otherwise leaves the tracker's inputs alone. Synthetic detections and laser views reach the
+# rare branches (partial boxes, groups of new detections, rays along the axes where the slab test
+# divides by 0); they are drawn from seeded generators (uniform and normal draws are the same bits
+# on every x86-64 CPU). Discrete outputs (track ids, hits, ticks, sources, event ticks, kinds and
+# ids) must match exactly, floats within TWIN_TOLERANCES; the record (tests/twin_golden.json with
+# tests/data/twin_golden_outputs.npz) names the numpy / torch versions and CPU features it was made
+# with. `pytest -m bitexact` checks a digest of every float too (one machine only). Re-record only
+# at a commit whose tracker and trigger are known good:
 #
-#     .venv/bin/python tests/test_twin_instance.py --write [--dump /tmp/twin_golden.txt]
+#     python -m tests.test_twin_instance --record [--new-inputs] [--dump /tmp/twin_golden.txt]
 
-TWIN_GOLDEN_PATH = Path(__file__).resolve().parent / "twin_golden.json"
+TWIN_GOLDEN = Golden("twin_golden")
+TWIN_INPUTS_PATH = DATA_DIR / "twin_golden_inputs.npz"
 GOLDEN_RUNS = {"s1": (2, 50), "s2": (3, 60), "s3": (2, 50), "s4": (2, 50), "warehouse": (16, 30)}
-
-
-def _num(v: object) -> str:
-    if isinstance(v, float):
-        return f"{type(v).__name__}:{float(v).hex()}"
-    return f"{type(v).__name__}:{v}"
-
-
-def _instance_text(inst: TwinInstance) -> str:
-    rows = [f"{t.id}(" + ",".join(_num(getattr(t, f.name)) for f in fields(t)) + ")" for t in inst.tracks]
-    return f"D{_num(inst.tick)},{_num(inst.next_id)}[" + ";".join(rows) + "]"
-
-
-def _trigger_text(trig: Trigger, ev) -> str:
-    vals = (trig.last_s_previous, trig.last_s_reference, trig.last_worst_iou)
-    text = "S(" + ",".join(_num(v) for v in vals) + ")"
-    if ev is not None:
-        text += "E(" + ",".join(_num(getattr(ev, f.name)) for f in fields(ev)) + ")"
-    return text
+# Inputs are frozen; what moves between CPUs is the tracker's own arithmetic (the slab test's
+# divisions are exact IEEE, but numpy reductions and hypot / sqrt kernels follow the SIMD width).
+# The track update is a convex blend (gain 0.5), which shrinks an error rather than grows it, so a
+# few ulps of a <= 60 m coordinate stay a few ulps over 60 ticks; 1e-9 is 10^5 of those and far
+# below the 1 cm a match gate or the 0.86 similarity tolerance can tell. Unitless scores in [0, 1]
+# (IoU, similarity, confidence) get the same bound: a few ulps of 1 is 1e-15.
+_M = Tol(1e-9, "metres of a convex blend of frozen detections: a few ulps of <= 60 m, far below 1 cm")
+_M2 = Tol(1e-9, "areas of boxes <= a few m^2 from the same coordinates: a few ulps, far below 1 cm^2")
+_UNIT = Tol(1e-9, "a score in [0, 1] from the same areas: a few ulps of 1, far below the tolerance step")
+TWIN_TOLERANCES = {
+    "cx_m": _M,
+    "cy_m": _M,
+    "w_m": _M,
+    "h_m": _M,
+    "intersection_m2": _M2,
+    "union_m2": _M2,
+    "confidence": _UNIT,
+    "similarity": _UNIT,
+    "s_previous": _UNIT,
+    "s_reference": _UNIT,
+    "worst_iou": _UNIT,
+    "mean": _UNIT,
+    "pooled": _UNIT,
+    "literal": _UNIT,
+}
 
 
 def _triggers() -> list[Trigger]:
@@ -232,24 +256,28 @@ def _triggers() -> list[Trigger]:
     ]
 
 
-def _step_triggers(triggers: list[Trigger], inst: TwinInstance, prev: TwinInstance) -> list[str]:
-    out = []
+def _step_outputs(triggers: list[Trigger], inst: TwinInstance, prev: TwinInstance) -> dict:
+    """D_t, each trigger's scores and event, the changes and the three similarity forms."""
+    trig_out = []
     for k, trig in enumerate(triggers):
         ev = trig.update(inst)
         if ev is not None and k == 0:
             trig.rebase(inst.confirmed())  # a deployed retrain, as the edge does
-        out.append(_trigger_text(trig, ev))
+        trig_out.append(
+            {
+                "s_previous": trig.last_s_previous,
+                "s_reference": trig.last_s_reference,
+                "worst_iou": trig.last_worst_iou,
+                "event": ev,
+            }
+        )
     old, new = prev.confirmed(), inst.confirmed()
-    changes = compare(old, new)
-    out.append(
-        "C["
-        + ";".join(f"{c.id}:{c.kind}:{_num(c.intersection_m2)}:{_num(c.union_m2)}" for c in changes)
-        + "]"
-    )
-    out.append(
-        "F(" + ",".join(_num(similarity(old, new, form)) for form in ("mean", "pooled", "literal")) + ")"
-    )
-    return out
+    return {
+        "D": (inst.tick, inst.next_id, inst.tracks),
+        "triggers": trig_out,
+        "changes": compare(old, new),
+        "forms": {form: similarity(old, new, form) for form in ("mean", "pooled", "literal")},
+    }
 
 
 def _free_xy(sc, boxes, x_m: float, y_m: float, margin_m: float = 0.2) -> bool:
@@ -264,8 +292,12 @@ def _nearest_box(boxes, x_m: float, y_m: float) -> int:
     return int(np.argmin([math.hypot(b.cx_m - x_m, b.cy_m - y_m) for b in boxes]))
 
 
-def _scenario_run(name: str) -> tuple[str, str]:
-    """(input text, output text) of a seeded live-like run: K robots walking, the scene changing."""
+TickInput = tuple[list[Detection], list[LaserView]]
+
+
+def _scenario_inputs(name: str) -> list[TickInput]:
+    """What `observe` hands `update` each tick of a seeded live-like run: K robots walking, the scene
+    changing (built through twin.sensors and twin.detect; only --new-inputs runs this)."""
     k, ticks = GOLDEN_RUNS[name]
     sc = with_robot_count(load_scenario(name), k)
     sm = StaticMap(walls_array(sc.map.all_walls()))
@@ -274,9 +306,8 @@ def _scenario_run(name: str) -> tuple[str, str]:
     rng = stream(7, "twin-golden", name)
     boxes = list(sc.obstacles)
     poses = [[r.start.x_m, r.start.y_m, r.start.yaw_rad] for r in sc.robots]
-    inst = prev = TwinInstance()
-    triggers = _triggers()
-    inputs, outputs = [], []
+    inst = TwinInstance()
+    out: list[TickInput] = []
     for tick in range(ticks):
         if tick == ticks // 4 and boxes:  # move the shelf nearest robot 0 by 25 cm
             j = _nearest_box(boxes, *poses[0][:2])
@@ -310,24 +341,68 @@ def _scenario_run(name: str) -> tuple[str, str]:
             cam = cam.astype(np.float32).astype(np.float64) if tick % 7 != 3 else None
             ox, oy, oyaw = (np.array(p) + rng.normal(0.0, 0.01, 3)).tolist()  # odometry, not truth
             frames.append(RobotFrame(f"r{i}", ox, oy, oyaw, laser, cam))
-            inputs.append(_num(ox) + _num(oy) + _num(oyaw) + hashlib.sha256(laser.tobytes()).hexdigest())
-            inputs.append("none" if cam is None else hashlib.sha256(cam.tobytes()).hexdigest())
-        prev = inst
         inst, dets = observe(inst, frames, tick, sm, detect_params=dparams)
-        inputs.append(";".join(",".join(_num(getattr(d, f.name)) for f in fields(d)) for d in dets))
-        outputs.append(_instance_text(inst))
-        outputs.extend(_step_triggers(triggers, inst, prev))
-    return "\n".join(inputs), "\n".join(outputs)
+        out.append((dets, [LaserView(f.x_m, f.y_m, f.yaw_rad, f.laser_m) for f in frames]))
+    return out
 
 
-def _synthetic_run(seed: int, params: TrackerParams) -> tuple[str, str]:
+_DET_FLOATS = ("cx_m", "cy_m", "w_m", "h_m", "range_m")
+
+
+def freeze_twin_inputs() -> None:
+    arrays: dict[str, np.ndarray] = {}
+    for name in GOLDEN_RUNS:
+        ticks = _scenario_inputs(name)
+        arrays[f"{name}|ticks"] = np.array(len(ticks))
+        for t, (dets, views) in enumerate(ticks):
+            key = f"{name}|{t}"
+            arrays[f"{key}|det_f"] = np.array([[getattr(d, f) for f in _DET_FLOATS] for d in dets]).reshape(
+                -1, 5
+            )
+            arrays[f"{key}|det_i"] = np.array(
+                [[d.n_points, d.partial] for d in dets], dtype=np.int64
+            ).reshape(-1, 2)
+            arrays[f"{key}|det_s"] = np.array([[d.source, d.method] for d in dets], dtype=np.str_).reshape(
+                -1, 2
+            )
+            arrays[f"{key}|view_pose"] = np.array([[v.x_m, v.y_m, v.yaw_rad] for v in views]).reshape(-1, 3)
+            arrays.update(
+                pack_ranges(f"{key}|view_laser", np.array([v.ranges_m for v in views]).reshape(-1, 360))
+            )
+    save_arrays(TWIN_INPUTS_PATH, arrays)
+
+
+def frozen_twin_inputs(name: str, z: dict[str, np.ndarray]) -> list[TickInput]:
+    out = []
+    for t in range(int(z[f"{name}|ticks"])):
+        key = f"{name}|{t}"
+        dets = [
+            Detection(*f.tolist()[:4], s[0], s[1], f[4].item(), int(i[0]), partial=bool(i[1]))
+            for f, i, s in zip(z[f"{key}|det_f"], z[f"{key}|det_i"], z[f"{key}|det_s"].tolist(), strict=True)
+        ]
+        laser = unpack_ranges(z, f"{key}|view_laser")
+        views = [LaserView(*p.tolist(), laser[j]) for j, p in enumerate(z[f"{key}|view_pose"])]
+        out.append((dets, views))
+    return out
+
+
+def _replay(ticks: list[TickInput], params: TrackerParams | None = None) -> list[tuple[str, object]]:
+    """`update` and the triggers over the inputs; one labelled output per tick."""
+    inst = prev = TwinInstance()
+    triggers = _triggers()
+    out = []
+    for tick, (dets, views) in enumerate(ticks):
+        prev, inst = inst, update(inst, dets, tick, views=views, params=params)
+        out.append((f"t{tick}", _step_outputs(triggers, inst, prev)))
+    return out
+
+
+def _synthetic_inputs(seed: int) -> list[TickInput]:
     """Random detections around 12 boxes (noise, partial boxes, ghosts, boxes that vanish) and
     random laser views, some along the axes (yaw 0 and pi/2: rays where the slab test divides by 0)."""
     rng = stream(seed, "twin-golden", "synthetic")
     truth = rng.uniform([-4.0, -4.0, 0.2, 0.2], [4.0, 4.0, 1.2, 1.2], (12, 4))
-    inst = prev = TwinInstance()
-    triggers = _triggers()
-    inputs, outputs = [], []
+    out: list[TickInput] = []
     for tick in range(160):
         if tick % 40 == 20:
             truth[int(rng.integers(12)), :2] += rng.normal(0.0, 0.3, 2)  # a move
@@ -351,35 +426,45 @@ def _synthetic_run(seed: int, params: TrackerParams) -> tuple[str, str]:
             yaw = (0.0, math.pi / 2, float(rng.uniform(-math.pi, math.pi)))[v % 3]
             ranges = np.where(rng.uniform(size=360) < 0.5, 3.5, rng.uniform(0.05, 3.5, 360))
             views.append(LaserView(x, y, yaw, ranges))
-            inputs.append(_num(x) + _num(y) + _num(yaw) + hashlib.sha256(ranges.tobytes()).hexdigest())
-        inputs.append(";".join(",".join(_num(getattr(d, f.name)) for f in fields(d)) for d in dets))
-        prev, inst = inst, update(inst, dets, tick, views=views, params=params)
-        outputs.append(_instance_text(inst))
-        outputs.extend(_step_triggers(triggers, inst, prev))
-    return "\n".join(inputs), "\n".join(outputs)
-
-
-def golden_runs() -> dict[str, tuple[str, str]]:
-    out = {name: _scenario_run(name) for name in GOLDEN_RUNS}
-    out["synthetic/default"] = _synthetic_run(1, TrackerParams())
-    out["synthetic/tuned"] = _synthetic_run(2, TrackerParams(gain=0.3, min_pass_rays=1, pass_margin_m=0.0))
+        out.append((dets, views))
     return out
 
 
-def _digest(text: str) -> str:
-    return hashlib.sha256(text.encode()).hexdigest()[:24]
+def golden_runs() -> dict[str, tuple[Flat, str, str]]:
+    """case -> (portable outputs, bit-exact digest, exact text)."""
+    z = load_arrays(TWIN_INPUTS_PATH)
+    runs = {name: _replay(frozen_twin_inputs(name, z)) for name in GOLDEN_RUNS}
+    runs["synthetic/default"] = _replay(_synthetic_inputs(1), TrackerParams())
+    runs["synthetic/tuned"] = _replay(
+        _synthetic_inputs(2), TrackerParams(gain=0.3, min_pass_rays=1, pass_margin_m=0.0)
+    )
+    out = {}
+    for name, labelled in runs.items():
+        text = "\n".join(f"{k}={exact_text(v)}" for k, v in labelled)
+        out[name] = (flatten_many(labelled), digest(text), text)
+    return out
 
 
-def test_twin_and_trigger_outputs_bit_identical():
-    golden = json.loads(TWIN_GOLDEN_PATH.read_text(encoding="utf-8"))["cases"]
-    now = golden_runs()
-    assert sorted(now) == sorted(golden), "the set of golden cases changed: regenerate (see above)"
-    moved_inputs = [k for k, (inp, _) in now.items() if _digest(inp) != golden[k][0]]
-    assert not moved_inputs, f"new inputs in {moved_inputs} (sensors, detection or scenarios changed)"
-    moved = [k for k, (_, out) in now.items() if _digest(out) != golden[k][1]]
-    assert not moved, f"the twin instance or the trigger changed in {moved}"
-    text = "\n".join(out for _, out in now.values())
-    assert "E(" in text and ":vanished:" in text and ":appeared:" in text  # the record exercises events
+@pytest.fixture(scope="module")
+def twin_now() -> dict[str, tuple[Flat, str, str]]:
+    return golden_runs()
+
+
+def test_twin_and_trigger_outputs_match_the_golden_record(twin_now):
+    TWIN_GOLDEN.assert_matches(
+        {k: f for k, (f, _, _) in twin_now.items()},
+        TWIN_TOLERANCES,
+        "the twin instance or the trigger changed (re-record only at a known good commit, see above)",
+    )
+    text = "\n".join(line for f, _, _ in twin_now.values() for line in f.lines)
+    # the record exercises events of every kind
+    assert "TriggerEvent(" in text and "'vanished'" in text and "'appeared'" in text
+
+
+@pytest.mark.bitexact
+def test_twin_and_trigger_outputs_bit_identical(twin_now):
+    problems = TWIN_GOLDEN.check_exact({k: d for k, (_, d, _) in twin_now.items()})
+    assert not problems, problems[0]
 
 
 def test_free_space_evidence_matches_the_full_slab_test():
@@ -410,19 +495,25 @@ def test_free_space_evidence_matches_the_full_slab_test():
         assert _free_space_evidence(tracks, candidates, views, params) == want
 
 
-def _main() -> None:
-    p = argparse.ArgumentParser(description="write or dump the twin golden record")
-    p.add_argument("--write", action="store_true")
-    p.add_argument("--dump", type=Path)
-    args = p.parse_args()
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description="record, check or dump the twin golden record")
+    p.add_argument("--record", "--write", action="store_true", help=f"re-record {TWIN_GOLDEN.json_path.name}")
+    p.add_argument("--new-inputs", action="store_true", help="rebuild the frozen inputs via sensors + detect")
+    p.add_argument("--dump", type=Path, help="write every case's exact text to this file")
+    args = p.parse_args(argv)
+    if args.new_inputs:
+        freeze_twin_inputs()
+        print(f"froze the inputs in {TWIN_INPUTS_PATH}")
     now = golden_runs()
     if args.dump:
-        args.dump.write_text("\n".join(f"== {k}\n{inp}\n-- out\n{out}" for k, (inp, out) in now.items()))
-    if args.write:
-        cases = {k: [_digest(inp), _digest(out)] for k, (inp, out) in now.items()}
-        TWIN_GOLDEN_PATH.write_text(json.dumps({"cases": cases}, indent=1, sort_keys=True) + "\n")
-        print(f"wrote {len(cases)} cases to {TWIN_GOLDEN_PATH}")
+        args.dump.write_text("\n".join(f"== {k}\n{t}" for k, (_, _, t) in now.items()), encoding="utf-8")
+    return TWIN_GOLDEN.record_or_check(
+        {k: f for k, (f, _, _) in now.items()},
+        {k: d for k, (_, d, _) in now.items()},
+        TWIN_TOLERANCES,
+        args.record,
+    )
 
 
 if __name__ == "__main__":
-    _main()
+    sys.exit(main())
