@@ -38,7 +38,7 @@ lock:
 	$(LOCK_VENV)/bin/pip install --upgrade pip
 	$(LOCK_VENV)/bin/pip install torch==2.13.0
 	$(LOCK_VENV)/bin/pip install '.[dev]'
-	{ sed -n '/^#/p' $(LOCK); $(LOCK_VENV)/bin/pip freeze --all --exclude setuptools --exclude darwin-edge; } > $(LOCK).new
+	{ sed -n '/^#/p' $(LOCK); $(LOCK_VENV)/bin/pip freeze --all --exclude darwin-edge; } > $(LOCK).new
 	! grep -inE '^(nvidia|triton|cuda)' $(LOCK).new || { echo "a CUDA package got into the lock"; rm $(LOCK).new; exit 1; }
 	mv $(LOCK).new $(LOCK) && rm -rf $(LOCK_VENV) build *.egg-info
 	@echo "pinned $$(grep -vc '^#' $(LOCK)) packages in $(LOCK)"

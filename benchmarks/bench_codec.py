@@ -14,6 +14,7 @@ import time
 
 import msgpack
 import numpy as np
+from machine import print_machine
 
 from proto.codec import decode, encode
 from proto.messages import Uplink
@@ -86,6 +87,7 @@ def per_message_us(fn, n: int) -> float:
 
 
 def main() -> int:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     up = sample_uplink(Stamper("bench", "r0", boot=1), tick=42, columns=1920)
     wire = encode(up)
     assert handwritten_encode(up) == wire, "the two options must write the same bytes"

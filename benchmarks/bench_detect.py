@@ -26,6 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from machine import print_machine
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -118,6 +119,7 @@ def per_frame_min_ms(fn: Callable[[int], object], n: int, repeat: int = 30) -> f
 
 
 def main(argv: list[str] | None = None) -> int:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     ap = argparse.ArgumentParser(description="Module 1/2 timings per frame")
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--json", default=None)

@@ -44,6 +44,7 @@ from pathlib import Path
 
 import msgpack
 import numpy as np
+from machine import print_machine
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
@@ -598,6 +599,7 @@ def print_variant_table(rows: list[dict]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=300, help="lockstep ticks per K")
     p.add_argument("--ks", default="1,4,16", help="robot counts for the lockstep figures")

@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from machine import print_machine
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -218,6 +219,7 @@ def bench_twin_slice(sc_name: str, k: int, ticks: int) -> dict[str, float]:
 
 
 def main() -> None:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="warehouse")
     p.add_argument("--robots", type=int, nargs="+", default=[1, 4, 16])

@@ -23,11 +23,13 @@ import statistics
 import time
 
 import numpy as np
+from machine import print_machine
 
 CHUNK = 10  # ticks per timed chunk (~2 ms: short enough that most chunks run unpreempted)
 
 
 def main() -> None:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     p = argparse.ArgumentParser()
     p.add_argument("--scenario", default="s2")
     p.add_argument("--steps", type=int, default=5000, help="robot-steps to time")

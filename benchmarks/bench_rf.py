@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+from machine import print_machine
 
 from ap_emulator.core import ApCore
 from proto.messages import RobotTruth
@@ -193,6 +194,7 @@ def bench_link_state(results: dict[str, float]) -> None:
 
 
 def main() -> None:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     results: dict[str, float] = {}
     bench_maps(results)
     bench_load(results)

@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 import pymunk
+from machine import print_machine
 
 from twin.geometry import circle_hits_box
 from twin.odometry import Odometry
@@ -133,6 +134,7 @@ def free_starts(sc, k: int, spacing_m: float = 0.4, clearance_m: float = 0.25) -
 
 
 def main(argv: list[str] | None = None) -> int:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke run)")
     args = ap.parse_args(argv)

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from machine import print_machine
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -288,6 +289,7 @@ def run_full(scenario: str) -> None:
 
 
 def main() -> None:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rounds", type=int, default=5, help="interleaved rounds per comparison")
     p.add_argument("--updates", type=int, default=20, help="updates per variant and round")

@@ -28,6 +28,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from machine import print_machine
 
 from proto import keys, viz
 from proto.codec import decode_any, encode
@@ -183,6 +184,7 @@ def time_sink(data: list[tuple[str, bytes]], sc: Scenario, out: Path) -> tuple[f
 
 
 def main(argv: list[str] | None = None) -> int:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--ticks", type=int, default=0, help="ticks per K (default: ~5000 frames per K)")
     parser.add_argument("--repeat", type=int, default=2, help="runs per K; the fastest counts (default 2)")

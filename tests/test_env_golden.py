@@ -1,7 +1,7 @@
 """The training env's outputs: a portable golden record of seeded random-action episodes.
 
 Speed work on edge/env.py, edge/state.py, edge/reward.py, edge/safety.py, edge/policy.py,
-twin/odometry.py and twin/link.py must not move its outputs (issue 6): the live edge runs the same
+twin/odometry.py and twin/link.py must not move its outputs: the live edge runs the same
 `build_state` and `command_from_action`. This file runs seeded episodes with random actions on S1-S4
 (strategies closest / best / learned, K = 1 and 2, outages and handovers at lambda = 15 dB,
 edge-side association, noiseless sensors, a moved layout, fixed starts, `DarwinEnv`, actions out of

@@ -201,7 +201,7 @@ def test_partial_detections_confirm_presence_but_never_shape_or_start_a_track():
 
 
 # ---------------------------------------------------------------------------------------------
-# Golden record (issue 7): the twin instance D_t and Module 2 on frozen inputs, so that speed work on
+# Golden record: the twin instance D_t and Module 2 on frozen inputs, so that speed work on
 # `update` and the trigger cannot move their outputs. Seeded runs in S1-S4 and the warehouse with
 # 16 robots (robots walking, an obstacle moved, one removed, one added, noisy float32 frames,
 # odometry off the truth) were built once through twin.sensors and twin.detect; what `observe`
