@@ -425,7 +425,7 @@ class Learner:
         actor = actor_from_model(self.model, self.cfg.algo, self.obs_dim, self.act_dim, self.cfg.net_arch)
         if best and self.state.best_actor is not None:
             actor.load_state_dict(self.state.best_actor)
-        m = {**self.meta, **(meta or {})}
+        m = {**self.meta, "wall_s": self.state.wall_s, **(meta or {})}
         return Policy(
             actor, int(m["n_aps"]), float(m["lv_max_mps"]), float(m["av_max_radps"]), str(m["strategy"]), m
         )
