@@ -69,6 +69,7 @@ from proto.stamp import Freshness, Stamper
 from twin import twin_instance as twin_mod
 from twin.detect import StaticMap, detect_frame, params_for, walls_array
 from twin.link import boot_ap_ids
+from twin.localize import LocalizeParams, Localizer, LocalizeResult, LocalMap
 from twin.scenario import Point2D, Pose2D, Scenario
 from twin.sensors import CAMERA_MAX_M
 from twin.similarity import DEFAULT_TOLERANCE, Trigger
@@ -96,6 +97,10 @@ class _TwinBucket:
     detections: list = field(default_factory=list)
     views: list = field(default_factory=list)
     next_i: int = 0
+    loc_i: int = 0  # entries localized so far (localization runs before Module 1, entry by entry)
+    located: dict = field(default_factory=dict)  # robot -> LocalizeResult of this tick
+    circles: dict | None = None  # robot -> (x, y, radius): where Module 1 masks each robot out
+    pose_ticks: dict = field(default_factory=dict)  # robot -> tick of its pose in `poses`
 
 
 class EdgeConfigError(ValueError):
@@ -134,6 +139,17 @@ class EdgeSettings:
     # before tick t + 1 + N, which waits for it (lockstep runs with retraining stay reproducible;
     # give the clock an ack timeout above the retraining time).
     retrain_hold_ticks: int | None = None
+    # Localization before Module 1 (twin.localize): each robot's pose from its odometry and laser
+    # against the walls and the twin's static obstacles. Module 1, the masks of the other robots
+    # and the retraining start use the corrected pose; Module 3's state keeps the odometry pose
+    # the policy was trained on (docs/detection.md, "Localization"). False: the odometry pose, as
+    # before.
+    localize: bool = True
+    localize_params: LocalizeParams = LocalizeParams()
+    # static twin obstacles for the localization map: confirmed at full confidence, seen this
+    # often, refreshed every `localize_map_every_ticks`
+    localize_min_hits: int = 10
+    localize_map_every_ticks: int = 10
 
 
 # ---------------------------------------------------------------------------------------------
@@ -162,12 +178,17 @@ class _Robot:
     target: Point2D
     prev_cmd: DriveCommand = STOP
     pose: Pose2D | None = None  # newest odometry pose
+    pose_tick: int = -1  # the tick of the frame that brought it
     ap_id: str = ""  # the AP the edge last commanded
     assoc_sent: str = ""  # the AP of the last Association published (sent on a change only)
     dead: bool = False
     alive_seen: bool = False
     missed: int = 0  # consecutive lockstep deadlines missed
     last_safety_retrain_tick: int = -(10**9)
+    localizer: Localizer | None = None  # created at the robot's first frame in Module 1
+    located: LocalizeResult | None = None  # the newest localization result
+    located_tick: int = -1  # the tick of that result
+    loc_counts: dict = field(default_factory=dict)  # localization statuses seen, counted
 
 
 @dataclass
@@ -178,6 +199,8 @@ class StageTimes:
     m1_s: float = 0.0
     m2_s: float = 0.0
     m3_s: float = 0.0
+    loc_s: float = 0.0  # localization (before Module 1), also counted in m1_s
+    loc_frames: int = 0
     ticks: int = 0
     frames: int = 0
     inferences: int = 0
@@ -246,6 +269,14 @@ class EdgeCore:
             initial_assoc[spec.id] = ap
         self.gate = Gate(self.run, list(self.robots), list(self.ap_ids), initial_assoc=initial_assoc)
         self.instance = twin_mod.TwinInstance()
+        floor = (sc.map.x_min_m, sc.map.x_max_m, sc.map.y_min_m, sc.map.y_max_m)
+        # the localization map: the walls now, the twin's static obstacles as they settle
+        self.loc_walls = LocalMap(
+            walls_array(sc.map.all_walls()), floor=floor, params=settings.localize_params
+        ) if settings.localize else None  # fmt: skip
+        self.loc_map = self.loc_walls
+        self._loc_map_tick = -(10**9)
+        self._loc_boxes: tuple = ()
         # floor: Module 2 ignores tracks centred off the map (a wall registered off itself by the
         # odometry's heading drift, never a layout change: twin.similarity.Trigger, issue #7)
         m = sc.map
@@ -498,6 +529,7 @@ class EdgeCore:
                 )
                 continue
             self.robots[up.robot_id].pose = Pose2D(up.odom_x_m, up.odom_y_m, up.odom_yaw_rad)
+            self.robots[up.robot_id].pose_tick = tick
             passing.append((res, laser, camera))
         self.times.frames += len(passing)
         if passing:
@@ -529,6 +561,9 @@ class EdgeCore:
             # Module 1 removes the other robots where they were at this tick's close
             self._twin_buckets[-1].poses = {
                 rid: r.pose for rid, r in self.robots.items() if r.pose is not None and not r.dead
+            }
+            self._twin_buckets[-1].pose_ticks = {
+                rid: self.robots[rid].pose_tick for rid in self._twin_buckets[-1].poses
             }
         while len(self._twin_buckets) > MAX_TWIN_BACKLOG_TICKS:
             # overload only (never in lockstep unless the twin is 20 ticks behind): shed the oldest
@@ -568,23 +603,44 @@ class EdgeCore:
             return [], False
         bucket = self._twin_buckets[0]
         pub: list[tuple[str, _Msg]] = []
+        if self.loc_walls is not None and bucket.loc_i < len(bucket.entries):
+            # localization, before Module 1: every frame of the tick first, so that each robot is
+            # masked out of the others' frames at its corrected pose
+            t0 = time.perf_counter()
+            res, laser, _ = bucket.entries[bucket.loc_i]
+            bucket.loc_i += 1
+            pub.extend(self._localize(bucket, res.frame, laser))
+            dt = time.perf_counter() - t0
+            self.times.loc_s += dt
+            self.times.loc_frames += 1
+            return pub, True
+        if bucket.circles is None:
+            bucket.circles = self._mask_circles(bucket)
         if bucket.next_i < len(bucket.entries):
             t0 = time.perf_counter()
             res, laser, camera = bucket.entries[bucket.next_i]
             bucket.next_i += 1
             up = res.frame
             assert up is not None and bucket.poses is not None
+            x_m, y_m, yaw_rad = up.odom_x_m, up.odom_y_m, up.odom_yaw_rad
+            if self.loc_walls is not None:
+                located = bucket.located.get(up.robot_id)
+                if located is None or not located.usable:
+                    # lost: its pose is a guess, its boxes would be wrong; left out of the twin
+                    self.errors["twin_frame_lost"] = self.errors.get("twin_frame_lost", 0) + 1
+                    self.times.m1_s += time.perf_counter() - t0
+                    return pub, True
+                x_m, y_m, yaw_rad = located.x_m, located.y_m, located.yaw_rad
             others = np.array(
-                [(p.x_m, p.y_m, self.radius_m) for oid, p in bucket.poses.items() if oid != up.robot_id],
-                dtype=np.float64,
+                [c for oid, c in bucket.circles.items() if oid != up.robot_id], dtype=np.float64
             ).reshape(-1, 3)
             cam = camera if camera.size >= 2 else None
             try:
                 bucket.detections.extend(
                     detect_frame(
-                        up.odom_x_m,
-                        up.odom_y_m,
-                        up.odom_yaw_rad,
+                        x_m,
+                        y_m,
+                        yaw_rad,
                         laser,
                         cam,
                         self.static_map,
@@ -593,7 +649,7 @@ class EdgeCore:
                         exclude_circles=others if len(others) else None,
                     )
                 )
-                bucket.views.append(twin_mod.LaserView(up.odom_x_m, up.odom_y_m, up.odom_yaw_rad, laser))
+                bucket.views.append(twin_mod.LaserView(x_m, y_m, yaw_rad, laser))
             except ValueError as exc:
                 pub.append(
                     self.error(
@@ -611,6 +667,8 @@ class EdgeCore:
         self.instance = twin_mod.update(self.instance, bucket.detections, tick, views=bucket.views)
         t3 = time.perf_counter()
         self.times.m1_s += t3 - t1
+        if self.loc_walls is not None and tick - self._loc_map_tick >= self.settings.localize_map_every_ticks:
+            self._refresh_loc_map(tick)
         # Module 2: the trigger on the confirmed obstacles of D_t
         confirmed = self.instance.confirmed()
         fired = self.trigger.step(tick, confirmed)
@@ -623,6 +681,7 @@ class EdgeCore:
             "s_previous": self.trigger.last_s_previous,
             "s_reference": self.trigger.last_s_reference,
         }
+        values.update(self._pose_values(bucket))
         similarity = float(np.clip(s, 0.0, 1.0))
         if tick % max(1, self.settings.twin_event_every) == 0:
             values["obstacles"] = len(confirmed)
@@ -632,15 +691,129 @@ class EdgeCore:
             )
         else:
             pub.append(self.event(tick, "similarity", similarity=similarity, values=values))
+        # a retraining plans in the twin, so it starts from the poses the twin was built with
+        poses = self._twin_poses(bucket)
         if fired is not None:
-            pub.extend(self._on_trigger(tick, fired, bucket.poses))
+            pub.extend(self._on_trigger(tick, fired, poses))
         while self._pending_safety and self._pending_safety[0][0] <= tick:
             stop_tick, rid = self._pending_safety.pop(0)
             pub.extend(
-                self._submit(tick, "safety_stop", self.settings.safety_trials, self.robots[rid], bucket.poses)
+                self._submit(tick, "safety_stop", self.settings.safety_trials, self.robots[rid], poses)
             )
         self.times.m2_s += time.perf_counter() - t3
         return pub, self.twin_pending()
+
+    # -- localization (before Module 1) -----------------------------------------------------------
+    def _localize(self, bucket: _TwinBucket, up: Uplink, laser: np.ndarray) -> list[tuple[str, _Msg]]:
+        """One frame through `twin.localize`: the robot's corrected pose for this tick, and events
+        when it is lost, found again, or its laser has no usable return (rare, so few puts)."""
+        assert self.loc_walls is not None and self.loc_map is not None
+        r = self.robots[up.robot_id]
+        tick = bucket.tick
+        odom = (up.odom_x_m, up.odom_y_m, up.odom_yaw_rad)
+        pub: list[tuple[str, _Msg]] = []
+        if r.localizer is None:
+            on_floor = self.loc_walls.on_floor(up.odom_x_m, up.odom_y_m)
+            if not on_floor:
+                x0, x1, y0, y1 = self.loc_walls.floor
+                pub.append(
+                    self.error(
+                        tick,
+                        f"robot {r.rid} starts off the map at ({up.odom_x_m:.2f}, {up.odom_y_m:.2f}) "
+                        f"(floor x {x0:g}..{x1:g}, y {y0:g}..{y1:g}): lost, its frames stay out of "
+                        "the twin until the edge finds it on the map",
+                        r.rid,
+                        "off_map",
+                    )
+                )
+            r.localizer = Localizer(odom, self.settings.localize_params, lost=not on_floor)
+        before = r.located.status if r.located is not None else ("lost" if r.localizer.lost else "")
+        out = r.localizer.update(odom, laser, self.loc_map)
+        r.located, r.located_tick = out, tick
+        bucket.located[r.rid] = out
+        r.loc_counts[out.status] = r.loc_counts.get(out.status, 0) + 1
+        values = {
+            "tick": tick,
+            "x_m": out.x_m,
+            "y_m": out.y_m,
+            "yaw_rad": out.yaw_rad,
+            "inliers": out.inliers,
+        }
+        if out.status == "lost" and before != "lost":
+            text = f"localization lost {r.rid}: the scan does not fit the map near its odometry; frames left out of the twin"
+            pub.append(self.event(tick, "info", r.rid, text, values=values))
+        elif out.status == "recovered":
+            text = f"localization found {r.rid} again ({out.searched} poses searched); its frames count again"
+            pub.append(self.event(tick, "info", r.rid, text, values=values))
+        elif out.status == "no_returns" and before != "no_returns":
+            self.errors["loc_no_returns"] = self.errors.get("loc_no_returns", 0) + 1
+            text = (
+                f"laser of {r.rid} has no usable return (all at the cap, zero or invalid): pose on odometry"
+            )
+            pub.append(self.event(tick, "info", r.rid, text, values=values))
+        return pub
+
+    def _mask_circles(self, bucket: _TwinBucket) -> dict[str, tuple[float, float, float]]:
+        """Where each robot is masked out of the others' frames at this tick: its corrected pose
+        (its odometry pose without localization) with the robot's radius, grown by how far it
+        can have driven since the edge last had its frame (a robot in an outage still moves:
+        at the radius alone its points in the others' scans were boxed as an obstacle), capped
+        at 0.5 m; a lost robot's guess gets 0.2 m more."""
+        assert bucket.poses is not None
+        out: dict[str, tuple[float, float, float]] = {}
+        for rid, pose in bucket.poses.items():
+            r = self.robots[rid]
+            x_m, y_m, seen = pose.x_m, pose.y_m, bucket.pose_ticks.get(rid, bucket.tick)
+            extra = 0.0
+            if self.loc_walls is not None and r.located is not None:
+                x_m, y_m, seen = r.located.x_m, r.located.y_m, r.located_tick
+                extra = 0.0 if r.located.usable else 0.2
+            age = bucket.tick - seen if seen >= 0 else 0
+            grow = min(age * self.dt_s * self.lv_max_mps, 0.5)
+            out[rid] = (x_m, y_m, self.radius_m + grow + extra)
+        return out
+
+    def _twin_poses(self, bucket: _TwinBucket) -> dict | None:
+        """Each robot's pose in the twin's frame at the tick: corrected where localized."""
+        if bucket.poses is None or self.loc_walls is None:
+            return bucket.poses
+        out = dict(bucket.poses)
+        for rid in out:
+            r = self.robots[rid]
+            if r.located is not None and r.located.usable:
+                out[rid] = Pose2D(r.located.x_m, r.located.y_m, r.located.yaw_rad)
+        return out
+
+    def _pose_values(self, bucket: _TwinBucket) -> dict[str, float]:
+        """The corrected poses of the tick for Rerun (`<rid>.x_m`, `.y_m`, `.yaw_rad`, `.lost`),
+        for as many robots as fit the event's 64 values (20)."""
+        out: dict[str, float] = {}
+        for rid in sorted(bucket.located)[:20]:
+            res = bucket.located[rid]
+            out[f"{rid}.x_m"], out[f"{rid}.y_m"], out[f"{rid}.yaw_rad"] = res.x_m, res.y_m, res.yaw_rad
+            if not res.usable:
+                out[f"{rid}.lost"] = 1.0
+        return out
+
+    def _refresh_loc_map(self, tick: int) -> None:
+        """The localization map's static twin obstacles: confirmed at full confidence, seen at
+        least `localize_min_hits` times, centred on the floor (rounded to 1 cm, so a box that
+        only jitters does not rebuild it)."""
+        assert self.loc_walls is not None
+        self._loc_map_tick = tick
+        keep = self.trigger.on_floor(
+            [
+                t
+                for t in self.instance.confirmed()
+                if t.confidence >= 1.0 - 1e-9 and t.hits >= self.settings.localize_min_hits
+            ]
+        )
+        key = tuple(
+            sorted((t.id, round(t.cx_m, 2), round(t.cy_m, 2), round(t.w_m, 2), round(t.h_m, 2)) for t in keep)
+        )
+        if key != self._loc_boxes:
+            self._loc_boxes = key
+            self.loc_map = self.loc_walls.with_boxes(keep)
 
     def _obstacles(self, boxes) -> list[Obstacle]:
         """Tracks or boxes as wire obstacles: plain floats inside the codec's bounds (msgspec does
@@ -956,6 +1129,7 @@ class EdgeCore:
             "errors": dict(self.errors),
             "gate": {rid: self.gate.counts(rid) for rid in self.robots},
             "dead": [rid for rid, r in self.robots.items() if r.dead],
+            "localization": {rid: dict(r.loc_counts) for rid, r in self.robots.items() if r.loc_counts},
         }
 
 

@@ -91,6 +91,14 @@ class Odometry:
         self._x, self._y, self._yaw = float(start.x_m), float(start.y_m), _wrap(float(start.yaw_rad))
         self._lv_mps = 0.0
 
+    def carried(self, true_pose: Pose2D) -> None:
+        """The robot was moved without its wheels turning (picked up, a kidnap in a test): the
+        truth jumps, the estimate does not (a TurtleBot's odometry cannot see it)."""
+        for v in (true_pose.x_m, true_pose.y_m, true_pose.yaw_rad):
+            if not math.isfinite(v):
+                raise ValueError(f"carried-to pose must be finite, got {true_pose}")
+        self._true = true_pose
+
     @property
     def estimate(self) -> Pose2D:
         return Pose2D(self._x, self._y, self._yaw)
