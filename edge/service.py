@@ -119,6 +119,9 @@ class EdgeSettings:
     detect_method: str = "improved"  # twin.detect: "paper" or "improved"
     trigger_tolerance: float = DEFAULT_TOLERANCE  # Module 2 tolerance (twin.similarity)
     trigger_cooldown_ticks: int = 10  # one change spread over a few ticks raises one trigger
+    # ... and the reference follows the twin during the cooldown, so the rest of that change,
+    # folded in by the tracker after the firing, does not fire again (twin.similarity.Trigger)
+    trigger_follow_in_cooldown: bool = True
     # The first ticks the edge serves build the twin from nothing: every shelf "appears". Firings
     # then rebase the trigger's reference without retraining (the policy was trained on this floor).
     trigger_warmup_ticks: int = 5
@@ -150,6 +153,10 @@ class EdgeSettings:
     # often, refreshed every `localize_map_every_ticks`
     localize_min_hits: int = 10
     localize_map_every_ticks: int = 10
+    # Module 1 masks a robot whose newest frame is n ticks old with its radius grown by
+    # n * dt * lv_max (capped at 0.5 m): it may have driven that far (an outage drops its frames,
+    # not its motion). False: the radius alone, as before.
+    mask_grow_stale: bool = True
 
 
 # ---------------------------------------------------------------------------------------------
@@ -284,6 +291,7 @@ class EdgeCore:
             settings.trigger_tolerance,
             cooldown_ticks=settings.trigger_cooldown_ticks,
             floor=(m.x_min_m, m.x_max_m, m.y_min_m, m.y_max_m),
+            follow_in_cooldown=settings.trigger_follow_in_cooldown,
         )
         self.times = StageTimes()
         self.errors: dict[str, int] = {}
@@ -769,7 +777,7 @@ class EdgeCore:
                 x_m, y_m, seen = r.located.x_m, r.located.y_m, r.located_tick
                 extra = 0.0 if r.located.usable else 0.2
             age = bucket.tick - seen if seen >= 0 else 0
-            grow = min(age * self.dt_s * self.lv_max_mps, 0.5)
+            grow = min(age * self.dt_s * self.lv_max_mps, 0.5) if self.settings.mask_grow_stale else 0.0
             out[rid] = (x_m, y_m, self.radius_m + grow + extra)
         return out
 

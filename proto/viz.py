@@ -68,6 +68,7 @@ PATH_MIN_STEP_M = 0.02  # ~one tick at lv_max (0.22 m/s * 0.1 s): no duplicate p
 # sim time) or 0.1 s of wall time, whichever comes first: a lockstep run batches 10 ticks, a live
 # run at 10 Hz is drawn within ~0.1 s.
 FLUSH_TICKS = 10
+TRUTH_TICKS_KEPT = 64  # per robot, for the pose error of estimates that arrive a few ticks late
 FLUSH_WALL_S = 0.1
 PATH_EVERY_TICKS = 5  # the whole strip is re-logged, so not every tick (the .rrd would grow as n^2)
 
@@ -103,7 +104,9 @@ def obstacle_path(source: str, obstacle_id: str) -> str:
     return f"world/obstacles/{source}/{obstacle_id}"
 
 
-ROBOT_PARTS = ("pose", "laser", "camera", "path", "target")  # pose: body (Points2D) + heading (Arrows2D)
+# pose: the truth's body (Points2D) + heading (Arrows2D); odom: the pose the robot reports (uplink);
+# corrected: the edge's localized pose (twin event values `<rid>.x_m`, `.y_m`, `.yaw_rad`)
+ROBOT_PARTS = ("pose", "laser", "camera", "path", "target", "odom", "corrected")
 
 
 def robot_path(robot_id: str, part: str) -> str:
@@ -135,7 +138,9 @@ def link_path(robot_id: str, part: str, ap_id: str | None = None) -> str:
     return f"links/{robot_id}/{part}"
 
 
-EDGE_SERIES = ("similarity", "trigger", "reward", "steps")
+# pose_error / odom_error: per robot, the distance (m) of the edge's corrected pose / the robot's
+# odometry pose from the truth of the same tick (the sink has the truth; the edge never does)
+EDGE_SERIES = ("similarity", "trigger", "reward", "steps", "pose_error", "odom_error")
 
 
 def edge_path(name: str, robot_id: str | None = None) -> str:
@@ -386,6 +391,11 @@ def default_blueprint(scene: SceneInfo, robot_ids: Sequence[str] | None = None) 
     edge_view = rrb.TimeSeriesView(
         origin="/", contents=["+ edge/similarity", "+ edge/trigger"], name="similarity and trigger"
     )
+    pose_view = rrb.TimeSeriesView(
+        origin="/",
+        contents=["+ edge/pose_error/**", "+ edge/odom_error/**"],
+        name="pose error vs truth (m): corrected / odometry",
+    )
     reward_view = rrb.TimeSeriesView(
         origin="/", contents=["+ edge/reward/**", "+ stats/avg_reward"], name="reward"
     )
@@ -403,7 +413,7 @@ def default_blueprint(scene: SceneInfo, robot_ids: Sequence[str] | None = None) 
     left = rrb.Vertical(map_view, rrb.Tabs(*heat_views, name="SNR heat maps"), row_shares=[3.0, 2.0])
     right = rrb.Vertical(
         rrb.Horizontal(snr_view, link_view),
-        rrb.Horizontal(edge_view, reward_view),
+        rrb.Horizontal(edge_view, pose_view, reward_view),
         rrb.Horizontal(counts_view, ratios_view, gate_view),
         log_view,
         row_shares=[1.0, 1.0, 1.0, 1.0],
@@ -433,6 +443,7 @@ class _RobotStats:
     delayed: int = 0
     reached_tick: int = -1
     watchdog: bool = False
+    truths: dict[int, tuple[float, float]] = field(default_factory=dict)  # recent ticks' true x, y
 
 
 @dataclass
@@ -670,6 +681,9 @@ class VizLogger:
         )
         heading = np.array([[2.0 * r_m * math.cos(msg.yaw_rad), 2.0 * r_m * math.sin(msg.yaw_rad)]])
         self._row(pose_path, np.array([[msg.x_m, msg.y_m]]), color, heading)
+        st.truths[tick] = (msg.x_m, msg.y_m)  # for the pose errors of the uplink and the edge
+        if len(st.truths) > TRUTH_TICKS_KEPT:
+            del st.truths[min(st.truths)]
         fs = self.stats
         if st.trial_start_tick is None:
             # The truth of tick t is the pose after that tick's step: a trial whose first truth is
@@ -746,9 +760,28 @@ class VizLogger:
             # Table 5 outage ratio: share of associated link-ticks with SNR < lambda (Eq. 12).
             self._scalar(stats_path("outage_ratio"), fs.outage_links / fs.assoc_links)
 
+    def _estimate(self, rid: str, tick: int, part: str, x: float, y: float, yaw: float) -> None:
+        """A pose estimate of robot `rid` at `tick` (odometry or corrected): a ring with its
+        heading, and its distance from the truth of that tick as a series."""
+        path = robot_path(rid, part)
+        self._static_once(
+            path,
+            rr.Points2D.from_fields(radii=0.03, labels=f"{rid} {part}", draw_order=52.0),
+            rr.Arrows2D.from_fields(draw_order=53.0),
+        )
+        r_m = self.scene.robot_radius_m
+        heading = np.array([[1.5 * r_m * math.cos(yaw), 1.5 * r_m * math.sin(yaw)]])
+        color = _ODOM_RGBA if part == "odom" else _CORRECTED_RGBA
+        self._row(path, np.array([[x, y]]), color, heading)
+        truth = self._robot(rid).truths.get(tick)
+        if truth is not None:
+            series = "odom_error" if part == "odom" else "pose_error"
+            self._scalar(edge_path(series, rid), math.hypot(x - truth[0], y - truth[1]))
+
     def _uplink(self, msg: Uplink) -> None:
         rid = msg.robot_id
         x, y, yaw = msg.odom_x_m, msg.odom_y_m, msg.odom_yaw_rad
+        self._estimate(rid, msg.h.tick, "odom", x, y, yaw)
         if msg.laser_n:
             ranges = np.frombuffer(msg.laser, dtype="<f4").astype(np.float64)
             angles = yaw + np.arange(msg.laser_n) * (2.0 * math.pi / msg.laser_n)
@@ -833,6 +866,15 @@ class VizLogger:
         rec = self.rec
         if msg.kind == "twin_instance":
             self._log_boxes("twin", msg.obstacles, self._twin_ids)
+        if msg.kind in ("twin_instance", "similarity"):
+            v = msg.values
+            for key in v:
+                if key.endswith(".x_m"):
+                    rid = key[: -len(".x_m")]
+                    if f"{rid}.y_m" in v and f"{rid}.yaw_rad" in v:
+                        self._estimate(
+                            rid, msg.h.tick, "corrected", v[key], v[f"{rid}.y_m"], v[f"{rid}.yaw_rad"]
+                        )
         if msg.similarity is not None:
             self._scalar(edge_path("similarity"), msg.similarity)
         if msg.kind == "trigger":
@@ -917,6 +959,8 @@ class VizLogger:
 _COLLISION_RGBA = packed((255, 0, 0))
 _LASER_RGBA = packed(LASER_RGB)
 _CAMERA_RGBA = packed(CAMERA_RGB, 160)
+_ODOM_RGBA = packed((150, 150, 150), 200)  # the robot's odometry pose: grey
+_CORRECTED_RGBA = packed((0, 170, 255), 220)  # the edge's localized pose: light blue
 _TRUTH_RGBA = packed(TRUTH_RGB)
 _TWIN_RGBA = packed(TWIN_RGB)
 

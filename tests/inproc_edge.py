@@ -144,3 +144,114 @@ class InProcessRun:
         core.world.remove_robot(rid)
         core.world.add_robot(rid, pose, target)
         core.odometry.carried(pose)
+
+
+# -- edit campaigns: does every layout change trigger once, soon after a robot sees it? ----------
+
+
+@dataclass
+class EditRecord:
+    tick: int  # the edit takes effect from this tick's physics on
+    what: str  # e.g. "move D to (1.20, -0.75)"
+    seen_tick: int | None = None  # first tick a robot's frame showed the change (None: never)
+    seen_by: str = ""
+    triggers: list = field(default_factory=list)  # trigger ticks from the edit to the next one
+
+    @property
+    def caught(self) -> bool:
+        """Triggered exactly once, not before a robot saw the change, within 5 ticks of it."""
+        if self.seen_tick is None or len(self.triggers) != 1:
+            return False
+        return self.seen_tick <= self.triggers[0] <= self.seen_tick + 5
+
+
+def _frame_differs(a, b, tol_m: float = 0.05, rays: int = 3) -> bool:
+    import numpy as np
+
+    return int(np.count_nonzero(np.abs(np.asarray(a) - np.asarray(b)) > tol_m)) >= rays
+
+
+def sees_change(run: InProcessRun, before) -> str:
+    """The first robot whose noiseless frame of this tick differs from what the layout before the
+    edit (`before`, a World with it) would have given: >= 3 laser rays or >= 12 camera columns
+    (Module 1's minimum object size) by more than 5 cm. '' if none."""
+    from twin.scenario import Pose2D as P
+
+    for rid, tr in run.truths.items():
+        before.set_robot_pose(rid, P(tr.x_m, tr.y_m, tr.yaw_rad))
+    for rid in run.rids:
+        w = run.robots[rid].world
+        la, ca = w.sense(rid, None, noiseless=True)
+        # the robot's own body is not in its scan: `before` has it as a kinematic circle, so
+        # compare with it removed
+        tr = run.truths[rid]
+        before.remove_robot(rid)
+        before.add_robot(rid, P(tr.x_m, tr.y_m, tr.yaw_rad))
+        lb, cb = before.sense(rid, None, noiseless=True)
+        before.remove_robot(rid)
+        before.add_robot(rid, P(tr.x_m, tr.y_m, tr.yaw_rad), kinematic=True)
+        if _frame_differs(la, lb) or _frame_differs(ca, cb, rays=12):
+            return rid
+    return ""
+
+
+def edit_campaign(run: InProcessRun, edits: int, every_ticks: int, seed: int, warmup_ticks: int = 40):
+    """`edits` random layout edits (moves of 0.2-0.5 m, adds of a shelf, removes), one every
+    `every_ticks` ticks after a warm-up, each kept 0.35 m clear of every robot; returns an
+    EditRecord per edit and the triggers of the warm-up (false ones: nothing changed yet)."""
+    import numpy as np
+
+    from twin.layout import LayoutError
+    from twin.world import World
+
+    rng = np.random.default_rng(seed)
+    m = run.sc.map
+    run.run_ticks(warmup_ticks)
+    early = [e.h.tick for e in run.triggers]
+    records: list[EditRecord] = []
+    added = 0
+    for _ in range(edits):
+        before = World(run.sc, run.layout.obstacles)
+        for rid, tr in run.truths.items():
+            before.add_robot(rid, Pose2D(tr.x_m, tr.y_m, tr.yaw_rad), kinematic=True)
+        what = ""
+        for _attempt in range(200):
+            boxes = run.layout.obstacles
+            op = rng.choice(["move", "add", "remove"], p=[0.6, 0.2, 0.2])
+            if (op == "remove" and len(boxes) <= 1) or (op == "add" and len(boxes) >= 4):
+                op = "move"
+            try:
+                if op == "move":
+                    b = boxes[int(rng.integers(len(boxes)))]
+                    d, a = rng.uniform(0.2, 0.5), rng.uniform(0, 2 * math.pi)
+                    cx, cy = b.cx_m + d * math.cos(a), b.cy_m + d * math.sin(a)
+                    oid = b.id
+                elif op == "add":
+                    cx = rng.uniform(m.x_min_m + 0.5, m.x_max_m - 0.5)
+                    cy = rng.uniform(m.y_min_m + 0.5, m.y_max_m - 0.5)
+                    added += 1
+                    oid = f"N{added}"
+                else:
+                    b = boxes[int(rng.integers(len(boxes)))]
+                    oid, cx, cy = b.id, None, None
+                if cx is not None and any(
+                    max(abs(cx - t.x_m) - 0.28, 0.0) ** 2 + max(abs(cy - t.y_m) - 0.385, 0.0) ** 2 < 0.35**2
+                    for t in run.truths.values()
+                ):
+                    continue  # keep clear of the robots (a shelf dropped on one traps it)
+                run.edit(str(op), oid, cx, cy)
+                what = f"{op} {oid}" + (f" to ({cx:.2f}, {cy:.2f})" if cx is not None else "")
+                break
+            except LayoutError:
+                continue
+        rec = EditRecord(run.tick, what)
+        n_before = len(run.triggers)
+        for _ in range(every_ticks):
+            run.step()
+            if rec.seen_tick is None:
+                who = sees_change(run, before)
+                if who:
+                    rec.seen_tick, rec.seen_by = run.tick - 1, who
+        rec.triggers = [e.h.tick for e in run.triggers[n_before:]]
+        records.append(rec)
+    return records, early

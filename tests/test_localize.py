@@ -231,3 +231,49 @@ def test_a_kidnapped_robot_is_found_again_or_left_out_of_the_twin():
     ]
     assert ok and ok[0] - kidnap <= 50 or lost, (ok[:3], lost)
     assert run.triggers == [], [(e.h.tick, e.text) for e in run.triggers]
+
+
+def test_rerun_shows_odometry_corrected_pose_truth_and_the_pose_errors(tmp_path):
+    from proto import viz
+    from proto.messages import EdgeEvent, RobotTruth, Uplink, float32_bin
+    from proto.stamp import Stamper
+
+    sc = load_scenario("s2")
+    scene = viz.SceneInfo.from_scenario(sc)
+    path = tmp_path / "loc.rrd"
+    rec = viz.new_recording("loc")
+    rec.save(str(path), default_blueprint=viz.default_blueprint(scene))
+    lg = viz.VizLogger(rec, scene)
+    rs, es = Stamper("loc", "r0", boot=1), Stamper("loc", "edge", boot=1)
+    for t in range(1, 4):
+        lg.log(RobotTruth(h=rs.header(t, "truth"), robot_id="r0", x_m=0.1 * t, y_m=0.0, yaw_rad=0.0,
+                          lv_mps=0.0, av_radps=0.0, collided=False, reached=False))  # fmt: skip
+        lg.log(Uplink(h=rs.header(t, "uplink"), robot_id="r0", odom_x_m=0.1 * t + 0.05 * t, odom_y_m=0.0,
+                      odom_yaw_rad=0.1, lv_mps=0.0, av_radps=0.0, imu_wz_radps=0.0, imu_ax_mps2=0.0,
+                      laser_n=360, laser=float32_bin(np.full(360, 3.5)), camera_n=0, camera=b""))  # fmt: skip
+        values = {"tick": t, "r0.x_m": 0.1 * t + 0.002, "r0.y_m": 0.0, "r0.yaw_rad": 0.0}
+        lg.log(EdgeEvent(h=es.header(t, "event"), kind="twin_instance", similarity=1.0, values=values))
+    lg.finish()
+    rec.flush()
+    rec.disconnect()
+    rows = viz.read_rrd(path)
+    assert rows["world/robots/r0/odom"].at(2, "Points2D:positions") == [pytest.approx([0.3, 0.0])]
+    assert rows["world/robots/r0/corrected"].at(2, "Points2D:positions") == [pytest.approx([0.202, 0.0])]
+    assert rows["world/robots/r0/pose"].at(2, "Points2D:positions") == [pytest.approx([0.2, 0.0])]
+    assert rows["edge/odom_error/r0"].series() == pytest.approx({1: 0.05, 2: 0.1, 3: 0.15})
+    assert rows["edge/pose_error/r0"].series() == pytest.approx({1: 0.002, 2: 0.002, 3: 0.002})
+
+
+def test_every_edit_triggers_once_within_5_ticks_of_the_first_robot_seeing_it():
+    # the test-sized subset of benchmarks/bench_localize.py's campaign (60 edits there)
+    from tests.inproc_edge import edit_campaign
+
+    sc = with_robot_count(load_scenario("s2"), 4)
+    policy, path = _policy(sc)
+    run = InProcessRun(sc, policy=policy, policy_path=path)
+    records, early = edit_campaign(run, 10, 40, seed=3)
+    assert early == []  # nothing changed yet: no trigger
+    seen = [r for r in records if r.seen_tick is not None]
+    assert len(seen) >= 8, records
+    assert all(r.caught for r in seen), [r for r in seen if not r.caught]
+    assert {r.what.split()[0] for r in records} >= {"move"}

@@ -173,6 +173,19 @@ def test_trigger_rebase_and_cooldown():
     assert tr.step(5, a0 if 5 % 2 else a1) is not None
 
 
+def test_a_move_folded_in_over_several_ticks_fires_once_with_follow_in_cooldown():
+    # the tracker moves a track half the remaining way each tick (gain 0.5): a 0.4 m move shows
+    # as 0.2, 0.3, 0.35, ... m; the first step fires, the rest must not fire again
+    steps = [0.0] * 3 + [0.4 * (1 - 0.5**k) for k in range(1, 20)]
+
+    def firings(follow: bool) -> list[int]:
+        tr = Trigger(cooldown_ticks=10, follow_in_cooldown=follow)
+        return [t for t, x in enumerate(steps) if tr.step(t, [B("A", x, 0.0)]) is not None]
+
+    assert firings(True) == [3]
+    assert firings(False) == [3, 14]  # the rest of the move, after the cooldown (as before)
+
+
 def test_trigger_validates_tolerance():
     for bad in (-0.1, 1.1, math.nan):
         with pytest.raises(ValueError):

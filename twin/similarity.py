@@ -244,6 +244,12 @@ class Trigger:
     the wall, and each such ghost appearing (or changing shape) fired the trigger again (3 extra
     triggers for one move in the e2e (c) run, 6 in another). Off-floor tracks stay in the twin
     (they do no harm to training: no robot reaches them); Module 2 just does not see them.
+
+    `follow_in_cooldown` (the edge sets it): during the cooldown after a firing the reference
+    follows D_t. Without it a move of 0.2-0.5 m fired twice: once when seen, and again right
+    after the cooldown, because the tracker had folded in only half of the move when the
+    reference was taken (gain 0.5 a tick) and the rest then left the per-obstacle IoU against
+    it below the guard (docs/detection.md, "Long runs").
     """
 
     def __init__(
@@ -257,6 +263,7 @@ class Trigger:
         per_obstacle_iou: float | None = DEFAULT_PER_OBSTACLE_IOU,
         settle_ticks: int = 0,
         floor: tuple[float, float, float, float] | None = None,
+        follow_in_cooldown: bool = False,
     ):
         if not 0.0 <= tolerance <= 1.0 or math.isnan(tolerance):
             raise ValueError(f"tolerance {tolerance!r} outside [0, 1]")
@@ -267,6 +274,7 @@ class Trigger:
         if settle_ticks < 0:
             raise ValueError(f"settle_ticks {settle_ticks!r} must be >= 0")
         self.floor = _checked_floor(floor)
+        self.follow_in_cooldown = bool(follow_in_cooldown)
         self.off_floor_ignored = 0  # confirmed tracks left out of Module 2 because off the floor
         self.per_obstacle_iou = per_obstacle_iou
         self.settle_ticks = int(settle_ticks)
@@ -319,6 +327,11 @@ class Trigger:
         worst = min((c.iou if c.kind == "kept" else 0.0 for c in ch_ref), default=1.0)
         self.last_worst_iou = worst
         if self.quiet_until_tick is not None and tick < self.quiet_until_tick:
+            if self.follow_in_cooldown:
+                # the change that fired is still being folded in (the tracker moves a track by
+                # half the remaining way each tick): the reference follows it, so the rest of one
+                # move does not fire again once the cooldown ends
+                self.reference = current
             return None
         guard = self.per_obstacle_iou is not None and worst < self.per_obstacle_iou
         if min(s_prev, s_ref) >= self.tolerance and not guard:
