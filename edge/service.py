@@ -358,6 +358,10 @@ class EdgeCore:
             )  # fmt: skip
             views = [twin_mod.LaserView(x_m, y_m, 0.0, laser)]
             twin_mod.update(twin_mod.TwinInstance(), dets, 0, views=views)
+            if self.loc_walls is not None:  # its numpy paths too (a throw-away localizer)
+                Localizer((x_m, y_m, 0.0), self.settings.localize_params).update(
+                    (x_m, y_m, 0.0), laser, self.loc_walls
+                )
 
     def ack(self, tick: int, without_robots=(), without_aps=()) -> tuple[str, Ack]:
         msg = Ack(

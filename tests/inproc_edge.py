@@ -73,6 +73,7 @@ class InProcessRun:
         self.events: list[EdgeEvent] = []
         self.poses = PoseLog()
         self.truths: dict[str, RobotTruth] = {}
+        self.uplinks: list[Uplink] = []  # the frames of the last tick
 
     @property
     def triggers(self) -> list[EdgeEvent]:
@@ -116,6 +117,7 @@ class InProcessRun:
                                 v[f"{rid}.x_m"], v[f"{rid}.y_m"], v[f"{rid}.yaw_rad"]
                             )  # fmt: skip
         self.truths = truths
+        self.uplinks = ups
         self.tick += 1
 
     def run_ticks(self, n: int) -> None:

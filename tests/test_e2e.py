@@ -232,15 +232,6 @@ SHIPPED = REPO / "scenarios" / "policies" / "s2.pt"
 MOVE_D_ACROSS = ["move", "D", "--x", "1.0", "--y", "0.0"]  # across r0's path (0, 0) -> (2, 0)
 
 
-def _s2_without_roaming(tmp_path):
-    """S2 with client-side roaming off ([rf] roam_after_s = 0, twin.link.RoamRule), as a file."""
-    text = (REPO / "scenarios" / "s2.toml").read_text()
-    text = text.replace('data = "rf/s2.csv"', f'data = "{REPO / "scenarios" / "rf" / "s2.csv"}"')
-    path = tmp_path / "s2_no_roaming.toml"
-    path.write_text(text.replace("[rf]\n", "[rf]\nroam_after_s = 0.0\n", 1))
-    return path
-
-
 def _run_with_move(
     tmp_path, move_at_tick: int, stop_after_swap: bool, scenario: str = "s2", **cfg_kw
 ) -> tuple[Run, list]:
@@ -300,17 +291,16 @@ def test_c_a_cli_move_is_detected_triggers_once_and_the_retrained_policy_is_swap
     # The mechanics, with a small untrained actor (retraining is one short trial in the twin):
     # the move is seen by the world keeper, the edge's twin notices it from the robot's sensors
     # alone, the trigger fires once, the policy retrains in the background and is swapped in.
-    # Roaming off: the untrained actor parks r0 at (0.3-0.5, 0) in front of D, where AP2 is in outage
-    # and AP1 in outage 2 ticks in 3; with roaming its radio joins AP1 and the frames that then pass
-    # make Module 2 fire again (6 triggers for one move, measured), which is not what this checks.
-    # Cause: the odometry heading drifts at rest (gyro bias), so the twin sees the far walls and
-    # shelves turn about r0; the walls' ghosts off the floor no longer count (Trigger(floor=...)),
-    # the turned shelf A still does (4 -> 2 triggers measured; docs/detection.md "Re-firing").
+    # Roaming on (S2's [rf] roam_after_s = 1 s): the untrained actor parks r0 in front of D and turns
+    # it slowly, its radio roams to AP1 and its frames pass the gate for the rest of the run. On the
+    # odometry pose the gyro bias then turned the far walls and shelf A about r0 and Module 2 fired
+    # again (6 triggers for one move); the edge localizes r0 against the map before Module 1
+    # (twin.localize, docs/detection.md "Localization"), so the one move fires once.
     run, moved = _run_with_move(
         tmp_path,
         5,
         True,
-        scenario=str(_s2_without_roaming(tmp_path)),
+        scenario="s2",
         policy=str(tiny_policy),
         steps=4000,  # an upper bound: the run ends 30 ticks after the swap
         stop_when_done=False,
