@@ -102,6 +102,7 @@ def bench(
         "frames": t.frames,
         "gate_us": 1e6 * t.gate_s / n,
         "m1_us": 1e6 * t.m1_s / n,
+        "loc_us": 1e6 * t.loc_s / max(t.loc_frames, 1),  # localization, before Module 1
         "m2_us": 1e6 * t.m2_s / n,
         "m3_us": 1e6 * t.m3_s / n,
         "frame_us": 1e6 * tick_s / n,
@@ -241,12 +242,12 @@ def main() -> None:
     print(
         f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (wall times grow with load; cpu = thread CPU time)"
     )
-    head = f"{'K':>3} {'gate':>8} {'M1':>8} {'M2':>8} {'M3':>8} {'frame':>8} {'decode':>8} {'cpu':>8} {'tick':>9} {'tick/dt':>8}"
+    head = f"{'K':>3} {'gate':>8} {'loc':>8} {'M1':>8} {'M2':>8} {'M3':>8} {'frame':>8} {'decode':>8} {'cpu':>8} {'tick':>9} {'tick/dt':>8}"
     print(head)
-    print(f"{'':>3} {'us':>8} {'us':>8} {'us':>8} {'us':>8} {'us':>8} {'us':>8} {'ms':>9} {'':>8}")
+    print(f"{'':>3} {'us':>8} {'us':>8} {'us':>8} {'us':>8} {'us':>8} {'us':>8} {'us':>8} {'ms':>9} {'':>8}")
     for k, r in zip(args.robots, rows, strict=True):
         print(
-            f"{k:>3} {r['gate_us']:8.1f} {r['m1_us']:8.1f} {r['m2_us']:8.1f} {r['m3_us']:8.1f} "
+            f"{k:>3} {r['gate_us']:8.1f} {r['loc_us']:8.1f} {r['m1_us']:8.1f} {r['m2_us']:8.1f} {r['m3_us']:8.1f} "
             f"{r['frame_us']:8.1f} {r['decode_us']:8.1f} {r['frame_cpu_us']:8.1f} {r['tick_ms']:9.3f} {r['tick_ms'] / dt_ms:8.4f}"
         )
     base = rows[0]

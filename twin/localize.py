@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -75,6 +75,7 @@ class LocalizeParams:
     grid_m: float = 0.05  # likelihood field of the global search
     sigma_hit_m: float = 0.05
     search_radius_m: float = 1.0  # first search window (grows by this per lost frame)
+    search_max_radius_m: float = 6.0
     search_step_m: float = 0.10
     search_yaw_step_rad: float = math.radians(10.0)
     search_beams: int = 24
@@ -144,7 +145,7 @@ class LocalMap:
         cell = np.round((self.points - lo) / g).astype(np.intp)
         owner = np.full(shape, -1, dtype=np.int32)
         owner[cell[:, 0], cell[:, 1]] = np.arange(self.points.shape[0], dtype=np.int32)
-        _, (ix, iy) = distance_transform_edt(owner < 0, return_indices=True)
+        ix, iy = distance_transform_edt(owner < 0, return_distances=False, return_indices=True)
         self._nn = owner[ix, iy]
         self._nn_origin = (float(lo[0]), float(lo[1]), g)
 
@@ -387,13 +388,14 @@ def search(
     radius_m: float,
     lmap: LocalMap,
     params: LocalizeParams = DEFAULT_PARAMS,
-) -> tuple[list[tuple[float, float, float]], int]:
+) -> tuple[list[tuple[float, float, float]], int, float]:
     """Candidate poses within `radius_m` of `around` (on the floor, every yaw), scored by the
-    likelihood field: the best `search_refine` distinct ones, best first, and how many were scored."""
+    likelihood field: the best `search_refine` distinct ones, best first, how many were scored,
+    and the position step used (it grows with the window to keep within `max_candidates`)."""
     p = params
     field, ox, oy = lmap.field()
     if pts.shape[0] == 0:
-        return [], 0
+        return [], 0, p.search_step_m
     k = min(p.search_beams, pts.shape[0])
     sel = pts[np.linspace(0, pts.shape[0] - 1, k).round().astype(np.intp)]
     yaws = np.arange(-math.pi, math.pi, p.search_yaw_step_rad)
@@ -409,7 +411,7 @@ def search(
             break
         step *= 1.5
     if cx.size == 0:
-        return [], 0
+        return [], 0, step
     c, s = np.cos(yaws), np.sin(yaws)  # (Y,)
     # beam end points for every (position, yaw, beam): (P, Y, K)
     bx = c[:, None] * sel[None, :, 0] - s[:, None] * sel[None, :, 1]  # (Y, K)
@@ -434,7 +436,7 @@ def search(
             out.append(cand)
             if len(out) >= p.search_refine:
                 break
-    return out, int(cx.size * yaws.size)
+    return out, int(cx.size * yaws.size), step
 
 
 class Localizer:
@@ -500,14 +502,19 @@ class Localizer:
     def _recover(self, pts: np.ndarray, prior: tuple[float, float, float]) -> LocalizeResult:
         p = self.params
         self.lost_frames += 1
-        radius = p.search_radius_m * self.lost_frames
+        # the window widens frame by frame, up to `search_max_radius_m`, then stays (a large floor
+        # searched at once would need steps too coarse for ICP to converge from)
+        radius = min(p.search_radius_m * self.lost_frames, p.search_max_radius_m)
         lmap = self._map
         assert lmap is not None
-        cands, scored = search(pts, prior, radius, lmap, p)
+        cands, scored, step = search(pts, prior, radius, lmap, p)
         need = max(p.min_inliers, p.accept_ratio * self.baseline)
         best: tuple[tuple[float, float, float], int] | None = None
+        # a candidate is within half a step of its pose: associate that far while refining it
+        wide = replace(p, max_corr_m=max(p.max_corr_m, step))
         for cand in [prior, *cands]:
-            est, inl = match(pts, cand, lmap, p, prior_weight=False)
+            est, _ = match(pts, cand, lmap, wide, prior_weight=False)
+            est, inl = match(pts, est, lmap, p, prior_weight=False)
             if inl < need:
                 continue
             if best is None or inl > best[1] * 1.05:
