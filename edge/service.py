@@ -950,6 +950,8 @@ class EdgeCore:
         )
         values = {"tick": tick, "s_previous": fired.s_previous, "s_reference": fired.s_reference}
         if self._first_tick is None or tick < self._first_tick + s.trigger_warmup_ticks:
+            # the twin being built is no change to settle: a move right after it must fire
+            self.trigger.end_cooldown()
             return [
                 self.event(
                     tick,

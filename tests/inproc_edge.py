@@ -167,6 +167,13 @@ class EditRecord:
         return self.seen_tick <= self.triggers[0] <= self.seen_tick + 5
 
 
+# Shelves closer than this are not generated: Module 1 groups returns less than 0.12 m apart
+# (`DetectParams.gap_min_m`) into one object, so two shelves nearly touching are one box from some
+# viewpoints and two from others, and the twin's boxes change as the robots drive by (triggers
+# with nothing moved). A TurtleBot (0.21 m wide) needs more room than that to pass anyway.
+SHELF_GAP_M = 0.3
+
+
 def _frame_differs(a, b, tol_m: float = 0.05, rays: int = 3) -> bool:
     import numpy as np
 
@@ -241,6 +248,14 @@ def edit_campaign(run: InProcessRun, edits: int, every_ticks: int, seed: int, wa
                     for t in run.truths.values()
                 ):
                     continue  # keep clear of the robots (a shelf dropped on one traps it)
+                if cx is not None and any(
+                    max(abs(cx - o.cx_m) - (0.28 + o.w_m / 2), 0.0) ** 2
+                    + max(abs(cy - o.cy_m) - (0.385 + o.h_m / 2), 0.0) ** 2
+                    < SHELF_GAP_M**2
+                    for o in boxes
+                    if o.id != oid
+                ):
+                    continue  # an aisle between shelves (see SHELF_GAP_M)
                 run.edit(str(op), oid, cx, cy)
                 what = f"{op} {oid}" + (f" to ({cx:.2f}, {cy:.2f})" if cx is not None else "")
                 break

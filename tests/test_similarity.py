@@ -184,6 +184,15 @@ def test_a_move_folded_in_over_several_ticks_fires_once_with_follow_in_cooldown(
 
     assert firings(True) == [3]
     assert firings(False) == [3, 14]  # the rest of the move, after the cooldown (as before)
+    # a move whose new box is a new track: it appears, the old track vanishes two ticks later
+    tr = Trigger(cooldown_ticks=10, follow_in_cooldown=True)
+    far = [B("C", 3.0, 0.0)]
+    seq = [[B("A", 0.0, 0.0)]] * 3 + [[B("A", 0.0, 0.0), B("N", 0.7, 0.0)]] * 2 + [[B("N", 0.7, 0.0)]] * 3
+    assert [t for t, inst in enumerate(seq) if tr.step(t, inst + far) is not None] == [3]
+    # ... while a change elsewhere during that cooldown still fires at once
+    assert tr.step(8, [B("N", 0.7, 0.0), B("C", 3.4, 0.0)]) is not None
+    tr.end_cooldown()
+    assert tr.quiet_until_tick is None
 
 
 def test_trigger_validates_tolerance():

@@ -245,11 +245,15 @@ class Trigger:
     triggers for one move in the e2e (c) run, 6 in another). Off-floor tracks stay in the twin
     (they do no harm to training: no robot reaches them); Module 2 just does not see them.
 
-    `follow_in_cooldown` (the edge sets it): during the cooldown after a firing the reference
-    follows D_t. Without it a move of 0.2-0.5 m fired twice: once when seen, and again right
-    after the cooldown, because the tracker had folded in only half of the move when the
-    reference was taken (gain 0.5 a tick) and the rest then left the per-obstacle IoU against
-    it below the guard (docs/detection.md, "Long runs").
+    `follow_in_cooldown` (the edge sets it): during the cooldown after a firing, the obstacles
+    near what changed (within `settle_m` of the changed boxes, before or after) are followed:
+    the reference and the previous instance take their boxes from D_t, so the rest of the same
+    change does not fire again; a change anywhere else fires at once, cooldown or not. Without it
+    a move of 0.2-0.5 m fired twice: once when seen, and again right after the cooldown, because
+    the tracker had folded in only half of the move when the reference was taken (gain 0.5 a
+    tick) and the rest then left the per-obstacle IoU against it below the guard; and a move
+    whose new box is a new track fired for the old track vanishing a few ticks after the new
+    one appeared (docs/detection.md, "Long runs").
     """
 
     def __init__(
@@ -264,6 +268,7 @@ class Trigger:
         settle_ticks: int = 0,
         floor: tuple[float, float, float, float] | None = None,
         follow_in_cooldown: bool = False,
+        settle_m: float = 1.0,
     ):
         if not 0.0 <= tolerance <= 1.0 or math.isnan(tolerance):
             raise ValueError(f"tolerance {tolerance!r} outside [0, 1]")
@@ -275,6 +280,8 @@ class Trigger:
             raise ValueError(f"settle_ticks {settle_ticks!r} must be >= 0")
         self.floor = _checked_floor(floor)
         self.follow_in_cooldown = bool(follow_in_cooldown)
+        self.settle_m = float(settle_m)
+        self._settle_boxes: list[tuple[float, float, float, float]] = []  # what the firing changed
         self.off_floor_ignored = 0  # confirmed tracks left out of Module 2 because off the floor
         self.per_obstacle_iou = per_obstacle_iou
         self.settle_ticks = int(settle_ticks)
@@ -289,6 +296,12 @@ class Trigger:
         self.last_s_previous = 1.0
         self.last_s_reference = 1.0
         self.last_worst_iou = 1.0  # lowest per-obstacle IoU against the reference (appear/vanish: 0)
+
+    def end_cooldown(self) -> None:
+        """Forget the last firing's cooldown (the edge calls it after a firing that only rebased
+        the reference while the twin was being built: nothing to settle)."""
+        self.quiet_until_tick = None
+        self._settle_boxes = []
 
     def rebase(self, reference: Sequence[IdBoxLike]) -> None:
         """The policy now in use was trained on `reference` (its obstacles on the floor)."""
@@ -306,6 +319,23 @@ class Trigger:
         x0, x1, y0, y1 = self.floor
         return tuple(o for o in instance if x0 < o.cx_m < x1 and y0 < o.cy_m < y1)
 
+    def _settle(self, inst: Sequence[IdBoxLike], current: Sequence[IdBoxLike]) -> tuple[IdBoxLike, ...]:
+        """`inst` with the obstacles near the last firing's change taken from `current` (those of
+        `inst` near it dropped, those of `current` near it added). The region is what the firing
+        changed, before and after; it does not grow (a chain of neighbours would swallow a floor)."""
+
+        def near(o: IdBoxLike) -> bool:
+            for cx, cy, hw, hh in self._settle_boxes:
+                gx = max(abs(o.cx_m - cx) - hw - o.w_m / 2, 0.0)
+                gy = max(abs(o.cy_m - cy) - hh - o.h_m / 2, 0.0)
+                if gx * gx + gy * gy <= self.settle_m * self.settle_m:
+                    return True
+            return False
+
+        taken = [o for o in current if near(o)]
+        ids = {o.id for o in taken}
+        return tuple(o for o in inst if o.id not in ids and not near(o)) + tuple(taken)
+
     def step(self, tick: int, instance: Sequence[IdBoxLike]) -> TriggerEvent | None:
         """Feed D_t; returns an event when a policy update should start."""
         current = self.on_floor(instance)
@@ -318,6 +348,9 @@ class Trigger:
         if self.reference is None:
             self.reference = current  # the first instance is what the initial policy sees
         prev = current if self.previous is None else self.previous
+        quiet = self.quiet_until_tick is not None and tick < self.quiet_until_tick
+        if quiet and self.follow_in_cooldown:
+            self.reference, prev = self._settle(self.reference, current), self._settle(prev, current)
         ch_prev = compare(prev, current)
         ch_ref = compare(self.reference, current)
         s_prev = similarity_from_changes(ch_prev, self.form)
@@ -326,12 +359,7 @@ class Trigger:
         self.last_s_previous, self.last_s_reference = s_prev, s_ref
         worst = min((c.iou if c.kind == "kept" else 0.0 for c in ch_ref), default=1.0)
         self.last_worst_iou = worst
-        if self.quiet_until_tick is not None and tick < self.quiet_until_tick:
-            if self.follow_in_cooldown:
-                # the change that fired is still being folded in (the tracker moves a track by
-                # half the remaining way each tick): the reference follows it, so the rest of one
-                # move does not fire again once the cooldown ends
-                self.reference = current
+        if quiet and not self.follow_in_cooldown:
             return None
         guard = self.per_obstacle_iou is not None and worst < self.per_obstacle_iou
         if min(s_prev, s_ref) >= self.tolerance and not guard:
@@ -340,6 +368,12 @@ class Trigger:
         appeared, vanished, moved = _changes_summary(
             ch_ref if against == "reference" else ch_prev, self.moved_iou
         )
+        if self.follow_in_cooldown:
+            changed = {c.id for c in (*ch_ref, *ch_prev) if c.kind != "kept" or c.iou < self.moved_iou}
+            boxes = [o for o in (*self.reference, *prev, *current) if o.id in changed]
+            if not quiet:
+                self._settle_boxes = []
+            self._settle_boxes += [(o.cx_m, o.cy_m, o.w_m / 2, o.h_m / 2) for o in boxes]
         self.reference = current
         self.quiet_until_tick = tick + self.cooldown_ticks + 1 if self.cooldown_ticks else None
         return TriggerEvent(
