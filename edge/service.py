@@ -149,8 +149,13 @@ class EdgeSettings:
     # before.
     localize: bool = True
     localize_params: LocalizeParams = LocalizeParams()
-    # static twin obstacles for the localization map: confirmed at full confidence, seen this
-    # often, refreshed every `localize_map_every_ticks`
+    # The twin's static obstacles in the localization map (confirmed at full confidence, seen
+    # `localize_min_hits` times, refreshed every `localize_map_every_ticks`). Off by default,
+    # measured: on the warehouse (4 robots, 300 ticks) the corrected pose's p99 error was 7.6 cm
+    # with them and 0.8 cm with the walls alone (a rack's box comes from the poses that built it
+    # and its ends from the size prior, so it drifts with them and pulls along the aisle); on S2
+    # the walls are always in view.
+    localize_twin_boxes: bool = False
     localize_min_hits: int = 10
     localize_map_every_ticks: int = 10
     # Module 1 masks a robot whose newest frame is n ticks old with its radius grown by
@@ -813,6 +818,8 @@ class EdgeCore:
         only jitters does not rebuild it)."""
         assert self.loc_walls is not None
         self._loc_map_tick = tick
+        if not self.settings.localize_twin_boxes:
+            return
         keep = self.trigger.on_floor(
             [
                 t

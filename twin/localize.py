@@ -4,7 +4,8 @@ Why: the robot reports a pose integrated from wheels and gyro (twin.odometry), w
 with the gyro bias even at rest. Module 1 boxes obstacles at that pose, so a drifted heading turns
 the real shelves about the robot and Module 2 reads that as a move (docs/detection.md). A real
 TurtleBot3 runs AMCL against the map; the edge has the map too: the walls (Sec. 4.1, known in
-advance) and the twin's own static obstacles.
+advance) and, if wanted, the twin's own static obstacles (`LocalMap.with_boxes`; the edge leaves
+them out by default, docs/detection.md "Localization").
 
 Method (chosen by measurement, docs/detection.md "Localization"): scan-to-map matching.
 - The map: the walls sampled every `sample_m` with their normals, the nearest sample of every cell
