@@ -14,7 +14,7 @@ import time
 
 from ap_emulator.core import DEFAULT_ACK_TIMEOUT_S, ApConfigError, ApCore
 from ap_emulator.service import serve
-from proto import runtime
+from proto import acl, runtime
 from proto.stamp import Stamper
 from twin.rfdata import RfDataError
 from twin.scenario import ScenarioError, load_scenario, with_robot_count
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.robots < 1:
                 raise ApConfigError(f"--robots {args.robots}: need at least one robot")
             scenario = with_robot_count(scenario, args.robots)
-        opts = runtime.options_from_args(args)
+        opts = runtime.options_from_args(args, user=acl.user_for("ap", args.ap))
         stamper = Stamper(args.run, args.ap, time.time_ns())
         core = ApCore(
             scenario,
@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ap_emulator: {first}", file=sys.stderr)
         return 2
     stop = runtime.stop_on_signals()
+    rejects = runtime.Rejects()
     try:
         with runtime.open_session(opts) as session:
             serve(
@@ -75,11 +76,13 @@ def main(argv: list[str] | None = None) -> int:
                 log,
                 ready=lambda: print(f"ap {args.ap} ready", flush=True),
                 truth_relay=args.truth_relay,
+                rejects=rejects,
             )
     except Exception as exc:  # noqa: BLE001 - zenoh's errors (no router) end the process cleanly
         print(f"ap_emulator: zenoh: {exc}", file=sys.stderr)
         return 1
     print(f"ap {args.ap} stopped: {dict(sorted(core.counters.counts.items()))}", flush=True)
+    print(rejects.report_line(f"ap {args.ap}"), flush=True)
     return 0
 
 

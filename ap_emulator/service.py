@@ -26,8 +26,14 @@ from ap_emulator.core import ApCore
 from proto import keys, runtime
 from proto.codec import ProtoError, decode, encode
 from proto.messages import Ack, Clock, RobotTruth, TruthBatch, WorldLayout
+from proto.stamp import Freshness, LayoutRevisions, clock_tick_window, tick_window
 
 MAX_LOGGED_PER_REASON = 5
+# ApCore's counters that are refused input (it also counts links, updates and partial acks)
+CORE_REJECTS = tuple(
+    f"truth_{r}"
+    for r in ("foreign_run", "future_boot", "stale_seq", "stale_boot", "seq_window", "stale_tick", "unknown_ap")
+)
 WORLD_QUERY_TIMEOUT_S = 2.0
 # Longest block on the inbox with nothing arriving: bounds how late a stop or an ack timeout
 # (ApCore.due, a wall-clock rule) is seen.
@@ -44,6 +50,11 @@ class _Loop:
     def __post_init__(self) -> None:
         self.publishers: dict[str, zenoh.Publisher] = {}
         self.logged: dict[str, int] = {}
+        # every refused input by (key kind, reason), reported at exit for the run summary
+        self.rejects = runtime.Rejects()
+        self.clock_fresh = Freshness(self.core.run)
+        self.layouts = LayoutRevisions()
+        self.layout_query = None  # an asynchronous ask for the keeper's layout (after a gap)
 
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self.publishers.get(key)
@@ -52,8 +63,9 @@ class _Loop:
             self.publishers[key] = pub
         return pub
 
-    def bad(self, reason: str, key: str, exc: Exception) -> None:
+    def bad(self, reason: str, key: str, exc: Exception | str) -> None:
         self.core.counters.add(reason)
+        self.rejects.add(runtime.kind_of(key), reason)
         n = self.logged.get(reason, 0)
         if n < MAX_LOGGED_PER_REASON:
             self.log.warning(
@@ -87,17 +99,29 @@ class _Loop:
             self.on_truth_msg(truth, key)
 
     def on_truth_msg(self, truth: RobotTruth, key: str) -> None:
+        reason = tick_window(truth.h.tick, self.core.clock_tick)
+        if reason is not None:  # e.g. tick 2^62: it would hold a batch open for a tick that never comes
+            self.bad("truth_tick_window", key, f"{truth.robot_id} tick {truth.h.tick}")
+            return
         try:
             self.core.handle_truth(truth, self.now())  # kept for the tick's batch (`publish_due`)
         except ValueError as exc:  # a frame the rules refuse must not end the AP
             self.bad("refused_truth", key, exc)
 
-    def on_world(self, payload: bytes, key: str) -> None:
+    def on_world(self, payload: bytes, key: str, answered: bool = False) -> None:
         try:
             layout = decode(WorldLayout, payload)
         except ProtoError as exc:
             self.bad("malformed_world", key, exc)
             return
+        reason = self.layouts.accept(layout, answered=answered)
+        if reason is not None:  # only the keeper's next revision (proto.stamp.LayoutRevisions)
+            self.bad(f"world_{reason}", key, f"revision {layout.revision} from {layout.h.sender}")
+            if self.layouts.needs_query and self.layout_query is None:
+                self.layout_query = self.session.get(keys.world(self.core.run), timeout=WORLD_QUERY_TIMEOUT_S)
+            return
+        if answered or (self.core.revision is not None and layout.revision <= self.core.revision):
+            self.core.revision = None  # the keeper's word (its answer, or it restarted)
         try:
             changed = self.core.handle_world(layout)
         except ValueError as exc:
@@ -112,10 +136,29 @@ class _Loop:
             )
 
     def on_clock(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
         try:
-            self.core.handle_clock(decode(Clock, sample.payload.to_bytes()))
+            clock = decode(Clock, sample.payload.to_bytes())
         except ProtoError as exc:
-            self.bad("malformed_clock", str(sample.key_expr), exc)
+            self.bad("malformed_clock", key, exc)
+            return
+        reason = self.clock_fresh.check(clock.h, "clock") or (
+            None if clock.stop else clock_tick_window(clock.h.tick, self.core.clock_tick)
+        )
+        if reason is not None:
+            self.bad(f"clock_{reason}", key, f"tick {clock.h.tick} boot {clock.h.boot}")
+            return
+        self.core.handle_clock(clock)
+
+    def drain_layout_query(self) -> None:
+        if self.layout_query is None:
+            return
+        try:
+            while (reply := self.layout_query.try_recv()) is not None:
+                if reply.ok is not None:
+                    self.on_world(reply.ok.payload.to_bytes(), str(reply.ok.key_expr), answered=True)
+        except zenoh.ZError:  # the query is over
+            self.layout_query = None
 
     def on_alive(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -149,7 +192,7 @@ class _Loop:
         for reply in replies:
             if reply.ok is None:
                 continue
-            self.on_world(reply.ok.payload.to_bytes(), key)
+            self.on_world(reply.ok.payload.to_bytes(), key, answered=True)
         if not replies:
             self.log.info("no world keeper answered; the scenario layout stands until an update")
 
@@ -162,9 +205,12 @@ def serve(
     ready: Callable[[], None] = lambda: None,
     now: Callable[[], float] = time.monotonic,
     truth_relay: bool = False,
+    rejects: runtime.Rejects | None = None,
 ) -> None:
     """Run the AP until `stop` is set; every zenoh entity is undeclared on the way out.
-    `truth_relay`: read the robots' truth from the lockstep clock's TruthBatch (one a tick)."""
+    `truth_relay`: read the robots' truth from the lockstep clock's TruthBatch (one a tick).
+    `rejects`: receives every refused input's count on the way out."""
+    rejects = rejects if rejects is not None else runtime.Rejects()
     run = core.run
     loop = _Loop(session, core, log, now)
     inbox = runtime.Inbox()
@@ -182,6 +228,7 @@ def serve(
             for sample in runtime.drain(world_sub):
                 busy = True
                 loop.on_world(sample.payload.to_bytes(), str(sample.key_expr))
+            loop.drain_layout_query()
             for sample in runtime.drain(clock_sub):
                 loop.on_clock(sample)
             for sample in runtime.drain(alive_sub):
@@ -195,6 +242,8 @@ def serve(
                 inbox.wait(MAX_WAIT_S)
     finally:
         token.undeclare()
+        rejects.counts.update(loop.rejects.counts)
+        rejects.absorb(core.counters.counts, CORE_REJECTS)
         if dropped := inbox.dropped():
             log.warning("inbox overflow, oldest dropped: %s", dropped)
         inbox.close()

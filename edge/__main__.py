@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     stop = runtime.stop_on_signals()
     try:
-        opts = runtime.options_from_args(args)
+        opts = runtime.options_from_args(args, user="edge")  # proto.acl: the edge's Zenoh user
     except ValueError as exc:
         print(f"edge: {exc}", file=sys.stderr)
         return 2

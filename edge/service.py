@@ -1004,6 +1004,10 @@ class EdgeService:
         self.live_aps: set[str] = set(core.ap_ids)  # assumed up until a token says otherwise
         self._ap_dead: set[str] = set()
         self.malformed = 0
+        # header rules and reject counts (docs/architecture.md "Header rules"), reported at exit
+        from proto.runtime import Rejects
+
+        self.rejects = Rejects(log)
         self.stopped_by_clock = False
         self._dt_warned = False
         self._clock_sub: Any = None
@@ -1048,6 +1052,10 @@ class EdgeService:
             return decode(cls, sample.payload.to_bytes(), robot_id=parsed.robot_id, ap_id=parsed.ap_id)
         except (ProtoError, keys.KeyExprError) as exc:
             self.malformed += 1
+            from proto.runtime import kind_of
+
+            if self.rejects.add(kind_of(key), "malformed") > self.rejects.LOGGED:
+                return None  # counted; a broken or fuzzing sender must not flood the event key
             self.publish(
                 [self.core.error(max(tick_hint, 0), f"malformed frame on {key}: {exc}", cause="malformed")]
             )
@@ -1092,12 +1100,12 @@ class EdgeService:
                 for sample in runtime.drain(subs["link"]):
                     got = True
                     batch = self._decode(sample, LinkBatch, tick_hint)
-                    if batch is not None:
+                    if batch is not None and self._in_window(batch.h.tick, "links", tick_hint):
                         self.publish(core.on_links(batch))
                 for sample in runtime.drain(subs["uplink"]):
                     got = True
                     up = self._decode(sample, Uplink, tick_hint)
-                    if up is not None:
+                    if up is not None and self._in_window(up.h.tick, "uplink", tick_hint):
                         self.publish(core.on_uplink(up))
                 # between ticks: swap in retrained weights, announce retrains
                 held = current is not None and core.holding(current.h.tick)
@@ -1185,7 +1193,17 @@ class EdgeService:
             for p in self._pubs.values():
                 p.undeclare()
             self.out(f"edge stopped: {summary}")
+            self.out(self.rejects.report_line("edge"))
         return 0
+
+    def _in_window(self, tick: int, kind: str, current: int) -> bool:
+        """A frame's tick within TICK_WINDOW of the clock's (proto.stamp.tick_window), else counted."""
+        from proto.stamp import tick_window
+
+        reason = tick_window(tick, current)
+        if reason is not None:
+            self.rejects.add(kind, reason, f"tick {tick}")
+        return reason is None
 
     def _drain_clocks(self, clocks: list[Clock], tick_hint: int) -> bool:
         """Move waiting Clock messages into `clocks` (fresh ones only); True if any sample came."""
@@ -1198,9 +1216,15 @@ class EdgeService:
             c = self._decode(sample, Clock, tick_hint)
             if c is None:
                 continue
-            reason = self.clock_fresh.check(c.h, "clock")
+            from proto.stamp import clock_tick_window
+
+            newest = clocks[-1].h.tick if clocks else core.last_tick
+            reason = self.clock_fresh.check(c.h, "clock") or (
+                None if c.stop else clock_tick_window(c.h.tick, newest)
+            )
             if reason is not None:
                 core.errors[f"clock_{reason}"] = core.errors.get(f"clock_{reason}", 0) + 1
+                self.rejects.add("clock", reason, f"tick {c.h.tick} boot {c.h.boot}")
                 continue
             if not self._dt_warned and abs(c.dt_s - core.dt_s) > 1e-9:
                 self._dt_warned = True

@@ -16,23 +16,93 @@ import argparse
 import json
 import logging
 import os
+import secrets
 import signal
+import tempfile
 import threading
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from proto import keys
+from proto import acl, keys
+from proto.codec import MAX_FRAME_BYTES
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
+# Zenoh's own bound on one reassembled message (transport/link/rx/max_message_size, 1 GiB by
+# default): a bigger message is dropped by Zenoh before any Python code sees it (a 10 MB frame
+# left every child ~50 MB larger). Our codec refuses anything above MAX_FRAME_BYTES anyway; the
+# headroom is Zenoh's own framing.
+MAX_MESSAGE_BYTES = MAX_FRAME_BYTES + (64 << 10)
 
 log = logging.getLogger("darwin.runtime")
+
+
+class CredentialsError(ValueError):
+    """A credentials file is missing, unreadable or lacks a user; the message names the file."""
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """One run's Zenoh users and their passwords (`proto.acl`); a file of them is mode 0600."""
+
+    run: str
+    users: dict[str, str]  # user -> password
+    path: Path | None = None
+
+    def password(self, user: str) -> str:
+        try:
+            return self.users[user]
+        except KeyError:
+            where = self.path or "the credentials"
+            raise CredentialsError(f"{where}: no credentials for user {user!r} (has {sorted(self.users)})") from None
+
+
+def generate_credentials(run: str, users: list[str]) -> Credentials:
+    """Fresh random passwords (128 bits each) for every user of a run."""
+    keys.check_id("run id", run)
+    return Credentials(run, {u: secrets.token_urlsafe(16) for u in users})
+
+
+def write_credentials(path: Path, creds: Credentials, users: list[str] | None = None) -> Path:
+    """Write the run's credentials (or only `users`' entries) as JSON, mode 0600 from the start:
+    the file never exists with looser permissions, even for an instant."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    chosen = {u: creds.users[u] for u in (users if users is not None else sorted(creds.users))}
+    text = json.dumps({"run": creds.run, "users": chosen}, indent=1) + "\n"
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".cred")  # mkstemp: 0600
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_credentials(path: Path) -> Credentials:
+    """Read a credentials file; CredentialsError (one line, naming the file) if it is unusable."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CredentialsError(f"{path}: no such credentials file") from None
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise CredentialsError(f"{path}: not a readable credentials file: {str(exc).splitlines()[0]}") from None
+    users = doc.get("users") if isinstance(doc, dict) else None
+    run = doc.get("run") if isinstance(doc, dict) else None
+    if not isinstance(run, str) or not isinstance(users, dict) or not all(
+        isinstance(u, str) and isinstance(pw, str) and u and pw and ":" not in u for u, pw in users.items()
+    ):
+        raise CredentialsError(f'{path}: expected {{"run": ID, "users": {{USER: PASSWORD, ...}}}}')
+    return Credentials(run, dict(users), path)
 
 
 @dataclass(frozen=True)
@@ -42,6 +112,12 @@ class ZenohOptions:
     listen: tuple[str, ...] = ()
     config_file: Path | None = None  # JSON5 zenoh config; flags given explicitly override it
     multicast_scouting: bool = False
+    # usrpwd authentication as this user (a client of a router with access control)
+    user: str | None = None
+    password: str | None = None
+    # a router: admit only these users and enforce the run's roles (proto.acl)
+    acl: Credentials | None = None
+    max_message_bytes: int = MAX_MESSAGE_BYTES
 
 
 def zenoh_config(opts: ZenohOptions) -> zenoh.Config:
@@ -65,13 +141,37 @@ def zenoh_config(opts: ZenohOptions) -> zenoh.Config:
     if opts.mode == "client":
         # A client that cannot reach its router should fail fast, not retry for ever.
         config.insert_json5("connect/timeout_ms", json.dumps(3000))
+    config.insert_json5("transport/link/rx/max_message_size", json.dumps(int(opts.max_message_bytes)))
+    if opts.user is not None:
+        if opts.password is None:
+            raise ValueError(f"zenoh user {opts.user!r} without a password")
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(opts.user))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(opts.password))
+    if opts.acl is not None:
+        if opts.mode != "router":
+            raise ValueError("access control is enforced by a router: use mode router")
+        config.insert_json5("access_control", json.dumps(acl.access_control(opts.acl.run, opts.acl.users)))
     return config
 
 
 @contextmanager
 def open_session(opts: ZenohOptions) -> Iterator[zenoh.Session]:
-    """Open a session and always close it (an unclosed session hangs the process at exit)."""
-    session = zenoh.open(zenoh_config(opts))
+    """Open a session and always close it (an unclosed session hangs the process at exit).
+
+    A router with `opts.acl` reads its users from a dictionary file (Zenoh's usrpwd takes only a
+    file): written 0600 in a private temporary directory and removed once the session is open
+    (Zenoh reads it while opening)."""
+    config = zenoh_config(opts)
+    if opts.acl is None:
+        session = zenoh.open(config)
+    else:
+        with tempfile.TemporaryDirectory(prefix="darwin-auth-") as tmp:  # 0700
+            dictionary = Path(tmp) / "users.txt"
+            fd = os.open(dictionary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w") as f:
+                f.write("".join(f"{u}:{pw}\n" for u, pw in sorted(opts.acl.users.items())))
+            config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary)))
+            session = zenoh.open(config)
     try:
         yield session
     finally:
@@ -91,16 +191,35 @@ def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str = "clie
     )
     g.add_argument("--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on, repeatable")
     g.add_argument("--zenoh-config", type=Path, metavar="FILE", help="JSON5 zenoh config; flags override it")
+    g.add_argument(
+        "--credentials",
+        type=Path,
+        metavar="FILE",
+        help="the run's credentials (darwin up writes runs/<run>/credentials.json): authenticate as "
+        "this process's role; a router enforces the run's roles",
+    )
 
 
-def options_from_args(args: argparse.Namespace) -> ZenohOptions:
+def options_from_args(args: argparse.Namespace, user: str | None = None) -> ZenohOptions:
+    """The shared flags as options. `user`: this process's Zenoh user (`proto.acl.user_for`),
+    whose password `--credentials` gives; a router given `--credentials` enforces the roles.
+    CredentialsError names the file if it is unusable."""
     connect = tuple(args.connect or ())
     listen = tuple(args.listen or ())
     if not connect and not listen and args.mode != "router":
         connect = (DEFAULT_ENDPOINT,)
     if args.mode == "router" and not listen:
         listen = (DEFAULT_ENDPOINT,)
-    return ZenohOptions(mode=args.mode, connect=connect, listen=listen, config_file=args.zenoh_config)
+    opts = ZenohOptions(mode=args.mode, connect=connect, listen=listen, config_file=args.zenoh_config)
+    path = getattr(args, "credentials", None)
+    if path is None:
+        return opts
+    creds = load_credentials(path)
+    if args.mode == "router":
+        return replace(opts, acl=creds)
+    if user is None:
+        raise CredentialsError(f"{path}: this process has no Zenoh user")
+    return replace(opts, user=user, password=creds.password(user))
 
 
 def add_run_args(parser: argparse.ArgumentParser) -> None:
@@ -311,6 +430,76 @@ class Counters:
 
     def get(self, reason: str) -> int:
         return self.counts.get(reason, 0)
+
+
+class Rejects:
+    """Every input a process refused, counted by (key kind, reason) in a `collections.Counter`.
+
+    Kinds are `keys.parse` kinds (clock, cmd, truth, uplink, links, world, ...), reasons the
+    codec's or the header rules' (`malformed`, `stale_seq`, `future_boot`, `tick_window`,
+    `not_next_revision`, ...). Logged for the first few of each pair and then every 100th, so a
+    fuzzing or broken sender cannot flood the log; reported at exit on one stdout line
+    (`report_line`) that the launcher collects into the run summary."""
+
+    LOGGED = 5
+
+    def __init__(self, log: logging.Logger | None = None) -> None:
+        self.counts: Counter[tuple[str, str]] = Counter()
+        self.log = log
+
+    def add(self, kind: str, reason: str, detail: object = "", n: int = 1) -> int:
+        self.counts[(kind, reason)] += n
+        total = self.counts[(kind, reason)]
+        if self.log is not None and (total <= self.LOGGED or total % 100 == 0):
+            self.log.warning("refused %s frame (%s #%d)%s", kind, reason, total, f": {detail}" if detail else "")
+        return total
+
+    def get(self, kind: str, reason: str) -> int:
+        return self.counts[(kind, reason)]
+
+    def absorb(self, counters: dict[str, int], names: tuple[str, ...]) -> None:
+        """Take a core's own reject counters (`"truth_stale_seq"` -> kind truth, reason stale_seq),
+        the `names` of them that are rejects (the cores also count things that are not)."""
+        for name in names:
+            if counters.get(name):
+                kind, _, reason = name.partition("_")
+                self.counts[(kind, reason)] += counters[name]
+
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def as_dict(self) -> dict[str, int]:
+        """`{"kind/reason": n}`, sorted."""
+        return {f"{k}/{r}": n for (k, r), n in sorted(self.counts.items())}
+
+    def report_line(self, who: str) -> str:
+        return f"{REJECTS_PREFIX}{json.dumps({'who': who, 'rejects': self.as_dict()})}"
+
+
+# A child's last stdout line before it exits: `darwin-rejects {"who": ..., "rejects": {...}}`.
+REJECTS_PREFIX = "darwin-rejects "
+
+
+def parse_rejects(line: str) -> dict[str, int] | None:
+    """The counts of a `Rejects.report_line`, or None if `line` is not one (or is malformed)."""
+    if not line.startswith(REJECTS_PREFIX):
+        return None
+    try:
+        doc = json.loads(line[len(REJECTS_PREFIX) :])
+        counts = doc["rejects"]
+    except (ValueError, KeyError, TypeError):
+        return None
+    if not isinstance(counts, dict):
+        return None
+    return {str(k): int(v) for k, v in counts.items() if isinstance(v, int) and not isinstance(v, bool)}
+
+
+def kind_of(key: str) -> str:
+    """The key kind for counting a reject (`keys.parse`), or "other" for a key we cannot parse."""
+    try:
+        return keys.parse(key).kind
+    except keys.KeyExprError:
+        return "other"
 
 
 def free_tcp_port() -> int:

@@ -11,7 +11,7 @@ import argparse
 import dataclasses
 import sys
 
-from proto import runtime
+from proto import acl, runtime
 from robot_agent.service import DEFAULT_PEER_WAIT_S, DEFAULT_WORLD_TIMEOUT_S, AgentConfig, serve
 from twin.scenario import ScenarioError, load_scenario, with_robot_count
 
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
             scenario=sc,
             robot_id=args.robot,
             run=args.run,
-            zenoh=runtime.options_from_args(args),
+            zenoh=runtime.options_from_args(args, user=acl.user_for("robot", args.robot)),
             seed=args.seed,
             rtf=args.rtf,
             peer_wait_s=args.peer_wait,
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             max_ticks=args.max_ticks,
             truth_relay=args.truth_relay,
         )
-    except (ScenarioError, ValueError, KeyError) as exc:
+    except (ScenarioError, ValueError, KeyError) as exc:  # CredentialsError is a ValueError
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"robot_agent: {msg}", file=sys.stderr)
         return 2

@@ -27,7 +27,7 @@ import zenoh
 from proto import keys, runtime
 from proto.codec import ProtoError, decode, encode
 from proto.messages import Ack, Clock, Command, RobotTruth, TruthBatch, Uplink, WorldLayout
-from proto.stamp import Stamper
+from proto.stamp import Freshness, LayoutRevisions, Stamper, clock_tick_window, tick_window
 from robot_agent.core import RobotCore
 from twin.scenario import Scenario
 
@@ -35,6 +35,8 @@ DEFAULT_PEER_WAIT_S = 0.5  # longest wait for the other robots' truth of a tick
 DEFAULT_WORLD_TIMEOUT_S = 1.0  # longest wait for the world keeper's layout at start
 # Longest block on the inbox with nothing arriving: only bounds how late a stop signal is seen.
 _MAX_WAIT_S = 0.1
+# RobotCore's counters that are refused input (commands are counted as they are refused)
+CORE_REJECTS = ("truth_foreign_run", "truth_out_of_order", "clock_stale_tick")
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,11 @@ class RobotAgent:
         rid, run = cfg.robot_id, cfg.run
         self.core = RobotCore(cfg.scenario, rid, run, cfg.seed)
         self.stamper = Stamper(run, rid, boot=time.time_ns())
+        # every refused input by (key kind, reason), reported at exit for the run summary
+        self.rejects = runtime.Rejects(log)
+        self.clock_fresh = Freshness(run)
+        self.layouts = LayoutRevisions()
+        self._layout_query = None  # an asynchronous ask for the keeper's layout (after a gap)
         self.ticks_done = 0
         self.alive: set[str] = set()
         self.clock_stop = False
@@ -111,11 +118,9 @@ class RobotAgent:
         self._entities.clear()
 
     # -- input -----------------------------------------------------------------------------------
-    def _bad(self, reason: str, key: str, exc: Exception) -> None:
+    def _bad(self, reason: str, key: str, exc: Exception | str = "") -> None:
         self.core.counters.add(reason)
-        n = self.core.counters.get(reason)
-        if n <= 5 or n % 100 == 0:
-            self.log.warning("dropped frame on %s (%s #%d): %s", key, reason, n, exc)
+        self.rejects.add(runtime.kind_of(key), reason, f"{key}: {exc}" if exc else key)
 
     def fetch_layout(self) -> None:
         """Late joiner: ask the world keeper for the current layout; else keep the scenario's."""
@@ -125,7 +130,7 @@ class RobotAgent:
             for reply in replies:
                 if reply.ok is None:
                     continue
-                got = self._layout_sample(reply.ok) or got
+                got = self._layout_sample(reply.ok, answered=True) or got
         except Exception as exc:  # noqa: BLE001 - zenoh errors: fall back to the scenario, say so
             self.log.warning("world layout query failed: %s", exc)
         if not got:
@@ -136,13 +141,24 @@ class RobotAgent:
                 len(self.cfg.scenario.obstacles),
             )
 
-    def _layout_sample(self, sample: zenoh.Sample) -> bool:
+    def _layout_sample(self, sample: zenoh.Sample, answered: bool = False) -> bool:
+        """A layout from the keeper: applied only by `LayoutRevisions`' rule (the next revision,
+        or the keeper's answer to our query); a gap makes us ask the keeper (asynchronously)."""
         key = str(sample.key_expr)
         try:
             msg = decode(WorldLayout, sample.payload.to_bytes())
             if msg.h.run != self.cfg.run:
                 self.core.counters.add("world_foreign_run")
+                self.rejects.add("world", "foreign_run")
                 return False
+            reason = self.layouts.accept(msg, answered=answered)
+            if reason is not None:
+                self.rejects.add("world", reason, f"revision {msg.revision} from {msg.h.sender}")
+                if self.layouts.needs_query and self._layout_query is None:
+                    self._layout_query = self.session.get(keys.world(self.cfg.run), timeout=2.0)
+                return False
+            if answered or msg.revision < self.core.layout_revision:
+                self.core.layout_revision = msg.revision - 1  # the keeper's word (e.g. it restarted)
             if self.core.set_layout(msg.revision, list(msg.obstacles)):
                 self.log.info("world layout revision %d: %d obstacles", msg.revision, len(msg.obstacles))
             return True
@@ -163,17 +179,21 @@ class RobotAgent:
                 continue
             reason = self.core.offer_command(cmd)
             if reason is not None:
-                n = self.core.counters.get(f"cmd_{reason}")
-                if n <= 5 or n % 100 == 0:
-                    self.log.warning(
-                        "refused command seq %d for tick %d: %s", cmd.h.seq, cmd.for_tick, reason
-                    )
+                self.rejects.add("cmd", reason, f"seq {cmd.h.seq} boot {cmd.h.boot} for tick {cmd.for_tick}")
         for sample in runtime.drain(self.truth_sub):
             busy = True
             self._truth_sample(sample)
         for sample in runtime.drain(self.world_sub):
             busy = True
             self._layout_sample(sample)
+        if self._layout_query is not None:
+            busy = True
+            try:
+                while (reply := self._layout_query.try_recv()) is not None:
+                    if reply.ok is not None:
+                        self._layout_sample(reply.ok, answered=True)
+            except zenoh.ZError:  # the query is over
+                self._layout_query = None
         for sample in runtime.drain(self.alive_sub):
             busy = True
             try:
@@ -202,18 +222,26 @@ class RobotAgent:
             self.relayed_tick = max(self.relayed_tick, batch.h.tick)
             for truth in batch.truths:
                 if truth.robot_id != self.cfg.robot_id:
-                    try:
-                        self.core.other_truth(truth)
-                    except ValueError as exc:
-                        self._bad("malformed_truth", key, exc)
+                    self._other_truth(truth, key)
             return
         try:
             rid = keys.parse(key).robot_id
             if rid == self.cfg.robot_id:
                 return
             truth = decode(RobotTruth, sample.payload.to_bytes(), robot_id=rid)
-            self.core.other_truth(truth)
         except (ProtoError, keys.KeyExprError, ValueError) as exc:
+            self._bad("malformed_truth", key, exc)
+            return
+        self._other_truth(truth, key)
+
+    def _other_truth(self, truth: RobotTruth, key: str) -> None:
+        reason = tick_window(truth.h.tick, self.core.tick)
+        if reason is not None:
+            self.rejects.add("truth", reason, f"{truth.robot_id} tick {truth.h.tick}")
+            return
+        try:
+            self.core.other_truth(truth)
+        except ValueError as exc:
             self._bad("malformed_truth", key, exc)
 
     def next_clock(self) -> Clock | None:
@@ -227,6 +255,15 @@ class RobotAgent:
                 continue
             if clk.h.run != self.cfg.run:
                 self.core.counters.add("clock_foreign_run")
+                self.rejects.add("clock", "foreign_run")
+                continue
+            # no clock frame may lock this robot out: a boot in the future or a jump of more than
+            # TICK_WINDOW ticks is refused (the real clock's next tick is then taken as usual)
+            reason = self.clock_fresh.check(clk.h, "clock") or (
+                None if clk.stop else clock_tick_window(clk.h.tick, self.core.tick)
+            )
+            if reason is not None:
+                self.rejects.add("clock", reason, f"tick {clk.h.tick} boot {clk.h.boot}")
                 continue
             if clk.stop:
                 return clk
@@ -352,5 +389,7 @@ def serve(cfg: AgentConfig, stop, log: logging.Logger, out=print) -> int:
                 f"clock_stop {agent.clock_stop}, counters {counts}",
                 flush=True,
             )
+            agent.rejects.absorb(agent.core.counters.counts, CORE_REJECTS)
+            out(agent.rejects.report_line(f"robot {cfg.robot_id}"), flush=True)
             agent.close()
         session_cm.__exit__(None, None, None)

@@ -37,8 +37,8 @@ from typing import Protocol
 
 from proto import keys
 from proto.codec import ProtoError, decode_any, encode
-from proto.messages import Ack, AckMode, Clock, LinkBatch, Message, RobotTruth, TruthBatch
-from proto.stamp import Stamper
+from proto.messages import Ack, AckMode, Clock, LinkBatch, Message, RobotTruth, TruthBatch, WorldLayout
+from proto.stamp import LayoutRevisions, Stamper, tick_window
 
 log = logging.getLogger("darwin.clock")
 
@@ -422,6 +422,12 @@ class ZenohClockTransport:
         ]
         self.truth_channel = self.subscribers[0]  # wakes only for the relay (`wake_on_truths`)
         self.malformed = runtime.Counters()
+        # every refused frame by (key kind, reason): malformed ones, and the header rules'
+        self.rejects = runtime.Rejects(log)
+        self.session = session
+        self.tick: int | None = None  # the newest tick published
+        self.layouts = LayoutRevisions()  # the summary's layout history follows the keeper's rule
+        self._layout_query = None
 
     def wait(self, timeout_s: float) -> None:
         self.inbox.wait(timeout_s)
@@ -429,6 +435,7 @@ class ZenohClockTransport:
     def publish_clock(self, tick: int, dt_s: float, stop: bool, acks: AckMode = "all") -> None:
         clock = Clock(h=self.stamper.header(tick, "clock"), dt_s=dt_s, stop=stop, acks=acks)
         self.publisher.put(encode(clock))
+        self.tick = tick
 
     def publish_truths(self, tick: int, truths: list[RobotTruth]) -> None:
         ordered = sorted(truths, key=lambda t: t.robot_id)  # the same order whatever the arrival order
@@ -443,12 +450,24 @@ class ZenohClockTransport:
         """Every message waiting, decoded one at a time as the caller takes it (truth first)."""
         from proto import runtime
 
+        yield from self._layout_answers()
         for sub in self.subscribers:
             for sample in runtime.drain(sub):
                 key = str(sample.key_expr)
                 try:
                     parsed = keys.parse(key)
                     msg = decode_any(sample.payload.to_bytes(), robot_id=parsed.robot_id, ap_id=parsed.ap_id)
+                    if isinstance(msg, (RobotTruth, LinkBatch)) and (
+                        reason := tick_window(msg.h.tick, self.tick)
+                    ):
+                        # e.g. tick 2^62: the relay would close its batches on it for good
+                        self.rejects.add(parsed.kind, reason, f"tick {msg.h.tick}")
+                        continue
+                    if isinstance(msg, WorldLayout) and (reason := self.layouts.accept(msg)):
+                        self.rejects.add(parsed.kind, reason, f"revision {msg.revision} from {msg.h.sender}")
+                        if self.layouts.needs_query and self._layout_query is None:
+                            self._layout_query = self.session.get(keys.world(self.run), timeout=2.0)
+                        continue
                     # an AP's batch is read as the link states it carries (the summary's input)
                     yield from msg.states() if isinstance(msg, LinkBatch) else (msg,)
                 except (ProtoError, keys.KeyExprError) as exc:
@@ -463,8 +482,27 @@ class ZenohClockTransport:
                         "other",
                     )
                     self.malformed.add(stream)
-                    if self.malformed.get(stream) <= 5:  # a broken sender must not flood the log
-                        log.warning("dropped malformed frame on %s: %s", key, exc)
+                    self.rejects.add(runtime.kind_of(key), "malformed", f"{key}: {exc}")
+
+    def _layout_answers(self) -> Iterator[Message]:
+        """The keeper's answer to the query a layout gap started (`LayoutRevisions`)."""
+        import zenoh
+
+        if self._layout_query is None:
+            return
+        try:
+            while (reply := self._layout_query.try_recv()) is not None:
+                if reply.ok is None:
+                    continue
+                try:
+                    layout = decode_any(reply.ok.payload.to_bytes())
+                except ProtoError:
+                    self.rejects.add("world", "malformed")
+                    continue
+                if isinstance(layout, WorldLayout) and self.layouts.accept(layout, answered=True) is None:
+                    yield layout
+        except zenoh.ZError:  # the query is over
+            self._layout_query = None
 
     def close(self) -> None:
         if dropped := self.inbox.dropped():
@@ -518,7 +556,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     stop = runtime.stop_on_signals()
     robot_ids = [r.id for r in sc.robots]
-    with runtime.open_session(runtime.options_from_args(args)) as session:
+    try:
+        opts = runtime.options_from_args(args, user="clock")  # proto.acl: the clock's Zenoh user
+    except ValueError as exc:
+        print(f"clock: {exc}", file=sys.stderr)
+        return 2
+    with runtime.open_session(opts) as session:
         transport = ZenohClockTransport(session, args.run, wake_on_acks=args.rtf is None)
         runner = ClockRunner(
             cfg,

@@ -3,6 +3,12 @@
 Prints the resulting revision (and the layout for `list`). Exits 1 with a clear message when the op
 is refused (outside the map, overlapping a wall, an obstacle or a robot, unknown id) and 3 when no
 run is reachable.
+
+Credentials: a run that `darwin up` started in its default mode admits only its own users. The CLI
+authenticates as the run's `cli` user (it may read and ask the world keeper for edits, nothing
+else) with `--credentials FILE`, or else with runs/<run>/credentials.json when that file exists
+(in the current directory or the repository), which `darwin up` writes for the run; without one it
+connects without credentials (a run started with `--insecure`).
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 from proto import keys, runtime
 from proto.codec import ProtoError, decode, encode
@@ -18,6 +25,17 @@ from proto.stamp import Stamper
 
 EXIT_REFUSED = 1
 EXIT_UNREACHABLE = 3
+REPO = Path(__file__).resolve().parent.parent
+
+
+def find_credentials(run: str) -> Path | None:
+    """runs/<run>/credentials.json in the current directory, else in the repository (where
+    `darwin up` typed in either writes it), else None."""
+    for base in dict.fromkeys((Path.cwd(), REPO)):
+        path = base / "runs" / run / "credentials.json"
+        if path.is_file():
+            return path
+    return None
 
 
 def request(session, run: str, op: WorldOp, timeout_s: float) -> WorldOpReply | None:
@@ -70,12 +88,22 @@ def main(argv: list[str]) -> int:
     except (keys.KeyExprError, ProtoError, ValueError) as exc:
         print(f"darwin obstacle: invalid request: {exc}", file=sys.stderr)
         return 2
-    opts = runtime.options_from_args(args)
+    if args.credentials is None:
+        args.credentials = find_credentials(args.run)
+    try:
+        opts = runtime.options_from_args(args, user="cli")  # proto.acl: read + ask for edits
+    except runtime.CredentialsError as exc:
+        print(f"darwin obstacle: {exc}", file=sys.stderr)
+        return 2
     try:
         with runtime.open_session(opts) as session:
             reply = request(session, args.run, op, args.timeout)
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own error when no router answers
-        print(f"darwin obstacle: no run reachable at {', '.join(opts.connect)}: {exc}", file=sys.stderr)
+        how = f" as user 'cli' of {args.credentials}" if args.credentials else " without credentials"
+        print(
+            f"darwin obstacle: no run reachable at {', '.join(opts.connect)}{how}: {str(exc).split(' at ')[0]}",
+            file=sys.stderr,
+        )
         return EXIT_UNREACHABLE
     if reply is None:
         print(

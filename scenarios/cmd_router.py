@@ -1,4 +1,8 @@
-"""`darwin router --listen tcp/127.0.0.1:7447`: a router-mode Zenoh session (there is no zenohd)."""
+"""`darwin router --listen tcp/127.0.0.1:7447`: a router-mode Zenoh session (there is no zenohd).
+
+With `--credentials FILE` (a run's credentials, as `darwin up --credentials FILE` writes them) it
+admits only that run's users and enforces the run's roles (proto.acl), as `darwin up`'s own router
+does; `darwin up --connect` then joins it as the run's clock."""
 
 from __future__ import annotations
 
@@ -13,12 +17,17 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     args = parser.parse_args(argv)
     log = runtime.setup_logging(args.log_level, "router")
-    opts = runtime.options_from_args(args)
+    try:
+        opts = runtime.options_from_args(args)
+    except ValueError as exc:
+        print(f"darwin router: {exc}", flush=True)
+        return 2
     stop = runtime.stop_on_signals()
     try:
         with runtime.open_session(opts):
             log.info("router listening on %s", ", ".join(opts.listen))
-            print(f"router ready on {', '.join(opts.listen)}", flush=True)
+            roles = f" (roles of run {opts.acl.run} enforced)" if opts.acl is not None else ""
+            print(f"router ready on {', '.join(opts.listen)}{roles}", flush=True)
             while not stop.wait(0.2):
                 pass
     except Exception as exc:  # noqa: BLE001 - zenoh errors (e.g. port in use) end with one clear line

@@ -111,6 +111,8 @@ def detect_file(
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise FrameError(f"{path}: not valid JSON: {exc}") from None
+    except RecursionError:
+        raise FrameError(f"{path}: JSON nested too deeply (a frame is an object of flat lists)") from None
     try:
         x, y, yaw, laser, camera = parse_frame(doc)
     except FrameError as exc:

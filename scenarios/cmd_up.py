@@ -32,9 +32,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from proto import keys, runtime
+from proto import acl, keys, runtime
 from proto.codec import ProtoError, decode
 from proto.messages import Message, WorldLayout
+from proto.stamp import LayoutRevisions
 from scenarios.clock import (
     DEFAULT_ACK_TIMEOUT_S,
     ClockConfig,
@@ -87,6 +88,16 @@ class UpConfig:
     # robots it starts read that (`--truth-relay`) instead of every robot's own (issue 7).
     # None: from RELAY_MIN_ROBOTS robots on (`relays_truth`)
     truth_relay: bool | None = None
+    # Roles on the wire (proto.acl, docs/architecture.md "Roles on the wire"): the router admits
+    # only the run's users and enforces who may publish what. None: on when the launcher starts
+    # the children itself, off with injected stand-ins (`specs` given to run_up), which speak
+    # Zenoh without credentials. True: today's open mode, said so in the log.
+    insecure: bool | None = None
+    # The run's credentials file. None: runs/<run-id>/credentials.json, generated for this run
+    # and removed at its end. A path: used if it exists (several hosts share one), else generated
+    # there and kept.
+    credentials: Path | None = None
+    zenoh_config: Path | None = None  # JSON5 config for the launcher's own session (flags override it)
 
 
 @dataclass
@@ -138,9 +149,16 @@ def relays_truth(cfg: UpConfig, sc: Scenario) -> bool:
 
 
 def build_specs(
-    cfg: UpConfig, sc: Scenario, scenario_path: str, run_id: str, endpoint: str
+    cfg: UpConfig,
+    sc: Scenario,
+    scenario_path: str,
+    run_id: str,
+    endpoint: str,
+    credentials: Path | None = None,
 ) -> list[ChildSpec]:
-    common = ["--scenario", scenario_path, "--run", run_id, "--connect", endpoint]
+    """`credentials`: the run's credentials file; each child authenticates as its role with it."""
+    auth = ["--credentials", str(Path(credentials).resolve())] if credentials is not None else []
+    common = ["--scenario", scenario_path, "--run", run_id, "--connect", endpoint, *auth]
     if cfg.robots is not None:
         common += ["--robots", str(cfg.robots)]
     if cfg.seed is not None:
@@ -178,7 +196,7 @@ def build_specs(
     if cfg.sink and sink_available():
         # The sink has no randomness, so no --seed. With a recording and no viewer it only writes
         # the file; with neither it hosts its gRPC server so that a viewer can connect later.
-        sink = ["--scenario", scenario_path, "--run", run_id, "--connect", endpoint]
+        sink = ["--scenario", scenario_path, "--run", run_id, "--connect", endpoint, *auth]
         if cfg.robots is not None:
             sink += ["--robots", str(cfg.robots)]
         if cfg.record is not None:
@@ -189,6 +207,33 @@ def build_specs(
             sink.append("--headless")
         specs.append(ChildSpec("sink", "sink", python_argv("scenarios.rerun_sink", *sink)))
     return specs
+
+
+def credentials_path(cfg: UpConfig, run_id: str) -> Path:
+    """Where the run's credentials live: `--credentials`, else the run's folder runs/<run-id>/
+    (absolute, so children started in the repository and `darwin obstacle --run` typed in the
+    same directory find the same file)."""
+    return Path(cfg.credentials) if cfg.credentials is not None else Path.cwd() / "runs" / run_id / "credentials.json"
+
+
+def run_credentials(
+    cfg: UpConfig, run_id: str, robot_ids: list[str], ap_ids: list[str]
+) -> tuple[runtime.Credentials, Path, bool]:
+    """(credentials, file, generated here). An existing `--credentials` file is used as it is
+    (several hosts share it) and must be for this run and hold every role; otherwise fresh
+    passwords are written (mode 0600) for every role of the run. CredentialsError on a bad file."""
+    path = credentials_path(cfg, run_id)
+    needed = acl.users_for(robot_ids, ap_ids)
+    if cfg.credentials is not None and path.exists():
+        creds = runtime.load_credentials(path)
+        if creds.run != run_id:
+            raise runtime.CredentialsError(f"{path}: credentials of run {creds.run!r}, not {run_id!r} (--run-id)")
+        missing = [u for u in needed if u not in creds.users]
+        if missing:
+            raise runtime.CredentialsError(f"{path}: no credentials for {', '.join(missing)}")
+        return creds, path, False
+    creds = runtime.generate_credentials(run_id, needed)
+    return creds, runtime.write_credentials(path, creds), True
 
 
 def _router_endpoint(cfg: UpConfig, out: Callable[[str], None]) -> str:
@@ -280,14 +325,38 @@ def run_up(
     except (ScenarioError, ValueError, keys.KeyExprError) as exc:
         out(f"darwin up: {exc}")
         return UpResult(2, run_id, "", error=str(exc))
+    robot_ids = [r.id for r in sc.robots]
+    ap_ids = [a.id for a in sc.aps]
+    insecure = cfg.insecure if cfg.insecure is not None else specs is not None
+    creds: runtime.Credentials | None = None
+    creds_file: Path | None = None
+    generated = False
+    if not insecure:
+        try:
+            creds, creds_file, generated = run_credentials(cfg, run_id, robot_ids, ap_ids)
+        except (runtime.CredentialsError, OSError) as exc:
+            out(f"darwin up: {exc}")
+            return UpResult(2, run_id, "", error=str(exc))
     if cfg.connect:
         endpoint = cfg.connect[0]
-        opts = runtime.ZenohOptions(mode="client", connect=tuple(cfg.connect))
+        # someone else's router: the launcher runs the clock, so it authenticates as the clock
+        login = {"user": "clock", "password": creds.password("clock")} if creds is not None else {}
+        opts = runtime.ZenohOptions(
+            mode="client", connect=tuple(cfg.connect), config_file=cfg.zenoh_config, **login
+        )
     else:
         endpoint = _router_endpoint(cfg, out)
-        opts = runtime.ZenohOptions(mode="router", connect=(), listen=(endpoint,))
+        opts = runtime.ZenohOptions(
+            mode="router", connect=(), listen=(endpoint,), config_file=cfg.zenoh_config, acl=creds
+        )
+    if insecure:
+        out(
+            "darwin up: --insecure: no authentication and no access control; any client that "
+            f"reaches {endpoint} can drive the robots, stop the clock and edit the layout"
+        )
+    else:
+        out(f"darwin up: roles enforced by the router; credentials (mode 0600) in {creds_file}")
     stop = runtime.stop_on_signals() if install_signals else None
-    robot_ids = [r.id for r in sc.robots]
     summary = RunSummary(run_id, sc.name, robot_ids, sc.dt_s)
     log_dir = cfg.log_dir or Path("runs") / run_id / "logs"
     try:
@@ -295,7 +364,10 @@ def run_up(
         session = session_cm.__enter__()
     except Exception as exc:  # noqa: BLE001 - zenoh's own error type: port taken, router unreachable
         where = f"join the router at {endpoint}" if cfg.connect else f"open a router on {endpoint}"
+        if cfg.connect and creds is not None:
+            where += " as user 'clock' (is it a router for this run's credentials?)"
         out(f"darwin up: cannot {where}: {exc}")
+        _forget_credentials(creds_file, generated)
         return UpResult(2, run_id, endpoint, error=str(exc))
     launcher: Launcher | None = None
     transport: ZenohClockTransport | None = None
@@ -303,10 +375,18 @@ def run_up(
     try:
         extra = [keys.all_links(run_id), keys.edge_event(run_id), keys.world(run_id), *hooks.extra_keys]
         transport = ZenohClockTransport(session, run_id, extra, wake_on_acks=cfg.rtf is None)
-        child_specs = specs if specs is not None else build_specs(cfg, sc, scenario_path, run_id, endpoint)
+        child_specs = (
+            specs
+            if specs is not None
+            else build_specs(cfg, sc, scenario_path, run_id, endpoint, credentials=creds_file)
+        )
         if cfg.record is not None and not any(s.role == "sink" for s in child_specs):
             out("darwin up: no Rerun sink (scenarios/rerun_sink.py is missing): nothing is recorded")
-        ap_ids = [a.id for a in sc.aps]
+        if creds is not None:
+            for rid in cfg.remote_robots:  # only its own entry goes to the robot's host
+                user = acl.user_for("robot", rid)
+                one = runtime.write_credentials(creds_file.with_name(f"credentials-{user}.json"), creds, [user])
+                out(f"darwin up: credentials for remote robot {rid} (copy to its host, --credentials): {one}")
         expected = parties if parties is not None else parties_for(robot_ids, ap_ids)
         launcher = Launcher(
             child_specs,
@@ -327,14 +407,17 @@ def run_up(
             if missing:
                 raise LaunchError(
                     f"remote robot(s) {', '.join(p.ident for p in missing)} did not join within "
-                    f"{cfg.ready_timeout_s:g} s (start them with --run {run_id} --connect {endpoint})"
+                    f"{cfg.ready_timeout_s:g} s (start them with --run {run_id} --connect {endpoint}"
+                    + (" --credentials FILE" if creds is not None else "")
+                    + ")"
                 )
         missing = _wait_alive(session, run_id, expected, timeout_s=5.0)
         if missing:
             out(f"darwin up: no liveliness token yet from {', '.join(map(str, missing))}; starting anyway")
-        _seed_layout(session, run_id, summary)
+        _seed_layout(session, run_id, summary, transport.layouts)
         out(
             f"darwin up: all {len(child_specs)} children ready; `darwin obstacle list --run {run_id} --connect {endpoint}`"
+            + (f" --credentials {creds_file}" if creds is not None and cfg.credentials is not None else "")
         )
         if hooks.on_ready is not None:
             hooks.on_ready(launcher, endpoint, run_id)
@@ -393,20 +476,39 @@ def run_up(
             for msg in transport.poll():  # the last truths and events still in flight
                 summary.feed(msg)
             summary.malformed = dict(transport.malformed.counts)
+            summary.record_rejects("launcher", transport.rejects.as_dict())
             transport.close()
+        if launcher is not None:
+            for name, counts in launcher.rejects.items():
+                summary.record_rejects(name, counts)
         session_cm.__exit__(None, None, None)
+        _forget_credentials(creds_file, generated and cfg.credentials is None)
     if cfg.summary is not None:
         out(f"darwin up: summary written to {summary.write_json(cfg.summary)}")
     out(summary.table())
     return result
 
 
-def _seed_layout(session, run_id: str, summary: RunSummary) -> None:
+def _forget_credentials(path: Path | None, remove: bool) -> None:
+    """Per-run credentials die with the run: remove the generated file (and its folder if empty)."""
+    if path is None or not remove:
+        return
+    for p in [path, *path.parent.glob("credentials-*.json")]:
+        p.unlink(missing_ok=True)
+    try:
+        path.parent.rmdir()
+    except OSError:
+        pass  # logs or a summary live there too
+
+
+def _seed_layout(session, run_id: str, summary: RunSummary, revisions: LayoutRevisions) -> None:
     """Ask the keeper for the current layout (late join): the first revision of the history."""
     try:
         for reply in session.get(keys.world(run_id), timeout=2.0):
             if reply.ok is not None:
-                summary.on_layout(decode(WorldLayout, reply.ok.payload.to_bytes()))
+                layout = decode(WorldLayout, reply.ok.payload.to_bytes())
+                if revisions.accept(layout, answered=True) is None:
+                    summary.on_layout(layout)
     except ProtoError:
         pass
 
@@ -431,6 +533,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--connect", action="append", metavar="ENDPOINT", help="join this router instead of opening one"
     )
     p.add_argument("--listen", metavar="ENDPOINT", help="the router's endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no authentication or access control: any client on the network can drive the run",
+    )
+    p.add_argument(
+        "--credentials",
+        type=Path,
+        metavar="FILE",
+        help="the run's credentials: used if it exists (several hosts), else written there (mode 0600); "
+        "default runs/<run-id>/credentials.json, removed when the run ends",
+    )
+    p.add_argument(
+        "--zenoh-config", type=Path, metavar="FILE", help="JSON5 config of the launcher's own session"
+    )
     p.add_argument(
         "--ack-timeout", type=float, default=DEFAULT_ACK_TIMEOUT_S, help="lockstep ack timeout (s)"
     )
@@ -475,6 +592,9 @@ def config_from_argv(argv: list[str]) -> UpConfig:
         run_id=args.run_id,
         connect=tuple(args.connect or ()),
         listen=args.listen,
+        insecure=True if args.insecure else None,
+        credentials=args.credentials,
+        zenoh_config=args.zenoh_config,
         ack_timeout_s=args.ack_timeout,
         ready_timeout_s=args.ready_timeout,
         log_dir=args.log_dir,

@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
+from proto.runtime import parse_rejects
+
 READY = re.compile(r"\bready\b")
 CRITICAL_ROLES = ("world", "ap", "edge")  # without these the run means nothing: stop it
 TAIL_LINES = 20
@@ -166,6 +168,8 @@ class Launcher:
         self.events: queue.Queue[ChildEvent] = queue.Queue()
         self.children: dict[str, _Child] = {}
         self.deaths: list[Death] = []
+        # each child's refused input by "kind/reason", from its last `darwin-rejects` line
+        self.rejects: dict[str, dict[str, int]] = {}
 
     # -- starting -------------------------------------------------------------------------------
     def start(self, ready_timeout_s: float = 60.0, should_abort: Callable[[], bool] = lambda: False) -> None:
@@ -209,6 +213,8 @@ class Launcher:
                 child.tail.append(ev.line.rstrip("\n"))
                 if ev.kind == "out" and not child.ready and READY.search(ev.line):
                     child.ready = True
+                if ev.kind == "out" and (counts := parse_rejects(ev.line)) is not None:
+                    self.rejects[ev.name] = counts
                 if self.echo_lines:
                     self.out(f"[{ev.name}] {ev.line.rstrip()}")
             elif ev.kind == "exit" and not child.exited:

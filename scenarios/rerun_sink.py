@@ -7,8 +7,11 @@ Processes do not log to Rerun themselves (lead's decision, docs/rerun.md): the s
 crossed the network, on the sim-tick timeline, so a robot on another host needs only Zenoh.
 
 - `--record OUT.rrd` streams the recording to a file (flushed every ~2 s and on SIGTERM / SIGINT).
-- `--headless` hosts a Rerun gRPC server on 127.0.0.1:`--grpc-port` (never 0.0.0.0): open it later
-  with `rerun --connect rerun+http://127.0.0.1:N/proxy`.
+- `--headless` hosts a Rerun gRPC server on 127.0.0.1:`--grpc-port` (never 0.0.0.0; default 0: a
+  free port, printed in the ready line, so two runs at once both record): open it later with
+  `rerun --connect rerun+http://127.0.0.1:N/proxy`. The server keeps at most `--server-memory`
+  (default 128MiB) of the recording for viewers that connect later and drops the oldest beyond it,
+  so a headless sink without `--record` stays bounded however long the run.
 - `--viewer` starts a native viewer (the real binary, not the `bin/rerun` wrapper) bound to
   127.0.0.1:`--grpc-port` and streams to it. After a clean stop the window stays open for its user
   (`--close-viewer` closes it); on an error the viewer's process group is killed.
@@ -25,6 +28,7 @@ gaps in seq) but it never back-pressures the run.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import re
 import signal
@@ -43,7 +47,8 @@ from edge.reward import reward_terms
 from edge.state import pool_laser
 from proto import keys, runtime, viz
 from proto.codec import ProtoError, decode_any
-from proto.messages import LinkBatch, LinkState, RobotTruth, Uplink
+from proto.messages import LinkBatch, LinkState, RobotTruth, Uplink, WorldLayout
+from proto.stamp import LayoutRevisions
 from twin.scenario import Scenario, ScenarioError, load_scenario, with_robot_count
 
 SKIPPED_KINDS = ("alive", "ack", "world_op")  # liveliness and lockstep plumbing: nothing to draw
@@ -65,7 +70,8 @@ class SinkConfig:
     record: Path | None = None
     viewer: bool = False
     headless: bool = False
-    grpc_port: int = 9876
+    grpc_port: int = 0  # 0: a free port, chosen at start
+    server_memory: str = "128MiB"  # the headless gRPC server's buffer for late viewers (Rerun's limit)
     recording_id: str | None = None
     heatmap: bool = True
     keep_viewer: bool = True  # --viewer: the window outlives a clean stop (killed on errors)
@@ -237,7 +243,9 @@ def build_sinks(cfg: SinkConfig) -> list:
         cfg.record.parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(cfg.record)))
     if cfg.headless:
-        sinks.append(rr.GrpcServerSink(bind_ip="127.0.0.1", port=cfg.grpc_port))
+        sinks.append(
+            rr.GrpcServerSink(bind_ip="127.0.0.1", port=cfg.grpc_port, server_memory_limit=cfg.server_memory)
+        )
     if cfg.viewer:
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{cfg.grpc_port}/proxy"))
     return sinks
@@ -346,8 +354,14 @@ class Recorder:
         self.rewards = rewards
         self.stats = SinkStats()
         self._last_seq: dict[str, tuple[int, int]] = {}
+        self.rejects = runtime.Rejects()  # by (key kind, reason), reported at exit
+        self.layouts = LayoutRevisions()  # the recorded layout follows the keeper's rule too
 
-    def handle(self, key: str, payload: bytes) -> None:
+    def handle_layout_answer(self, key: str, payload: bytes) -> None:
+        """The keeper's answer to a layout query: applied whatever its revision."""
+        self.handle(key, payload, answered=True)
+
+    def handle(self, key: str, payload: bytes, answered: bool = False) -> None:
         try:
             parsed = keys.parse(key)
         except keys.KeyExprError as exc:
@@ -362,6 +376,9 @@ class Recorder:
             return
         except Exception as exc:  # noqa: BLE001 - a frame must never kill the sink
             self._malformed(key, f"{type(exc).__name__}: {exc}")
+            return
+        if isinstance(msg, WorldLayout) and (reason := self.layouts.accept(msg, answered=answered)):
+            self.rejects.add(parsed.kind, reason)
             return
         self.stats.frames[parsed.kind] = self.stats.frames.get(parsed.kind, 0) + 1
         if parsed.kind in GAP_KINDS:
@@ -384,6 +401,7 @@ class Recorder:
 
     def _malformed(self, key: str, reason: str) -> None:
         self.stats.malformed += 1
+        self.rejects.add(runtime.kind_of(key), "malformed")
         text = f"malformed frame on {key}: {reason}"
         if self.stats.malformed <= 20 or self.stats.malformed % 1000 == 0:
             self.log.warning("%s (%d so far)", text, self.stats.malformed)
@@ -421,12 +439,15 @@ class Sink:
         try:
             for reply in self.session.get(keys.world(self.run), timeout=timeout_s):
                 if reply.ok is not None:
-                    self.recorder.handle(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+                    self.recorder.handle_layout_answer(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
         except Exception as exc:  # noqa: BLE001 - no world keeper is not an error for the sink
             self.recorder.log.info("no layout from a world keeper yet: %s", exc)
 
     def poll(self) -> int:
         n = 0
+        if self.recorder.layouts.needs_query:  # a layout gap: the keeper's current one (rare)
+            self.recorder.layouts.needs_query = False
+            self.fetch_layout()
         for sub in self.subs:
             for sample in runtime.drain(sub, limit=4096):
                 self.recorder.handle(str(sample.key_expr), sample.payload.to_bytes())
@@ -447,6 +468,9 @@ def main_config(cfg: SinkConfig, stop: threading.Event, log) -> int:
         raise ValueError("the sink needs somewhere to send the recording: --record, --viewer or --headless")
     if cfg.viewer and (why := display_missing()):
         raise ValueError(why)
+    if cfg.grpc_port == 0 and (cfg.headless or cfg.viewer):
+        # a free port of this host: two runs at once must not fight over 9876
+        cfg = dataclasses.replace(cfg, grpc_port=runtime.free_tcp_port())
     sc, scene, heat = scene_and_heatmap(cfg, log)
     rec = viz.new_recording(cfg.run, cfg.recording_id)
     viewer = start_viewer(cfg.grpc_port) if cfg.viewer else None
@@ -462,7 +486,8 @@ def main_config(cfg: SinkConfig, stop: threading.Event, log) -> int:
             token = runtime.declare_alive(session, cfg.run, "sink", "rerun")
             try:
                 sink.fetch_layout()
-                print("sink ready", flush=True)
+                where = f"; viewers: rerun --connect rerun+http://127.0.0.1:{cfg.grpc_port}/proxy"
+                print("sink ready" + (where if cfg.headless else ""), flush=True)
                 last_flush = time.monotonic()
                 while not stop.is_set():
                     if sink.poll() == 0:
@@ -497,6 +522,7 @@ def main_config(cfg: SinkConfig, stop: threading.Event, log) -> int:
             f"missed {st.missed}, logged {dict(sorted(logger.counts.items()))}",
             flush=True,
         )
+        print(recorder.rejects.report_line("sink"), flush=True)
         if viewer is not None and viewer.poll() is None and cfg.keep_viewer:
             # The run is over but its user is probably still looking: leave the window open (it
             # has its own session, so the launcher's stop does not reach it; init reaps it).
@@ -537,7 +563,12 @@ def main(argv: list[str] | None = None) -> int:
     out.add_argument("--viewer", action="store_true", help="start a native viewer on 127.0.0.1")
     out.add_argument("--headless", action="store_true", help="host a gRPC server on 127.0.0.1 for viewers")
     parser.add_argument(
-        "--grpc-port", type=int, default=9876, help="viewer / gRPC server port (default 9876)"
+        "--grpc-port", type=int, default=0, help="viewer / gRPC server port (default 0: a free one)"
+    )
+    parser.add_argument(
+        "--server-memory",
+        default="128MiB",
+        help="--headless: how much of the recording the gRPC server keeps for late viewers (default 128MiB)",
     )
     parser.add_argument("--recording-id", help="recording id (default: derived from the run id)")
     parser.add_argument("--no-heatmap", action="store_true", help="skip the per-AP SNR heat maps")
@@ -560,8 +591,10 @@ def main(argv: list[str] | None = None) -> int:
         return _render_cli(*args.render)
     if args.robots is not None and not 1 <= args.robots <= 256:
         parser.error(f"--robots {args.robots}: allowed 1..256")
-    if not 1 <= args.grpc_port <= 65535:
-        parser.error(f"--grpc-port {args.grpc_port}: allowed 1..65535")
+    if not 0 <= args.grpc_port <= 65535:
+        parser.error(f"--grpc-port {args.grpc_port}: allowed 0 (a free one) .. 65535")
+    if not re.fullmatch(r"[0-9]+(\.[0-9]+)?\s*(B|KiB|MiB|GiB|KB|MB|GB)", args.server_memory):
+        parser.error(f"--server-memory {args.server_memory}: expected a size such as 128MiB")
     if args.record is not None and args.record.suffix != ".rrd":
         parser.error(f"--record {args.record}: the file name must end in .rrd")
     if not (args.record or args.viewer or args.headless):
@@ -571,12 +604,13 @@ def main(argv: list[str] | None = None) -> int:
         cfg = SinkConfig(
             scenario=args.scenario,
             run=args.run,
-            zenoh=runtime.options_from_args(args),
+            zenoh=runtime.options_from_args(args, user="sink"),  # proto.acl: read-only
             robots=args.robots,
             record=args.record,
             viewer=args.viewer,
             headless=args.headless,
             grpc_port=args.grpc_port,
+            server_memory=args.server_memory,
             recording_id=args.recording_id,
             heatmap=not args.no_heatmap,
             keep_viewer=not args.close_viewer,

@@ -127,6 +127,8 @@ class RunSummary:
         self.clock: dict[str, Any] = {}
         self.lost_ticks: dict[str, int] = {}
         self.malformed: dict[str, int] = {}  # frames the launcher could not decode, per stream
+        # every process's refused input: process name -> {"kind/reason": n} (proto.runtime.Rejects)
+        self.rejects: dict[str, dict[str, int]] = {}
 
     def _robot(self, rid: str) -> RobotSummary:
         if rid not in self.robots:
@@ -218,6 +220,18 @@ class RunSummary:
             if role == "robot":
                 self._robot(ident).lost_ticks = list(t)
 
+    def record_rejects(self, who: str, counts: dict[str, int]) -> None:
+        """One process's reject counts (its `darwin-rejects` exit line, or the launcher's own)."""
+        self.rejects[who] = dict(sorted(counts.items()))
+
+    def rejects_by_kind(self) -> dict[str, int]:
+        """Every process's rejects summed by "kind/reason"."""
+        total: dict[str, int] = {}
+        for counts in self.rejects.values():
+            for k, n in counts.items():
+                total[k] = total.get(k, 0) + n
+        return dict(sorted(total.items()))
+
     def adaptations(self) -> list[Adaptation]:
         if not self.revisions:
             return []
@@ -259,6 +273,8 @@ class RunSummary:
             "deaths": self.deaths,
             "lost_ticks": self.lost_ticks,
             "malformed_frames": dict(sorted(self.malformed.items())),
+            "rejects": {who: c for who, c in sorted(self.rejects.items())},
+            "rejects_total": self.rejects_by_kind(),
         }
 
     def write_json(self, path: str | Path) -> Path:
@@ -313,6 +329,9 @@ class RunSummary:
                 "  malformed frames dropped: "
                 + ", ".join(f"{k} {n}" for k, n in sorted(self.malformed.items()))
             )
+        for who, counts in sorted(self.rejects.items()):
+            if counts:
+                lines.append(f"  rejects {who}: " + ", ".join(f"{k} {n}" for k, n in counts.items()))
         lost = {p: n for p, n in self.lost_ticks.items() if n}
         if lost:
             lines.append("  lost ticks: " + ", ".join(f"{p} {n}" for p, n in lost.items()))

@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from proto import keys, runtime
+from proto import acl, keys, runtime
 from proto.codec import ProtoError, decode, encode
 from proto.messages import Clock, RobotTruth, TruthBatch, WorldLayout, WorldOp, WorldOpReply
-from proto.stamp import Stamper
+from proto.stamp import Freshness, Stamper, clock_tick_window
 from twin.layout import Layout, LayoutError, apply_op, initial_layout, to_wire
 from twin.scenario import Scenario, ScenarioError, load_scenario, with_robot_count
 
@@ -39,6 +39,7 @@ class WorldKeeper:
     robot_xy: dict[str, tuple[float, float]] = field(default_factory=dict)
     history: list[tuple[int, int, str]] = field(default_factory=list)  # (revision, tick, cause)
     counters: runtime.Counters = field(default_factory=runtime.Counters)
+    rejects: runtime.Rejects = field(default_factory=runtime.Rejects)  # by (key kind, reason)
 
     def __post_init__(self) -> None:
         self.layout = initial_layout(self.scenario)
@@ -69,6 +70,7 @@ class WorldKeeper:
             )
         except LayoutError as exc:
             self.counters.add("op_refused")
+            self.rejects.add("world_op", "refused")
             reply = WorldOpReply(
                 h=self.stamper.header(self.tick, "reply"),
                 ok=False,
@@ -111,6 +113,8 @@ def serve(
     truth_sub = inbox.subscribe(session, truth_key, 1024, wake=False)
     clock_sub = inbox.subscribe(session, keys.clock(run), 16, wake=False)
     token = runtime.declare_alive(session, run, "world", "world")
+    clock_fresh = Freshness(run)
+    last_clock: int | None = None  # the newest clock tick taken (None: none yet, a late joiner)
     try:
         publisher.put(encode(keeper.layout_msg("scenario")))
         ready()  # only now: every queryable and subscriber is declared (no race with a fast CLI)
@@ -118,10 +122,21 @@ def serve(
             busy = False
             for sample in runtime.drain(clock_sub):
                 try:
-                    keeper.tick = max(keeper.tick, decode(Clock, sample.payload.to_bytes()).h.tick)
+                    clock = decode(Clock, sample.payload.to_bytes())
                 except ProtoError as exc:
                     keeper.counters.add("malformed_clock")
-                    log.warning("dropped clock frame: %s", exc)
+                    keeper.rejects.add("clock", "malformed", exc)
+                    continue
+                # each revision records the tick it took effect: a forged tick must not move it
+                reason = clock_fresh.check(clock.h, "clock") or (
+                    None if clock.stop else clock_tick_window(clock.h.tick, last_clock)
+                )
+                if reason is not None:
+                    keeper.rejects.add("clock", reason, f"tick {clock.h.tick}")
+                    continue
+                if not clock.stop:
+                    last_clock = max(last_clock or 0, clock.h.tick)
+                keeper.tick = max(keeper.tick, clock.h.tick)
             for sample in runtime.drain(truth_sub):
                 busy = True
                 try:
@@ -134,7 +149,7 @@ def serve(
                         keeper.robot_xy[t.robot_id] = (t.x_m, t.y_m)
                 except (ProtoError, keys.KeyExprError) as exc:
                     keeper.counters.add("malformed_truth")
-                    log.warning("dropped truth frame: %s", exc)
+                    keeper.rejects.add("truth", "malformed", exc)
             while (query := layout_q.try_recv()) is not None:
                 busy = True
                 query.reply(world_key, encode(keeper.layout_msg("query")))
@@ -159,7 +174,7 @@ def _answer_op(keeper: WorldKeeper, query: zenoh.Query, log) -> tuple[WorldOpRep
         op = decode(WorldOp, payload)
     except ProtoError as exc:
         keeper.counters.add("malformed_op")
-        log.warning("refused malformed op: %s", exc)
+        keeper.rejects.add("world_op", "malformed", exc)
         reply = WorldOpReply(
             h=keeper.stamper.header(keeper.tick, "reply"),
             ok=False,
@@ -196,7 +211,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     stop = runtime.stop_on_signals()
     keeper = WorldKeeper(scenario, Stamper(args.run, "world", boot=time.time_ns()))
-    with runtime.open_session(runtime.options_from_args(args)) as session:
+    keeper.rejects.log = log
+    try:
+        opts = runtime.options_from_args(args, user=acl.user_for("world"))
+    except ValueError as exc:
+        print(f"world keeper: {exc}", file=sys.stderr)
+        return 2
+    with runtime.open_session(opts) as session:
         serve(
             session,
             keeper,
@@ -209,6 +230,7 @@ def main(argv: list[str] | None = None) -> int:
             truth_relay=args.truth_relay,
         )
     log.info("stopped; counters %s", keeper.counters.counts)
+    print(keeper.rejects.report_line("world"), flush=True)
     return 0
 
 

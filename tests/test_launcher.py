@@ -396,7 +396,7 @@ def test_up_names_the_endpoint_it_cannot_use(tmp_path):
     r = run_up(
         UpConfig(scenario="s1", connect=(f"tcp/127.0.0.1:{port}",)), out=lines.append, install_signals=False
     )
-    assert r.exit_code == 2 and f"cannot join the router at tcp/127.0.0.1:{port}" in lines[0]
+    assert r.exit_code == 2 and f"cannot join the router at tcp/127.0.0.1:{port}" in lines[-1]
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
@@ -405,7 +405,7 @@ def test_up_names_the_endpoint_it_cannot_use(tmp_path):
         r = run_up(
             UpConfig(scenario="s1", listen=f"tcp/127.0.0.1:{taken}"), out=lines.append, install_signals=False
         )
-    assert r.exit_code == 2 and f"cannot open a router on tcp/127.0.0.1:{taken}" in lines[0]
+    assert r.exit_code == 2 and f"cannot open a router on tcp/127.0.0.1:{taken}" in lines[-1]
 
 
 def test_up_joins_an_existing_router_and_waits_for_a_remote_robot(tmp_path, stand_in, children):
