@@ -142,8 +142,9 @@ class _Loop:
         except ProtoError as exc:
             self.bad("malformed_clock", key, exc)
             return
-        reason = self.clock_fresh.check(clock.h, "clock") or (
-            None if clock.stop else clock_tick_window(clock.h.tick, self.core.clock_tick)
+        # the window first: Freshness records what it accepts (see robot_agent.service)
+        reason = (None if clock.stop else clock_tick_window(clock.h.tick, self.core.clock_tick)) or (
+            self.clock_fresh.check(clock.h, "clock")
         )
         if reason is not None:
             self.bad(f"clock_{reason}", key, f"tick {clock.h.tick} boot {clock.h.boot}")

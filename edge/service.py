@@ -1219,8 +1219,10 @@ class EdgeService:
             from proto.stamp import clock_tick_window
 
             newest = clocks[-1].h.tick if clocks else core.last_tick
-            reason = self.clock_fresh.check(c.h, "clock") or (
-                None if c.stop else clock_tick_window(c.h.tick, newest)
+            # the window first: Freshness records what it accepts, so a refused frame must not
+            # reach it (a forged restart's boot would lock the real clock out)
+            reason = (None if c.stop else clock_tick_window(c.h.tick, newest)) or (
+                self.clock_fresh.check(c.h, "clock")
             )
             if reason is not None:
                 core.errors[f"clock_{reason}"] = core.errors.get(f"clock_{reason}", 0) + 1

@@ -448,6 +448,8 @@ class Rejects:
         self.log = log
 
     def add(self, kind: str, reason: str, detail: object = "", n: int = 1) -> int:
+        # a service's own counter names repeat the kind ("malformed_clock", "truth_stale_seq")
+        reason = reason.removeprefix(f"{kind}_").removesuffix(f"_{kind}") or reason
         self.counts[(kind, reason)] += n
         total = self.counts[(kind, reason)]
         if self.log is not None and (total <= self.LOGGED or total % 100 == 0):
@@ -463,7 +465,7 @@ class Rejects:
         for name in names:
             if counters.get(name):
                 kind, _, reason = name.partition("_")
-                self.counts[(kind, reason)] += counters[name]
+                self.counts[(kind, reason)] += counters[name]  # logged by the core already
 
     def total(self) -> int:
         return sum(self.counts.values())

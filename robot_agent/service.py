@@ -259,8 +259,10 @@ class RobotAgent:
                 continue
             # no clock frame may lock this robot out: a boot in the future or a jump of more than
             # TICK_WINDOW ticks is refused (the real clock's next tick is then taken as usual)
-            reason = self.clock_fresh.check(clk.h, "clock") or (
-                None if clk.stop else clock_tick_window(clk.h.tick, self.core.tick)
+            # the window first: Freshness records what it accepts, so a refused frame must not
+            # reach it (a forged restart's boot would lock the real clock out)
+            reason = (None if clk.stop else clock_tick_window(clk.h.tick, self.core.tick)) or (
+                self.clock_fresh.check(clk.h, "clock")
             )
             if reason is not None:
                 self.rejects.add("clock", reason, f"tick {clk.h.tick} boot {clk.h.boot}")

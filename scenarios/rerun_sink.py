@@ -47,8 +47,8 @@ from edge.reward import reward_terms
 from edge.state import pool_laser
 from proto import keys, runtime, viz
 from proto.codec import ProtoError, decode_any
-from proto.messages import LinkBatch, LinkState, RobotTruth, Uplink, WorldLayout
-from proto.stamp import LayoutRevisions
+from proto.messages import Clock, LinkBatch, LinkState, RobotTruth, Uplink, WorldLayout
+from proto.stamp import LayoutRevisions, clock_tick_window, tick_window
 from twin.scenario import Scenario, ScenarioError, load_scenario, with_robot_count
 
 SKIPPED_KINDS = ("alive", "ack", "world_op")  # liveliness and lockstep plumbing: nothing to draw
@@ -356,6 +356,7 @@ class Recorder:
         self._last_seq: dict[str, tuple[int, int]] = {}
         self.rejects = runtime.Rejects()  # by (key kind, reason), reported at exit
         self.layouts = LayoutRevisions()  # the recorded layout follows the keeper's rule too
+        self.clock_tick: int | None = None  # the newest clock tick recorded (the tick window's centre)
 
     def handle_layout_answer(self, key: str, payload: bytes) -> None:
         """The keeper's answer to a layout query: applied whatever its revision."""
@@ -378,6 +379,15 @@ class Recorder:
             self._malformed(key, f"{type(exc).__name__}: {exc}")
             return
         if isinstance(msg, WorldLayout) and (reason := self.layouts.accept(msg, answered=answered)):
+            self.rejects.add(parsed.kind, reason)
+            return
+        if isinstance(msg, Clock) and not msg.stop:
+            reason = clock_tick_window(msg.h.tick, self.clock_tick)
+            if reason is None:
+                self.clock_tick = max(self.clock_tick or 0, msg.h.tick)
+        else:  # a tick far from the clock's would stretch the recording's timeline
+            reason = None if isinstance(msg, WorldLayout) else tick_window(msg.h.tick, self.clock_tick)
+        if reason is not None:
             self.rejects.add(parsed.kind, reason)
             return
         self.stats.frames[parsed.kind] = self.stats.frames.get(parsed.kind, 0) + 1

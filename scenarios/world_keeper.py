@@ -128,8 +128,9 @@ def serve(
                     keeper.rejects.add("clock", "malformed", exc)
                     continue
                 # each revision records the tick it took effect: a forged tick must not move it
-                reason = clock_fresh.check(clock.h, "clock") or (
-                    None if clock.stop else clock_tick_window(clock.h.tick, last_clock)
+                # the window first: Freshness records what it accepts (see robot_agent.service)
+                reason = (None if clock.stop else clock_tick_window(clock.h.tick, last_clock)) or (
+                    clock_fresh.check(clock.h, "clock")
                 )
                 if reason is not None:
                     keeper.rejects.add("clock", reason, f"tick {clock.h.tick}")

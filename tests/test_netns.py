@@ -16,7 +16,7 @@ import sys
 
 import pytest
 
-from proto import keys, runtime
+from proto import acl, keys, runtime
 from scenarios.cmd_up import Hooks, UpConfig, build_specs, resolve, run_up
 from scenarios.exchange import ping
 from scenarios.launcher import ChildSpec, PopenFactory
@@ -97,19 +97,31 @@ def test_the_namespace_only_reaches_the_router_over_the_veth(veth, children):
     reason="needs robot_agent, ap_emulator and edge processes (python -m robot_agent / ap_emulator / edge)",
 )
 def test_a_robot_in_its_own_namespace_is_served_by_the_edge(veth, tmp_path):
+    """With the run's roles enforced (the default): the remote robot authenticates with its own
+    credentials file, holding only its own entry, as one copied to another host would."""
     ns, host_ip = veth
     endpoint = f"tcp/{host_ip}:{free_port()}"
     run_id = f"ns{os.getpid()}"
+    creds = tmp_path / "credentials.json"
     cfg = UpConfig(
         scenario="s2", steps=30, policy="none", sink=False, listen=endpoint, run_id=run_id,
         summary=tmp_path / "s.json", log_dir=tmp_path / "logs", grace_s=5.0,
+        insecure=False, credentials=creds,
     )  # fmt: skip
     sc, path = resolve(cfg)
+    # the robot's own file, as `darwin up --remote-robot r0` writes it beside the run's
+    remote = tmp_path / "credentials-robot.r0.json"
     specs = []
-    for s in build_specs(cfg, sc, path, run_id, endpoint):
+    for s in build_specs(cfg, sc, path, run_id, endpoint, credentials=creds):
         if s.role == "robot":  # the robot "on another host": only the veth leads to the router
-            s = ChildSpec(s.role, s.ident, ("ip", "netns", "exec", ns, *s.argv))
+            argv = tuple(str(remote) if a == str(creds.resolve()) else a for a in s.argv)
+            assert argv != s.argv, "the robot must be started with credentials"
+            s = ChildSpec(s.role, s.ident, ("ip", "netns", "exec", ns, *argv))
         specs.append(s)
+    # written before any child starts: the run's file, then the robot's own entry beside it
+    run_creds = runtime.generate_credentials(run_id, acl.users_for([r.id for r in sc.robots], [a.id for a in sc.aps]))
+    runtime.write_credentials(creds, run_creds)
+    runtime.write_credentials(remote, run_creds, ["robot.r0"])
     commands: list = []
     result = run_up(
         cfg,
@@ -126,3 +138,4 @@ def test_a_robot_in_its_own_namespace_is_served_by_the_edge(veth, tmp_path):
     assert summary["lost_ticks"].get("robot r0", 0) == 0
     served = {m.for_tick for m in commands if type(m).__name__ == "Command" and m.robot_id == "r0"}
     assert len(served) >= 20, f"the edge sent commands for only {len(served)} ticks"
+    assert json.loads(remote.read_text())["users"].keys() == {"robot.r0"}
