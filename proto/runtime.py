@@ -34,10 +34,12 @@ from proto.codec import MAX_FRAME_BYTES
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
-# Zenoh's own bound on one reassembled message (transport/link/rx/max_message_size, 1 GiB by
-# default): a bigger message is dropped by Zenoh before any Python code sees it (a 10 MB frame
-# left every child ~50 MB larger). Our codec refuses anything above MAX_FRAME_BYTES anyway; the
-# headroom is Zenoh's own framing.
+# The size bound at the transport: Zenoh drops a bigger put, query, reply or delete before any
+# Python code sees it (a 10 MB frame left every child ~50 MB larger). Our codec refuses anything
+# above MAX_FRAME_BYTES anyway; the headroom is Zenoh's own framing. Two Zenoh settings carry it:
+# `low_pass_filter` (ingress, every key) is what drops the message: measured here, it delivered
+# nothing above the bound, while `transport/link/rx/max_message_size` alone (1 GiB by default)
+# still let 1.2-8 MB puts through with a 97 KiB bound; we set both.
 MAX_MESSAGE_BYTES = MAX_FRAME_BYTES + (64 << 10)
 
 log = logging.getLogger("darwin.runtime")
@@ -142,6 +144,14 @@ def zenoh_config(opts: ZenohOptions) -> zenoh.Config:
         # A client that cannot reach its router should fail fast, not retry for ever.
         config.insert_json5("connect/timeout_ms", json.dumps(3000))
     config.insert_json5("transport/link/rx/max_message_size", json.dumps(int(opts.max_message_bytes)))
+    size_filter = {
+        "id": "darwin-size-bound",
+        "flows": ["ingress"],
+        "messages": ["put", "delete", "query", "reply"],
+        "key_exprs": ["**"],
+        "size_limit": int(opts.max_message_bytes),
+    }
+    config.insert_json5("low_pass_filter", json.dumps([size_filter]))
     if opts.user is not None:
         if opts.password is None:
             raise ValueError(f"zenoh user {opts.user!r} without a password")

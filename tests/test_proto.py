@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import msgpack
@@ -523,3 +524,151 @@ def test_a_truth_batch_names_each_robot_once_and_carries_only_its_runs_truths():
     foreign = msgspec.structs.replace(truth, h=msgspec.structs.replace(truth.h, run="elsewhere"))
     with pytest.raises(ProtoError, match=r"truths\[0\].h': a truth of another schema version or run"):
         decode(TruthBatch, encode(msgspec.structs.replace(batch, truths=[foreign])))
+
+
+# -- header rules (proto.stamp, docs/architecture.md "Header rules") ----------------------------
+
+NOW_NS = 1_700_000_000 * 10**9
+
+
+def test_a_boot_in_the_future_is_refused_and_does_not_lock_out_the_real_sender():
+    from proto.stamp import BOOT_FUTURE_SLACK_NS
+
+    fresh = Freshness("run", now_ns=lambda: NOW_NS)
+    real = Stamper("run", "edge", boot=NOW_NS - 10**9)
+    assert fresh.check(real.header(1)) is None
+    forged = Stamper("run", "edge", boot=2**63 - 1).header(1)
+    assert fresh.check(forged) == "future_boot"
+    assert fresh.check(real.header(2)) is None  # the real sender goes on
+    within = Stamper("run", "edge", boot=NOW_NS + BOOT_FUTURE_SLACK_NS).header(1)
+    assert fresh.check(within) is None  # a clock skew within the stated slack is no reason to refuse
+    restarted = Stamper("run", "edge", boot=NOW_NS + BOOT_FUTURE_SLACK_NS + 1)
+    assert fresh.check(restarted.header(1)) == "future_boot"
+
+
+def test_a_seq_far_beyond_the_last_is_refused_within_one_boot():
+    from proto.messages import Header
+    from proto.stamp import SEQ_WINDOW
+
+    fresh = Freshness("run", now_ns=lambda: NOW_NS)
+    real = Stamper("run", "edge", boot=5)
+    assert fresh.check(real.header(1)) is None
+    jump = Header(v=SCHEMA_VERSION, run="run", sender="edge", boot=5, tick=1, seq=2**63 - 1)
+    assert fresh.check(jump) == "seq_window"
+    assert fresh.check(real.header(2)) is None
+    near = Header(v=SCHEMA_VERSION, run="run", sender="edge", boot=5, tick=1, seq=2 + SEQ_WINDOW)
+    assert fresh.check(near) is None
+
+
+def test_tick_windows():
+    from proto.stamp import TICK_WINDOW, clock_tick_window, tick_window
+
+    assert tick_window(2**62, None) is None  # nothing known yet: a late joiner takes what comes
+    assert tick_window(2**62, 10) == "tick_window"
+    assert tick_window(10 + TICK_WINDOW, 10) is None and tick_window(11 + TICK_WINDOW, 10) == "tick_window"
+    assert tick_window(0, 10 + TICK_WINDOW + 1) == "tick_window"  # far behind as well
+    assert clock_tick_window(2**62, 5) == "tick_window"
+    assert clock_tick_window(0, 5) is None  # a tick behind is the receiver's own stale rule
+
+
+def _layout(revision: int, sender: str = "world", boot: int = 7):
+    from proto.messages import Header, WorldLayout
+
+    h = Header(v=SCHEMA_VERSION, run="run", sender=sender, boot=boot, tick=0, seq=1)
+    return WorldLayout(h=h, revision=revision, obstacles=[])
+
+
+def test_layouts_apply_only_from_the_keeper_and_only_the_next_revision():
+    from proto.stamp import LayoutRevisions
+
+    gate = LayoutRevisions()
+    assert gate.accept(_layout(3)) is None  # the first one seen
+    assert gate.accept(_layout(3)) is None  # the same again (push after query answer): a no-op
+    assert gate.accept(_layout(4, sender="evil")) == "not_keeper"
+    assert gate.accept(_layout(2**63 - 1)) == "revision_gap" and gate.needs_query
+    assert gate.accept(_layout(2)) == "stale_revision"
+    assert gate.accept(_layout(3), answered=True) is None and not gate.needs_query  # the keeper's answer
+    assert gate.accept(_layout(4)) is None and gate.revision == 4  # a real edit after the forgery
+
+
+def test_a_restarted_keeper_is_followed_after_a_query():
+    from proto.stamp import LayoutRevisions
+
+    gate = LayoutRevisions()
+    assert gate.accept(_layout(5, boot=7)) is None
+    assert gate.accept(_layout(1, boot=9)) == "stale_revision" and gate.needs_query
+    assert gate.accept(_layout(1, boot=9), answered=True) is None
+    assert gate.accept(_layout(2, boot=9)) is None and gate.revision == 2
+
+
+# -- roles (proto.acl) and credentials (proto.runtime) -------------------------------------------
+
+
+def test_the_acl_gives_each_role_only_its_own_keys():
+    from proto import acl
+
+    users = acl.users_for(["r0", "r1"], ["ap1"])
+    assert users == ["robot.r0", "robot.r1", "ap.ap1", "edge", "clock", "world", "sink", "cli"]
+    block = acl.access_control("run", users)
+    assert block["enabled"] and block["default_permission"] == "deny"
+    rules = {r["id"]: r for r in block["rules"]}
+    policies = {p["id"]: p for p in block["policies"]}
+
+    def puts(user: str) -> set[str]:
+        return {k for rid in policies[user]["rules"] if "put" in rules[rid]["messages"]
+                for k in rules[rid]["key_exprs"]}  # fmt: skip
+
+    assert puts("robot.r0") == {"darwin/run/robot/r0/truth", "darwin/run/robot/r0/uplink", "darwin/run/ack/robot/r0"}
+    assert "darwin/run/robot/*/cmd" in puts("edge") and "darwin/run/edge/assoc/*" in puts("edge")
+    assert puts("clock") == {"darwin/run/clock", "darwin/run/truths"}
+    assert puts("sink") == set() and puts("cli") == set()
+    assert all(k.startswith("darwin/run/") for r in block["rules"] for k in r["key_exprs"])
+    with pytest.raises(ValueError, match="no Zenoh user for role"):
+        acl.user_for("intruder")
+
+
+def test_credentials_are_written_0600_and_bad_files_name_themselves(tmp_path):
+    import json
+    import stat
+
+    from proto import runtime
+
+    creds = runtime.generate_credentials("run", ["edge", "cli"])
+    assert len(set(creds.users.values())) == 2 and all(len(p) >= 20 for p in creds.users.values())
+    path = runtime.write_credentials(tmp_path / "run" / "credentials.json", creds)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    back = runtime.load_credentials(path)
+    assert back.users == creds.users and back.run == "run"
+    with pytest.raises(runtime.CredentialsError, match="no credentials for user 'robot.r0'"):
+        back.password("robot.r0")
+    one = runtime.write_credentials(tmp_path / "one.json", creds, ["cli"])
+    assert json.loads(one.read_text())["users"].keys() == {"cli"}
+    (tmp_path / "bad.json").write_text("[" * 100_000)
+    for bad, why in ((tmp_path / "none.json", "no such credentials file"), (tmp_path / "bad.json", "not a readable")):
+        with pytest.raises(runtime.CredentialsError, match=why) as err:
+            runtime.load_credentials(bad)
+        assert str(bad) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_rejects_are_counted_by_kind_and_reason_and_reported_in_one_line():
+    from proto import runtime
+
+    r = runtime.Rejects()
+    r.add("clock", "malformed_clock")  # a service's own counter name: the kind is not repeated
+    r.add("clock", "tick_window", n=2)
+    r.absorb({"truth_stale_seq": 3, "links": 40}, ("truth_stale_seq",))
+    assert r.as_dict() == {"clock/malformed": 1, "clock/tick_window": 2, "truth/stale_seq": 3}
+    line = r.report_line("robot r0")
+    assert runtime.parse_rejects(line) == r.as_dict()
+    assert runtime.parse_rejects("robot r0 ready") is None
+    assert runtime.parse_rejects(runtime.REJECTS_PREFIX + "{not json") is None
+
+
+def test_every_session_bounds_message_sizes():
+    from proto import runtime
+    from proto.codec import MAX_FRAME_BYTES
+
+    cfg = runtime.zenoh_config(runtime.ZenohOptions())
+    (flt,) = json.loads(cfg.get_json("low_pass_filter"))
+    assert flt["size_limit"] == runtime.MAX_MESSAGE_BYTES > MAX_FRAME_BYTES and flt["key_exprs"] == ["**"]
+    assert json.loads(cfg.get_json("transport/link/rx/max_message_size")) == runtime.MAX_MESSAGE_BYTES

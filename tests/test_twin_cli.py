@@ -160,3 +160,11 @@ def test_fig9_experiment_json_plot_and_bad_args(tmp_path, capsys):
         assert fig9(argv) == 2
         err = capsys.readouterr().err
         assert cause in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_deeply_nested_frame_is_one_line_not_a_traceback(tmp_path, capsys):
+    path = tmp_path / "deep.json"
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    rc, out, err = run_main(capsys, "--scenario", "s2", "--input", str(path))
+    assert rc == 2 and out == ""
+    assert err.strip() == f"darwin twin detect: {path}: JSON nested too deeply (a frame is an object of flat lists)"
