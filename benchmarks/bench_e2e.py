@@ -161,9 +161,13 @@ def live_run(
     on_ready=None,
     sink: bool = False,
     settle_s: float = 0.0,
+    insecure: bool | None = None,
 ) -> dict:
+    """`insecure`: darwin up's open mode (no Zenoh users or access control); the runs whose probes
+    open their own sessions use it (the probes have no credentials)."""
     endpoint = f"tcp/127.0.0.1:{runtime.free_tcp_port()}"
     cfg = UpConfig(
+        insecure=insecure,
         scenario=scenario,
         robots=k,
         steps=steps,
@@ -471,6 +475,7 @@ VARIANTS = {
     "robots10": {"DARWIN_NICE": "robot=10,ap=3,world=15,sink=15"},
     "express": {"DARWIN_ZENOH_EXPRESS": "1"},  # as shipped, plus express puts
     "settle": {},  # as shipped, and the clock starts 2 s after every child is ready
+    "insecure": {},  # as shipped but `--insecure`: no Zenoh users, no access control (its cost)
 }
 SETTLE_S = {"settle": 2.0}  # does tick 0 pay for start-up work still running after "ready"?
 
@@ -515,6 +520,7 @@ def real_time_latency(args: argparse.Namespace, tmp: Path, sink: bool, variant: 
                 on_ready=probe.attach,
                 sink=sink,
                 settle_s=SETTLE_S.get(variant, 0.0),
+                insecure=True,  # the probe's own sessions have no credentials
             )
         ticks, lat = probe.latencies_ms()
     finally:
@@ -637,7 +643,7 @@ def main(argv: list[str] | None = None) -> int:
             for _ in range(max(1, args.rt_repeats)):
                 for variant in variants:
                     with variant_env(variant):
-                        live = live_run(sc, k, args.steps, policy, tmp)
+                        live = live_run(sc, k, args.steps, policy, tmp, insecure=variant == "insecure" or None)
                     print(
                         f"  {k:>3} {sc:>10} {variant:>8} {live['ticks_per_s']:>13.1f} {env:>11.1f}"
                         f" {live['ticks_per_s'] / env:>15.2f}x {live['lost']:>5} {floor:>15.1f}"
@@ -648,7 +654,7 @@ def main(argv: list[str] | None = None) -> int:
                         print(f"      K = 4 target >= 200 ticks/s: {verdict} ({live['ticks_per_s']:.0f})")
             counter = PutCounter()
             try:
-                counted = live_run(sc, k, COUNT_TICKS, policy, tmp, on_ready=counter.attach)
+                counted = live_run(sc, k, COUNT_TICKS, policy, tmp, on_ready=counter.attach, insecure=True)
             finally:
                 counter.close()
             print(f"      {counter.line(counted['ticks'])}")

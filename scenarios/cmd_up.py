@@ -297,7 +297,7 @@ def run_up(
     """The launcher's whole job (what `darwin up` runs). `factory`, `specs` and `parties` are
     injectable so that the shell can be tested with stand-in children."""
     hooks = hooks or Hooks()
-    run_id = cfg.run_id or f"up{os.getpid()}"
+    run_id = cfg.run_id or _run_of(cfg) or f"up{os.getpid()}"
     try:
         keys.check_id("run id", run_id)
         sc, scenario_path = resolve(cfg)
@@ -487,6 +487,16 @@ def run_up(
         out(f"darwin up: summary written to {summary.write_json(cfg.summary)}")
     out(summary.table())
     return result
+
+
+def _run_of(cfg: UpConfig) -> str | None:
+    """The run id an existing `--credentials` file is for (several hosts: the file names the run)."""
+    if cfg.insecure or cfg.credentials is None or not Path(cfg.credentials).is_file():
+        return None
+    try:
+        return runtime.load_credentials(Path(cfg.credentials)).run
+    except runtime.CredentialsError:
+        return None  # reported with its cause by run_credentials
 
 
 def _forget_credentials(path: Path | None, remove: bool) -> None:

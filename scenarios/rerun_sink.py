@@ -71,7 +71,7 @@ class SinkConfig:
     viewer: bool = False
     headless: bool = False
     grpc_port: int = 0  # 0: a free port, chosen at start
-    server_memory: str = "128MiB"  # the headless gRPC server's buffer for late viewers (Rerun's limit)
+    server_memory: str = "32MiB"  # the headless gRPC server's buffer for late viewers (Rerun's limit)
     recording_id: str | None = None
     heatmap: bool = True
     keep_viewer: bool = True  # --viewer: the window outlives a clean stop (killed on errors)
