@@ -10,7 +10,7 @@ crossed the network, on the sim-tick timeline, so a robot on another host needs 
 - `--headless` hosts a Rerun gRPC server on 127.0.0.1:`--grpc-port` (never 0.0.0.0; default 0: a
   free port, printed in the ready line, so two runs at once both record): open it later with
   `rerun --connect rerun+http://127.0.0.1:N/proxy`. The server keeps at most `--server-memory`
-  (default 128MiB) of the recording for viewers that connect later and drops the oldest beyond it,
+  (default 32MiB) of the recording for viewers that connect later and drops the oldest beyond it,
   so a headless sink without `--record` stays bounded however long the run.
 - `--viewer` starts a native viewer (the real binary, not the `bin/rerun` wrapper) bound to
   127.0.0.1:`--grpc-port` and streams to it. After a clean stop the window stays open for its user
@@ -577,8 +577,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--server-memory",
-        default="128MiB",
-        help="--headless: how much of the recording the gRPC server keeps for late viewers (default 128MiB)",
+        default="32MiB",
+        help="--headless: how much of the recording the gRPC server keeps for late viewers (default 32MiB)",
     )
     parser.add_argument("--recording-id", help="recording id (default: derived from the run id)")
     parser.add_argument("--no-heatmap", action="store_true", help="skip the per-AP SNR heat maps")

@@ -392,6 +392,28 @@ def test_headless_sink_serves_grpc_on_loopback_only(children, tmp_path):
     assert sink.wait(timeout=10) == 0, sink.stderr.read()
 
 
+def test_two_headless_sinks_at_once_each_take_a_free_port(children):
+    """No fixed port: two runs' sinks on one host both serve (the second used to die on 9876)."""
+    import re
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = children.python("-m", "scenarios.cli", "router", "--listen", endpoint)
+    children.wait_for_line(router, "router ready")
+    sinks, ports = [], []
+    for run in ("runA", "runB"):
+        sink = children.python(
+            "-m", "scenarios.rerun_sink", "--run", run, "--connect", endpoint, "--headless", "--no-heatmap",
+        )  # fmt: skip
+        line = children.wait_for_line(sink, "sink ready")
+        ports.append(int(re.search(r"127\.0\.0\.1:(\d+)/proxy", line).group(1)))
+        sinks.append(sink)
+    assert ports[0] != ports[1]
+    for sink in sinks:
+        assert sink.poll() is None, "a sink died"
+        sink.send_signal(signal.SIGTERM)
+        assert sink.wait(timeout=10) == 0, sink.stderr.read()
+
+
 def test_sink_refuses_bad_arguments_with_clear_errors(children):
     port = free_port()  # nobody listens there: a client fails fast and says why
     no_display = {
