@@ -32,7 +32,15 @@ MAX_LOGGED_PER_REASON = 5
 # ApCore's counters that are refused input (it also counts links, updates and partial acks)
 CORE_REJECTS = tuple(
     f"truth_{r}"
-    for r in ("foreign_run", "future_boot", "stale_seq", "stale_boot", "seq_window", "stale_tick", "unknown_ap")
+    for r in (
+        "foreign_run",
+        "future_boot",
+        "stale_seq",
+        "stale_boot",
+        "seq_window",
+        "stale_tick",
+        "unknown_ap",
+    )
 )
 WORLD_QUERY_TIMEOUT_S = 2.0
 # Longest block on the inbox with nothing arriving: bounds how late a stop or an ack timeout

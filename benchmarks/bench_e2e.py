@@ -643,7 +643,9 @@ def main(argv: list[str] | None = None) -> int:
             for _ in range(max(1, args.rt_repeats)):
                 for variant in variants:
                     with variant_env(variant):
-                        live = live_run(sc, k, args.steps, policy, tmp, insecure=variant == "insecure" or None)
+                        live = live_run(
+                            sc, k, args.steps, policy, tmp, insecure=variant == "insecure" or None
+                        )
                     print(
                         f"  {k:>3} {sc:>10} {variant:>8} {live['ticks_per_s']:>13.1f} {env:>11.1f}"
                         f" {live['ticks_per_s'] / env:>15.2f}x {live['lost']:>5} {floor:>15.1f}"

@@ -102,7 +102,9 @@ def forged_frames(run: str, robots: list[str]) -> list[tuple[str, str, bytes]]:
     ]
 
 
-def fuzz_client(endpoint: str, run: str, creds_path: str, rate: float, robots: list[str], aps: list[str]) -> int:
+def fuzz_client(
+    endpoint: str, run: str, creds_path: str, rate: float, robots: list[str], aps: list[str]
+) -> int:
     """Send `rate` bad frames a second until SIGTERM; print what was sent on exit."""
     import zenoh
 
@@ -288,7 +290,9 @@ def run_half(args, fuzz: bool, tmp: Path) -> dict:
 
 def report(half: dict) -> None:
     name = "with fuzz" if half["fuzz"] else "without fuzz"
-    print(f"\n== {name}: exit {half['exit_code']} {half['error']}; {half['ticks']} ticks; logs {half['logs']}")
+    print(
+        f"\n== {name}: exit {half['exit_code']} {half['error']}; {half['ticks']} ticks; logs {half['logs']}"
+    )
     if half["fuzz_sent"]:
         print(f"   {half['fuzz_sent']}")
     print(f"   deaths: {half['deaths'] or 'none'}")

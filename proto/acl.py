@@ -61,7 +61,9 @@ def user_for(role: str, ident: str = "") -> str:
 
 def users_for(robot_ids: Iterable[str], ap_ids: Iterable[str]) -> list[str]:
     """Every user of a run with these robots and APs."""
-    return [user_for("robot", r) for r in robot_ids] + [user_for("ap", a) for a in ap_ids] + list(SINGLE_ROLES)
+    return (
+        [user_for("robot", r) for r in robot_ids] + [user_for("ap", a) for a in ap_ids] + list(SINGLE_ROLES)
+    )
 
 
 def _grants(user: str, p: str) -> list[tuple[list[str], list[str]]]:
@@ -115,7 +117,9 @@ def access_control(run: str, users: Iterable[str]) -> dict[str, Any]:
          "key_exprs": [f"{p}/world"]},
     ]  # fmt: skip
     subjects: list[dict[str, Any]] = [{"id": "run", "usernames": users}]
-    policies: list[dict[str, Any]] = [{"id": "run", "rules": ["egress", "read", "layout"], "subjects": ["run"]}]
+    policies: list[dict[str, Any]] = [
+        {"id": "run", "rules": ["egress", "read", "layout"], "subjects": ["run"]}
+    ]
     for user in users:
         ids = []
         for i, (messages, key_exprs) in enumerate(_grants(user, p)):

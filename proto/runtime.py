@@ -62,7 +62,9 @@ class Credentials:
             return self.users[user]
         except KeyError:
             where = self.path or "the credentials"
-            raise CredentialsError(f"{where}: no credentials for user {user!r} (has {sorted(self.users)})") from None
+            raise CredentialsError(
+                f"{where}: no credentials for user {user!r} (has {sorted(self.users)})"
+            ) from None
 
 
 def generate_credentials(run: str, users: list[str]) -> Credentials:
@@ -97,11 +99,18 @@ def load_credentials(path: Path) -> Credentials:
     except FileNotFoundError:
         raise CredentialsError(f"{path}: no such credentials file") from None
     except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise CredentialsError(f"{path}: not a readable credentials file: {str(exc).splitlines()[0]}") from None
+        raise CredentialsError(
+            f"{path}: not a readable credentials file: {str(exc).splitlines()[0]}"
+        ) from None
     users = doc.get("users") if isinstance(doc, dict) else None
     run = doc.get("run") if isinstance(doc, dict) else None
-    if not isinstance(run, str) or not isinstance(users, dict) or not all(
-        isinstance(u, str) and isinstance(pw, str) and u and pw and ":" not in u for u, pw in users.items()
+    if (
+        not isinstance(run, str)
+        or not isinstance(users, dict)
+        or not all(
+            isinstance(u, str) and isinstance(pw, str) and u and pw and ":" not in u
+            for u, pw in users.items()
+        )
     ):
         raise CredentialsError(f'{path}: expected {{"run": ID, "users": {{USER: PASSWORD, ...}}}}')
     return Credentials(run, dict(users), path)
@@ -463,7 +472,9 @@ class Rejects:
         self.counts[(kind, reason)] += n
         total = self.counts[(kind, reason)]
         if self.log is not None and (total <= self.LOGGED or total % 100 == 0):
-            self.log.warning("refused %s frame (%s #%d)%s", kind, reason, total, f": {detail}" if detail else "")
+            self.log.warning(
+                "refused %s frame (%s #%d)%s", kind, reason, total, f": {detail}" if detail else ""
+            )
         return total
 
     def get(self, kind: str, reason: str) -> int:

@@ -80,7 +80,7 @@ class Freshness:
 
 
 def tick_window(tick: int, current: int | None, window: int = TICK_WINDOW) -> str | None:
-    """"tick_window" if `tick` lies more than `window` ticks from the current clock tick (None or
+    """ "tick_window" if `tick` lies more than `window` ticks from the current clock tick (None or
     negative: no tick known yet, anything goes), else None."""
     if current is None or current < 0 or abs(tick - current) <= window:
         return None

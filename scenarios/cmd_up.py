@@ -213,7 +213,11 @@ def credentials_path(cfg: UpConfig, run_id: str) -> Path:
     """Where the run's credentials live: `--credentials`, else the run's folder runs/<run-id>/
     (absolute, so children started in the repository and `darwin obstacle --run` typed in the
     same directory find the same file)."""
-    return Path(cfg.credentials) if cfg.credentials is not None else Path.cwd() / "runs" / run_id / "credentials.json"
+    return (
+        Path(cfg.credentials)
+        if cfg.credentials is not None
+        else Path.cwd() / "runs" / run_id / "credentials.json"
+    )
 
 
 def run_credentials(
@@ -227,7 +231,9 @@ def run_credentials(
     if cfg.credentials is not None and path.exists():
         creds = runtime.load_credentials(path)
         if creds.run != run_id:
-            raise runtime.CredentialsError(f"{path}: credentials of run {creds.run!r}, not {run_id!r} (--run-id)")
+            raise runtime.CredentialsError(
+                f"{path}: credentials of run {creds.run!r}, not {run_id!r} (--run-id)"
+            )
         missing = [u for u in needed if u not in creds.users]
         if missing:
             raise runtime.CredentialsError(f"{path}: no credentials for {', '.join(missing)}")
@@ -385,7 +391,9 @@ def run_up(
         if creds is not None:
             for rid in cfg.remote_robots:  # only its own entry goes to the robot's host
                 user = acl.user_for("robot", rid)
-                one = runtime.write_credentials(creds_file.with_name(f"credentials-{user}.json"), creds, [user])
+                one = runtime.write_credentials(
+                    creds_file.with_name(f"credentials-{user}.json"), creds, [user]
+                )
                 out(f"darwin up: credentials for remote robot {rid} (copy to its host, --credentials): {one}")
         expected = parties if parties is not None else parties_for(robot_ids, ap_ids)
         launcher = Launcher(

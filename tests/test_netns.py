@@ -119,7 +119,9 @@ def test_a_robot_in_its_own_namespace_is_served_by_the_edge(veth, tmp_path):
             s = ChildSpec(s.role, s.ident, ("ip", "netns", "exec", ns, *argv))
         specs.append(s)
     # written before any child starts: the run's file, then the robot's own entry beside it
-    run_creds = runtime.generate_credentials(run_id, acl.users_for([r.id for r in sc.robots], [a.id for a in sc.aps]))
+    run_creds = runtime.generate_credentials(
+        run_id, acl.users_for([r.id for r in sc.robots], [a.id for a in sc.aps])
+    )
     runtime.write_credentials(creds, run_creds)
     runtime.write_credentials(remote, run_creds, ["robot.r0"])
     commands: list = []

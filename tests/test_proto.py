@@ -618,7 +618,11 @@ def test_the_acl_gives_each_role_only_its_own_keys():
         return {k for rid in policies[user]["rules"] if "put" in rules[rid]["messages"]
                 for k in rules[rid]["key_exprs"]}  # fmt: skip
 
-    assert puts("robot.r0") == {"darwin/run/robot/r0/truth", "darwin/run/robot/r0/uplink", "darwin/run/ack/robot/r0"}
+    assert puts("robot.r0") == {
+        "darwin/run/robot/r0/truth",
+        "darwin/run/robot/r0/uplink",
+        "darwin/run/ack/robot/r0",
+    }
     assert "darwin/run/robot/*/cmd" in puts("edge") and "darwin/run/edge/assoc/*" in puts("edge")
     assert puts("clock") == {"darwin/run/clock", "darwin/run/truths"}
     assert puts("sink") == set() and puts("cli") == set()
@@ -644,7 +648,10 @@ def test_credentials_are_written_0600_and_bad_files_name_themselves(tmp_path):
     one = runtime.write_credentials(tmp_path / "one.json", creds, ["cli"])
     assert json.loads(one.read_text())["users"].keys() == {"cli"}
     (tmp_path / "bad.json").write_text("[" * 100_000)
-    for bad, why in ((tmp_path / "none.json", "no such credentials file"), (tmp_path / "bad.json", "not a readable")):
+    for bad, why in (
+        (tmp_path / "none.json", "no such credentials file"),
+        (tmp_path / "bad.json", "not a readable"),
+    ):
         with pytest.raises(runtime.CredentialsError, match=why) as err:
             runtime.load_credentials(bad)
         assert str(bad) in str(err.value) and "\n" not in str(err.value)

@@ -167,4 +167,7 @@ def test_a_deeply_nested_frame_is_one_line_not_a_traceback(tmp_path, capsys):
     path.write_text("[" * 100_000 + "]" * 100_000)
     rc, out, err = run_main(capsys, "--scenario", "s2", "--input", str(path))
     assert rc == 2 and out == ""
-    assert err.strip() == f"darwin twin detect: {path}: JSON nested too deeply (a frame is an object of flat lists)"
+    assert (
+        err.strip()
+        == f"darwin twin detect: {path}: JSON nested too deeply (a frame is an object of flat lists)"
+    )
