@@ -424,8 +424,9 @@ def run_up(
             out(f"darwin up: no liveliness token yet from {', '.join(map(str, missing))}; starting anyway")
         _seed_layout(session, run_id, summary, transport.layouts)
         out(
-            f"darwin up: all {len(child_specs)} children ready; `darwin obstacle list --run {run_id} --connect {endpoint}`"
+            f"darwin up: all {len(child_specs)} children ready; `darwin obstacle list --run {run_id} --connect {endpoint}"
             + (f" --credentials {creds_file}" if creds is not None and cfg.credentials is not None else "")
+            + "`"
         )
         if hooks.on_ready is not None:
             hooks.on_ready(launcher, endpoint, run_id)
