@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from machine import print_machine
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -79,6 +80,7 @@ def cost_per_frame(sc, policy, path, ticks: int = 200, repeats: int = 15) -> dic
 
 
 def main(argv: list[str] | None = None) -> int:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", type=int, default=4)
     ap.add_argument("--ticks", type=int, default=6000)
