@@ -52,6 +52,12 @@ def build_parser() -> argparse.ArgumentParser:
         "the new weights (reproducible lockstep runs with retraining; default: wall-clock background)",
     )
     p.add_argument(
+        "--hold-while-retraining",
+        action="store_true",
+        help="hold every robot (lv = av = 0) from a retraining request until its policy is swapped in "
+        "(darwin demo: the story then does not depend on how fast the machine trains)",
+    )
+    p.add_argument(
         "--batch-inference",
         action="store_true",
         help="serve a tick's robots together with one batched actor pass (default: each robot as soon as "
@@ -131,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
             retrain_max_steps=args.retrain_max_steps,
             batch_inference=args.batch_inference,
             retrain_hold_ticks=args.retrain_hold_ticks,
+            hold_while_retraining=args.hold_while_retraining,
         )
         retrainer = None
         if settings.retrain and policy_path is not None:

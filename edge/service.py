@@ -134,6 +134,11 @@ class EdgeSettings:
     # before tick t + 1 + N, which waits for it (lockstep runs with retraining stay reproducible;
     # give the clock an ack timeout above the retraining time).
     retrain_hold_ticks: int | None = None
+    # True: from the moment a retraining job is asked for until it is swapped in (or fails), every
+    # robot is held (lv = av = 0) and resumes on the retrained policy. `darwin demo` turns it on so
+    # that its story (move, detection, retraining, swap, the route finished on the new policy) does
+    # not depend on how fast the machine trains; default off (Sec. 4.2: the old policy keeps serving).
+    hold_while_retraining: bool = False
 
 
 # ---------------------------------------------------------------------------------------------
@@ -271,6 +276,9 @@ class EdgeCore:
         self._pending_safety: list[tuple[int, str]] = []  # (stop tick, robot): retrains to submit
         self._swap_at: dict[int, int] = {}  # retrain_hold_ticks: job id -> first tick on new weights
         self._held_results: list[RetrainResult] = []
+        self._open_jobs = 0  # jobs asked for and not yet finished (`hold_while_retraining`)
+        self.held_ticks = 0  # ticks on which the robots were held for a retraining
+        self._last_held_tick = -1
         self._open_tick = -1
         self._served: set[str] = set()
         self._commanded: list[str] = []
@@ -723,6 +731,11 @@ class EdgeCore:
             )
             ap = self.ap_ids[d.ap_index]
             cmd, stopped = DriveCommand(d.lv_mps, d.av_radps), d.safety_stop
+            if self.holding_for_retrain and not stopped:
+                cmd = DriveCommand(0.0, 0.0)  # hold_while_retraining: wait for the new policy
+                if tick != self._last_held_tick:
+                    self._last_held_tick = tick
+                    self.held_ticks += 1
             lv, av = d.proposed_lv_mps, d.proposed_av_radps
             if not res.downlink_usable:
                 continue  # the gate passed the frame (released) but the downlink is not usable
@@ -829,6 +842,8 @@ class EdgeCore:
             max_steps=self.settings.retrain_max_steps,
         )
         status = self.retrainer.submit(job)
+        if status in ("started", "queued"):
+            self._open_jobs += 1  # "replaced": the waiting job it replaces never finishes
         if status == "started":
             return [self._retrain_started(tick, job)]
         return [
@@ -891,8 +906,14 @@ class EdgeCore:
             return True
         return any(at <= tick for at in self._swap_at.values())
 
+    @property
+    def holding_for_retrain(self) -> bool:
+        """`hold_while_retraining` and a job asked for is not swapped in yet: robots get (0, 0)."""
+        return self.settings.hold_while_retraining and self._open_jobs > 0
+
     def _finish(self, tick: int, res: RetrainResult) -> list[tuple[str, _Msg]]:
         job = res.job
+        self._open_jobs = max(self._open_jobs - 1, 0)
         self._swap_at.pop(id(job), None)
         start_tick = self._job_start_tick.pop(id(job), tick)
         self._announced.discard(id(job))
@@ -952,6 +973,7 @@ class EdgeCore:
             "safety_stops": self.safety_stops,
             "swaps": self.swaps,
             "retrains_failed": self.retrains_failed,
+            "held_ticks": self.held_ticks,
             "twin_frames_shed": self.twin_frames_skipped,
             "errors": dict(self.errors),
             "gate": {rid: self.gate.counts(rid) for rid in self.robots},
