@@ -38,11 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--retrain-max-steps", type=int, metavar="N", help="steps per retraining trial")
     p.add_argument("--detect", choices=("improved", "paper"), default="improved", help="Module 1 method")
     p.add_argument(
-        "--critic-warmup",
+        "--retrain-steps",
         type=int,
-        default=200,
         metavar="N",
-        help="the retrainer's first N updates fit the critic only (default 200; see docs/edge.md)",
+        help="env steps of RL fine-tuning in the twin after a trigger (default 2000; a safety stop: 1.5 x)",
     )
     p.add_argument(
         "--retrain-hold-ticks",
@@ -82,8 +81,8 @@ def main(argv: list[str] | None = None) -> int:
             sc = with_robot_count(sc, args.robots)
         if not args.tick_timeout > 0:
             raise ValueError(f"--tick-timeout {args.tick_timeout}: must be > 0 s")
-        if args.critic_warmup < 0:
-            raise ValueError(f"--critic-warmup {args.critic_warmup}: must be >= 0")
+        if args.retrain_steps is not None and args.retrain_steps < 1:
+            raise ValueError(f"--retrain-steps {args.retrain_steps}: must be >= 1")
         if args.retrain_hold_ticks is not None and args.retrain_hold_ticks < 0:
             raise ValueError(f"--retrain-hold-ticks {args.retrain_hold_ticks}: must be >= 0")
         if args.retrain_max_steps is not None and args.retrain_max_steps < 1:
@@ -138,6 +137,14 @@ def main(argv: list[str] | None = None) -> int:
             batch_inference=args.batch_inference,
             retrain_hold_ticks=args.retrain_hold_ticks,
             hold_while_retraining=args.hold_while_retraining,
+            **(
+                {}
+                if args.retrain_steps is None
+                else {
+                    "trigger_budget_steps": args.retrain_steps,
+                    "safety_budget_steps": max(1, round(1.5 * args.retrain_steps)),
+                }
+            ),
         )
         retrainer = None
         if settings.retrain and policy_path is not None:
@@ -146,7 +153,6 @@ def main(argv: list[str] | None = None) -> int:
                 policy_path,
                 seed=settings.seed,
                 strategy=strategy,
-                critic_warmup_updates=args.critic_warmup,
             )
             retrainer.warm()  # load the trainable agent now, not after the first trigger
         core = EdgeCore(settings, policy=policy, boot=time.time_ns(), retrainer=retrainer)

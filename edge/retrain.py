@@ -1,53 +1,43 @@
-"""Background retraining in the twin (Sec. 4.2): train the live policy on the *detected* layout.
+"""Background retraining in the twin (Sec. 4.2): RL fine-tuning of the serving policy on the
+*detected* layout, then a guarded swap.
 
 When Module 2 fires (or a safety stop asks for it), the edge hands the retrainer the twin instance's
-boxes, the robot's current pose and target, and the number of trials (one after a trigger, a few
-after a safety stop). The retrainer works in a background thread on its own DDPG agent (actor +
-critic), inside an `edge.env.DarwinEnv` built from those boxes, while the edge keeps serving
-commands with the weights it has. When a job ends, `poll()` hands back a copy of the actor weights
-to serve; the service loads them into its inference policy *between* ticks, so a tick never sees
-half-new weights (the swap is atomic with respect to inference).
+boxes, the robot's odometry pose and target, and a budget in env steps. The retrainer works in a
+background thread while the edge keeps serving with the weights it has; when a job ends, `poll()`
+hands back a copy of the actor weights to serve, and the service loads them *between* ticks (the
+swap is atomic with respect to inference). The edge never reads the true layout: the twin env is
+built from the detected boxes only (`TwinInstance.as_boxes()`).
 
-A job, in order (decided by measurement, S2 with shelf D moved across r0's route to (1.0, 0.0);
-numbers in docs/edge.md, "Retraining and the swap"):
+A job, in order:
 
-1. **Where the robot will be.** The current actor is rolled out in the twin from the robot's pose
-   for `predict_steps`: the robot keeps driving on the old weights while the job runs, so the new
-   actor must work from there (with the shipped policy it parks in front of the moved shelf).
-2. **Demonstrations on the detected layout** (DDPG from demonstrations, Vecerik et al. 2017): the
-   A* planner of `edge.training` on the detected boxes drives pure pursuit from the robot's pose,
-   from the predicted poses and from jittered starts around them to the robot's target, each once
-   as planned and once with Gaussian noise on the executed (lv, av) while the label stays the
-   planner's (DART, Laskey et al. 2017: the clone sees how to recover). The planner keeps 0.10 m
-   more than `PLAN_CLEARANCE_M` from the detected boxes (with 0.26 m, pure pursuit cut D's corner
-   and the 25 cm safety stop held it there for good) and avoids, at 10x cost per metre, floor where
-   the AP the robot is likely associated with (the best AP within 0.15 m) reads below lambda + 0.5
-   dB: a robot entering such a cell on that AP is in outage, no command can move it to the other AP
-   (docs/architecture.md, known limits), and it stays there. Every transition goes to the replay
-   buffer; the arrived demonstrations *replace* the checkpoint's demonstrations as the BC anchor:
-   those were driven on the old layout and point straight through where the shelf now is (BC on a
-   30 % share of them alongside the new ones: 0.3-0.6 arrivals instead of 0.8-1.0).
-3. **Behaviour cloning** of the current actor onto those demonstrations (`bc_steps` Adam steps),
-   on (lv, av) only unless the AP strategy is `learned`: with "best"/"closest" the AP outputs are
-   never used and the planner's AP labels flip at SNR ties (fitting them too: 0.53 arrivals, on
-   (lv, av) only: 0.78, both over 3 seeds x 12 starts).
-4. **The DDPG trial(s)** of Sec. 4.2 (`edge.training.train_trials`), the first from the robot's
-   pose. A checkpoint exported for inference has no replay buffer, and DDPG's default warm-up
-   (`learning_starts` = 2,000 random steps) would make a one-trial retrain a random walk that never
-   updates: the agent learns from the first batch and keeps its buffer across jobs. Its first
-   `CRITIC_WARMUP_UPDATES` updates fit the critic alone (an actor-only checkpoint gets a fresh
-   critic): a critic that has not seen this floor's transitions points the actor's gradient
-   anywhere. Measured with the shipped behaviour-cloned policy, one trial of actor updates took it
-   from 3/3 arrivals to 0/3 whatever the actor learning rate (1e-4, 1e-5) or BC weight (1, 5).
-5. **The guarded swap.** The new and the current actor each drive the twin from the robot's pose
-   and the predicted poses (deterministic, at most `rollout_max_steps`); the new one is handed
-   back only when it is not worse: no fewer arrivals, no more collisions, and (on a tie) no more
-   distance left to the target. Otherwise the job hands back the current weights (the swap is a
-   no-op) and the agent's actor returns to them. `RetrainResult.guard` has both scores.
+1. **Where the robot will be.** Unless the edge holds the robot while it retrains, the robot keeps
+   driving on the old weights: the serving actor is rolled out in the twin from the robot's pose
+   for `predict_steps`, a pose every `predict_every`. The robot's pose and these are the job's
+   *anchors*.
+2. **RL in the twin** (`edge.learner.fine_tune`: TD3 by default, the actor and target actor start
+   from the serving policy, the critic is new). A twin env on the detected layout whose trials
+   start, with probability `local_share`, at an anchor (jittered by up to `jitter_m` and
+   `jitter_yaw_rad`) and go to the robot's target, otherwise from a random start to a random
+   target on the twin's floor (so that the rest of the floor is not forgotten); trials are capped
+   at `train_max_steps`. The warm-up (`warmup_steps`) drives the serving actor plus Gaussian noise
+   (`noise`), not random actions, so the critic first sees the policy's own states. Optionally
+   (`planner_demos` > 0) the A* planner on the detected boxes warm-starts the replay buffer with
+   pure-pursuit transitions from the anchors; the actor is still trained only by RL.
+3. **Keep the best candidate.** Every `chunk_steps` env steps the current actor is scored by
+   deterministic twin rollouts from the anchors to the target (`guard_score`); the best one by the
+   swap rule is kept (TD3's actor moves a lot between checkpoints: keeping the best one by
+   evaluation matters, docs/module3.md). The job stops at its budget, or earlier once a candidate
+   arrives from every anchor without a collision.
+4. **The guarded swap.** The best candidate and the serving actor are compared on the same
+   rollouts; the candidate is handed back only when it is not worse: no fewer arrivals, no more
+   collisions, and on a tie no more distance left to the target. Otherwise the job hands back the
+   serving weights (the swap is a no-op). `RetrainResult.guard` has both scores.
 
-Nothing here imports zenoh; the service publishes the events (retrain_start, retrain_end, swap).
-`edge.env` (and through it `twin.world`) is imported lazily, inside the worker, so that the live
-edge starts even where the training stack cannot be built (the job then fails with a clear error).
+The budget is in env steps, not seconds, so what a job does does not depend on the machine; its
+wall time does (benchmarks/bench_retrain.py prints it). Nothing here imports zenoh; the service
+publishes the events (retrain_start, retrain_end, swap). `edge.env`, `edge.learner` and
+stable-baselines3 are imported lazily, in the worker (or `warm()`), so that the live edge starts
+even where the training stack cannot be built (the job then fails with a clear error).
 """
 
 from __future__ import annotations
@@ -69,9 +59,10 @@ from twin.scenario import Box, Point2D, Pose2D, Scenario
 
 log = logging.getLogger("darwin.edge.retrain")
 
-TRIGGER_TRIALS = 1  # Sec. 4.2: "the policy is updated for one trial" after a trigger
-SAFETY_STOP_TRIALS = 3  # Sec. 4.2: a safety stop trains "for a few trials" in the twin
-CRITIC_WARMUP_UPDATES = 200  # critic-only updates before a retrainer first moves the actor
+# Sec. 4.2 updates the policy "for one trial" after a trigger and "for a few trials" after a safety
+# stop; here budgets are env steps of RL in the twin (a trial of the paper's S2 route is ~90 steps).
+TRIGGER_BUDGET_STEPS = 2_000
+SAFETY_BUDGET_STEPS = 3_000
 
 
 @dataclass(frozen=True)
@@ -81,32 +72,45 @@ class RetrainJob:
     cause: str  # "trigger" or "safety_stop"
     tick: int  # the tick the job was asked for (trigger tick or safety-stop tick)
     layout: tuple[Box, ...]
-    trials: int = TRIGGER_TRIALS
+    budget_steps: int = TRIGGER_BUDGET_STEPS  # env steps of RL in the twin, at most
     robot_id: str = ""
-    start: Pose2D | None = None  # first trial starts here (the robot's odometry pose), if free
+    start: Pose2D | None = None  # the robot's odometry pose when the job was asked for
     target: Point2D | None = None
-    max_steps: int | None = None  # per trial; None: the scenario's (Sec. 5.2: 2,000)
+    max_steps: int | None = None  # per training trial; None: settings.train_max_steps
 
 
 @dataclass(frozen=True)
 class RetrainSettings:
-    """How a job prepares, trains and decides (module docstring; measured values in docs/edge.md)."""
+    """How a job trains and decides (module docstring)."""
 
-    demos: bool = True  # planner demonstrations on the detected layout + behaviour cloning
-    predict_steps: int = 60  # the current actor's rollout from the robot's pose (6 s of sim time)
-    predict_every: int = 15  # a predicted pose every this many of its steps
-    demo_jitter: int = 12  # extra demonstration starts, spread over the robot's and predicted poses
-    jitter_m: float = 0.2  # their offset from those poses, at most, per axis
-    jitter_yaw_rad: float = 0.8
-    dart_noise: float = 0.3  # sigma on the executed (lv, av) of each demonstration's noisy copy
-    bc_steps: int = 400
-    bc_lr: float = 1e-3  # as edge.training.demonstrate
-    planner_inflate_m: float = 0.10  # on top of edge.training.PLAN_CLEARANCE_M around detected boxes
-    rf_margin_db: float = 0.5  # floor where the likely AP reads below lambda + this is avoided...
-    rf_reach_m: float = 0.15  # ...the likely AP being the best one within this distance
-    rf_risk_cost: float = 10.0  # extra cost per metre of such floor (A*: 1 per metre elsewhere)
-    guard: bool = True  # swap only a new actor that is not worse than the current one
-    rollout_max_steps: int = 400  # demonstrations, prediction and guard rollouts (40 s)
+    algo: str = "td3"  # edge.learner: ddpg | td3 | sac
+    lr: float = 1e-3  # stable-baselines3 TD3's default (edge.learner.LearnerConfig)
+    batch_size: int = 256
+    warmup_steps: int = 200  # the serving actor (+ noise) drives before the first update
+    noise: float = 0.1  # Gaussian exploration sigma, action units
+    chunk_steps: int = 500  # a candidate is scored every this many env steps
+    stop_when_perfect: bool = True  # end early once a candidate arrives from every anchor
+    local_share: float = 0.75  # training trials from an anchor to the robot's target (else random)
+    jitter_m: float = 0.25  # such a trial's start: an anchor moved by up to this, per axis...
+    jitter_yaw_rad: float = 0.8  # ...and turned by up to this
+    train_max_steps: int = 400  # training trial cap (edge.learner's default)
+    predict_steps: int = 60  # the serving actor's rollout from the robot's pose (6 s of sim time)
+    predict_every: int = 15  # an anchor every this many of its steps
+    guard: bool = True  # swap only a candidate that is not worse than the serving actor
+    rollout_max_steps: int = 400  # prediction and scoring rollouts (40 s)
+    planner_demos: int = 0  # planner warm-start: pure-pursuit demonstrations per anchor, in the buffer
+    # the warm-start planner keeps this much more than edge.training.PLAN_CLEARANCE_M from detected
+    # boxes and avoids floor where the robot's likely AP reads below lambda + rf_margin_db
+    planner_inflate_m: float = 0.10
+    rf_margin_db: float = 0.5
+    rf_reach_m: float = 0.15
+    rf_risk_cost: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.chunk_steps < 1 or self.warmup_steps < 0 or self.train_max_steps < 1:
+            raise ValueError("chunk_steps and train_max_steps must be >= 1, warmup_steps >= 0")
+        if not 0.0 <= self.local_share <= 1.0:
+            raise ValueError(f"local_share {self.local_share} outside [0, 1]")
 
 
 @dataclass
@@ -114,39 +118,21 @@ class RetrainResult:
     job: RetrainJob
     ok: bool
     actor_state: dict[str, torch.Tensor] | None  # weights to serve (a private copy), when ok
-    trials_done: int = 0
-    env_steps: int = 0  # the agent's total (it carries over between jobs)
+    trials_done: int = 0  # training trials (episodes) in the twin
+    env_steps: int = 0  # env steps of RL in the twin (warm-up included)
     updates: int = 0  # gradient updates made by this job
     wall_s: float = 0.0  # the whole job: env build on the detected layout + training + guard
-    setup_s: float = 0.0  # of which building the env (world, RF map with the detected boxes)
+    setup_s: float = 0.0  # of which building the envs (world, RF map with the detected boxes)
     error: str = ""
-    rows: list[dict[str, Any]] = field(default_factory=list)
+    rows: list[dict[str, Any]] = field(default_factory=list)  # one per scored candidate
     # "new" (the retrained actor is handed back) or "current" (the guard kept the serving one)
     winner: str = "new"
-    # numbers for the swap event (EdgeEvent.values): demonstrations, guard scores, phase times
+    # numbers for the swap event (EdgeEvent.values): guard scores, budget, phase times
     guard: dict[str, float] = field(default_factory=dict)
 
 
 class RetrainError(RuntimeError):
     """Retraining cannot be set up (no trainable checkpoint, layout unusable)."""
-
-
-def _fine_tune_agent(checkpoint: Path, seed: int, buffer_size: int = 100_000) -> tuple[Any, bool]:
-    """A DdpgAgent from a checkpoint (`DdpgAgent.load`: weights, optimisers, demonstrations for
-    the BC anchor), set up to learn at once; returns (agent, had_critic)."""
-    from edge.ddpg import DdpgAgent, DdpgConfig, load_checkpoint
-
-    ck = load_checkpoint(checkpoint)
-    base = DdpgConfig.from_json(ck["config"])
-    agent = DdpgAgent.load(
-        checkpoint,
-        seed=seed,
-        learning_starts=base.batch_size,
-        buffer_size=min(base.buffer_size, buffer_size),
-    )
-    # warm-up already behind us: the actor acts (with exploration noise) from the first step
-    agent.state.env_steps = max(agent.state.env_steps, base.batch_size)
-    return agent, "critic" in ck
 
 
 class Retrainer:
@@ -155,7 +141,7 @@ class Retrainer:
     A job asked for while one runs replaces any waiting job (the newest twin instance is the one
     worth training on). `poll()` returns finished results; `close()` stops and joins the worker.
     The retrainer assumes the service serves every result it hands back (it tracks them as the
-    current actor the guard compares against).
+    serving actor the next job starts from and the guard compares against).
     """
 
     def __init__(
@@ -166,7 +152,6 @@ class Retrainer:
         seed: int = 0,
         strategy: str | None = None,
         env_overrides: dict[str, Any] | None = None,
-        critic_warmup_updates: int = CRITIC_WARMUP_UPDATES,
         settings: RetrainSettings | None = None,
     ):
         self.scenario = scenario
@@ -175,13 +160,9 @@ class Retrainer:
         self.strategy = strategy
         self.env_overrides = dict(env_overrides or {})
         self.settings = settings or RetrainSettings()
-        self._agent: Any = None
-        self._agent_lock = threading.Lock()
-        self._had_critic = True
-        self._serving: dict[str, torch.Tensor] | None = None  # the actor the edge serves now
-        self.critic_warmup_updates = int(critic_warmup_updates)
-        self.critic_only_updates = 0  # updates counted against the critic warm-up
-        self.last_setup_s = 0.0  # building the env of the last job (twin layout, RF map)
+        self._serving: Any = None  # edge.policy.Policy: what the edge serves now (a private copy)
+        self._load_lock = threading.Lock()
+        self.last_setup_s = 0.0  # building the envs of the last job (twin layout, RF map)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -204,8 +185,8 @@ class Retrainer:
 
     def submit(self, job: RetrainJob) -> str:
         """Start `job` now ("started"), or queue it behind the running one ("queued"/"replaced")."""
-        if job.trials < 1:
-            raise ValueError(f"a retrain job needs at least one trial, got {job.trials}")
+        if job.budget_steps < 1:
+            raise ValueError(f"a retrain job needs a budget of at least one env step, got {job.budget_steps}")
         with self._lock:
             if self._stop.is_set():
                 return "closed"
@@ -225,10 +206,6 @@ class Retrainer:
             out, self._done = self._done, []
             return out
 
-    def started_jobs(self) -> RetrainJob | None:
-        """The job running now (a queued job starts as soon as the previous one ends)."""
-        return self.running
-
     def close(self, timeout_s: float = 10.0) -> None:
         self._stop.set()
         t = self._thread
@@ -243,6 +220,42 @@ class Retrainer:
                 return True
             time.sleep(0.01)
         return not self.busy
+
+    def warm(self, *, block: bool = False) -> None:
+        """Load the serving policy and import the training stack (torch, stable-baselines3) before
+        the first job, so that the first retrain after a trigger does not also pay for them."""
+
+        def work() -> None:
+            self._serving_policy()
+            import stable_baselines3  # noqa: F401
+
+            import edge.learner  # noqa: F401
+
+        if block:
+            work()
+            return
+
+        def quiet() -> None:
+            try:
+                work()
+            except Exception as exc:  # noqa: BLE001 - the first job reports the same error
+                log.warning("retrainer warm-up failed: %s", exc)
+
+        threading.Thread(target=quiet, name="darwin-retrain-warm", daemon=True).start()
+
+    def serving_state(self) -> dict[str, torch.Tensor] | None:
+        """The actor weights the retrainer believes the edge serves (tests); None before loading."""
+        if self._serving is None:
+            return None
+        return copy.deepcopy(self._serving.actor.state_dict())
+
+    def _serving_policy(self) -> Any:
+        from edge.policy import Policy
+
+        with self._load_lock:
+            if self._serving is None:
+                self._serving = Policy.load(self.checkpoint)
+            return self._serving
 
     # -- the worker -------------------------------------------------------------------------------
     def _work(self) -> None:
@@ -266,104 +279,111 @@ class Retrainer:
     def _run(self, job: RetrainJob) -> RetrainResult:
         t0 = time.perf_counter()
         try:
-            agent = self._ensure_agent()  # waits for `warm()` if it is still loading
-            agent_s = time.perf_counter() - t0
-            before = int(agent.state.updates)
-            rows, winner, guard = self._train(job, agent)
-            guard["agent_s"] = agent_s
+            serving = self._serving_policy()
+            load_s = time.perf_counter() - t0
+            handed, out = self._train(job, serving)
+            out.guard["load_s"] = load_s
         except Exception as exc:  # noqa: BLE001 - a failed retrain must never take the edge down
             log.warning("retrain (%s at tick %d) failed: %s", job.cause, job.tick, exc)
             return RetrainResult(
                 job, False, None, wall_s=time.perf_counter() - t0, error=f"{type(exc).__name__}: {exc}"
             )
-        state = {k: v.detach().clone() for k, v in agent.actor.state_dict().items()}
-        self._serving = {k: v.clone() for k, v in state.items()}
-        return RetrainResult(
-            job,
-            True,
-            state,
-            trials_done=len({r["trial"] for r in rows}),
-            env_steps=int(agent.state.env_steps),
-            updates=int(agent.state.updates) - before,
-            wall_s=time.perf_counter() - t0,
-            setup_s=self.last_setup_s,
-            rows=rows,
-            winner=winner,
-            guard=guard,
-        )
+        state = {k: v.detach().clone() for k, v in handed.state_dict().items()}
+        self._serving = copy.deepcopy(self._serving)
+        self._serving.actor.load_state_dict(state)
+        out.actor_state = state
+        out.wall_s = time.perf_counter() - t0
+        out.setup_s = self.last_setup_s
+        return out
 
-    def _train(self, job: RetrainJob, agent: Any) -> tuple[list[dict[str, Any]], str, dict[str, float]]:
-        """One job on `agent`: predict, demonstrate, clone, train, guard (module docstring).
-        Returns the trial rows, the winner ("new" / "current") and the numbers for the event."""
+    def _train(self, job: RetrainJob, serving: Any) -> tuple[torch.nn.Module, RetrainResult]:
+        """One job from `serving` (module docstring). Returns the actor to hand back and the result
+        (without weights and times)."""
         from edge.env import DarwinEnv, EnvConfig
-        from edge.training import train_trials
+        from edge.learner import LearnerConfig, fine_tune
 
         st = self.settings
         t_setup = time.perf_counter()
         sc = self.scenario
         rid = job.robot_id if job.robot_id in {r.id for r in sc.robots} else sc.robots[0].id
-        cfg = EnvConfig(strategy=self.strategy, max_steps=job.max_steps, **self.env_overrides)
-        env = DarwinEnv(sc, tuple(job.layout), cfg, robot_id=rid)
-        # demonstrations, prediction and guard: on the same twin, in shorter rollouts
+        cfg = EnvConfig(strategy=self.strategy or serving.strategy, **self.env_overrides)
         short = DarwinEnv(sc, tuple(job.layout), replace(cfg, max_steps=st.rollout_max_steps), robot_id=rid)
         self.last_setup_s = time.perf_counter() - t_setup
         spec = next(r for r in sc.robots if r.id == rid)
         target = job.target if job.target is not None else spec.target
-        start = job.start if job.start is not None and _free(env, job.start) else None
-        values: dict[str, float] = {"setup_s": self.last_setup_s}
+        start = job.start if job.start is not None and _free(short, job.start) else None
+        values: dict[str, float] = {"setup_s": self.last_setup_s, "budget_steps": float(job.budget_steps)}
         rng = np.random.default_rng([self.seed, max(job.tick, 0)])
-        serving = copy.deepcopy(agent.actor)  # the actor the edge serves while this job runs
-        if self._serving is not None:
-            serving.load_state_dict(self._serving)
-        serving.eval()
-        guard_starts = [start] if start is not None else []
-        if start is not None:
+        serving_act = _act_fn(serving.actor)
+        anchors = [start] if start is not None else []
+        if start is not None and st.predict_steps > 0:
             t = time.perf_counter()
-            guard_starts += predict_poses(short.core, _act_fn(serving), rid, start, target, st, job.tick)
+            anchors += predict_poses(short.core, serving_act, rid, start, target, st, job.tick)
             values["predict_s"] = time.perf_counter() - t
-        if st.demos and guard_starts and not self._stop.is_set():
-            t = time.perf_counter()
-            demo = demonstrate_on_layout(short.core, agent, rid, guard_starts, target, st, rng, job.tick)
-            values.update(demo)
-            values["demo_s"] = time.perf_counter() - t
-            if demo["demo_pairs"] > 0 and st.bc_steps > 0:
-                t = time.perf_counter()
-                values["bc_loss"] = clone_demonstrations(
-                    agent, st, fit_ap=short.core.strategy == "learned", seed=self.seed + job.tick
-                )
-                values["bc_s"] = time.perf_counter() - t
+        values["anchors"] = float(len(anchors))
 
-        def options_fn(k: int, _rng: Any) -> dict[str, Any] | None:
-            if k == 0 and start is not None:
-                return {"starts": {rid: start}, "targets": {rid: target}}
-            return None
+        def factory() -> Any:
+            t = time.perf_counter()
+            env = _JobEnv(sc, tuple(job.layout), cfg, rid, anchors, target, st, rng)
+            self.last_setup_s += time.perf_counter() - t
+            return env
+
+        lcfg = LearnerConfig(
+            algo=st.algo,
+            lr=st.lr,
+            batch_size=st.batch_size,
+            buffer_size=max(job.budget_steps + 1_000, 2_000),
+            learning_starts=st.warmup_steps,
+            train_max_steps=job.max_steps or st.train_max_steps,
+            noise=st.noise,
+            device="cpu",
+            seed=(self.seed + max(job.tick, 0)) % 2**32,
+        )
+        t = time.perf_counter()
+        learner = fine_tune(serving, factory, 0, lcfg, eval_every=0)
+        if st.planner_demos > 0 and anchors:
+            values.update(planner_warm_start(short.core, learner, rid, anchors, target, st, rng, job.tick))
+        values["learner_s"] = time.perf_counter() - t
+
+        def score(act: Callable[[np.ndarray], np.ndarray]) -> dict[str, float]:
+            return guard_score(short.core, act, rid, anchors, target, job.tick) if anchors else {}
 
         t = time.perf_counter()
-        rows = train_trials(
-            agent,
-            env,
-            job.trials,
-            seed=self.seed + job.tick,
-            stop_event=self._stop,
-            options_fn=options_fn,
-        )
-        values["trial_s"] = time.perf_counter() - t
-        winner = "new"
-        if st.guard and guard_starts and not self._stop.is_set():
+        current = score(serving_act)
+        values["score_s"] = score0_s = time.perf_counter() - t
+        best_actor: torch.nn.Module | None = None
+        best: dict[str, float] = {}
+        rows: list[dict[str, Any]] = []
+        t_train = time.perf_counter()
+        while learner.env_steps < job.budget_steps and not self._stop.is_set():
+            learner.learn(
+                min(st.chunk_steps, job.budget_steps - learner.env_steps), eval_every=0, stop_event=self._stop
+            )
+            cand = learner.export_policy().actor
             t = time.perf_counter()
-            new = guard_score(short.core, _act_fn(agent.actor), rid, guard_starts, target, job.tick)
-            cur = guard_score(short.core, _act_fn(serving), rid, guard_starts, target, job.tick)
-            values.update({f"new_{k}": v for k, v in new.items()})
-            values.update({f"current_{k}": v for k, v in cur.items()})
-            values["guard_s"] = time.perf_counter() - t
-            if not not_worse(new, cur):
-                winner = "current"
-                # the agent goes on from the serving actor; the critic and buffer keep what they learnt
-                agent.actor.load_state_dict(serving.state_dict())
-                agent.actor_target.load_state_dict(serving.state_dict())
+            s = score(_act_fn(cand))
+            values["score_s"] += time.perf_counter() - t
+            rows.append({"env_steps": learner.env_steps, "updates": learner.updates, **s})
+            if best_actor is None or (s and _score_key(s) > _score_key(best)):
+                best_actor, best = cand, s
+            if st.stop_when_perfect and s and s["arrived"] == s["rollouts"] and s["collided"] == 0:
+                break
+        values["train_s"] = time.perf_counter() - t_train - (values["score_s"] - score0_s)
+        values["setup_s"] = self.last_setup_s  # both twin envs
+        values["env_steps"] = float(learner.env_steps)
+        values["updates"] = float(learner.updates)
+        winner = "new"
+        handed: torch.nn.Module = best_actor if best_actor is not None else serving.actor
+        if best_actor is None:
+            winner = "current"  # stopped before any training
+        elif st.guard and anchors:
+            values.update({f"new_{k}": v for k, v in best.items()})
+            values.update({f"current_{k}": v for k, v in current.items()})
+            if not not_worse(best, current):
+                winner, handed = "current", serving.actor
         values["new_won"] = float(winner == "new")
-        values["serving_fp"] = _fingerprint(serving)  # which weights were compared (logs, tests)
-        values["handed_fp"] = _fingerprint(agent.actor)
+        values["serving_fp"] = _fingerprint(serving.actor)  # which weights were compared (logs, tests)
+        values["handed_fp"] = _fingerprint(handed)
         log.info(
             "retrain (%s at tick %d, robot %s at %s): %s actor kept; %s",
             job.cause,
@@ -373,55 +393,118 @@ class Retrainer:
             winner,
             ", ".join(f"{k}={v:.3g}" for k, v in values.items()),
         )
-        return rows, winner, values
+        trials = int(getattr(learner.model, "_episode_num", 0))
+        res = RetrainResult(
+            job,
+            True,
+            None,
+            trials_done=trials,
+            env_steps=learner.env_steps,
+            updates=learner.updates,
+            rows=rows,
+            winner=winner,
+            guard=values,
+        )
+        learner.vec_env.close()
+        return handed, res
 
-    def _ensure_agent(self) -> Any:
-        with self._agent_lock:
-            if self._agent is None:
-                agent, self._had_critic = _fine_tune_agent(self.checkpoint, self.seed)
-                n = self.critic_warmup_updates
-                log.info(
-                    "%s: %s; the first %d retraining updates fit the critic alone",
-                    self.checkpoint,
-                    "critic loaded" if self._had_critic else "no critic (actor-only export), a fresh one",
-                    n,
-                )
-                if n > 0:
-                    # A critic that has not seen this floor's transitions (a fresh one, or one fit
-                    # only on demonstrations) points the actor's gradient anywhere: measured on S2,
-                    # one trial of actor updates took the shipped policy from 3/3 to 0/3 arrivals.
-                    plain_update = agent.update
 
-                    def update(actor: bool = True) -> dict[str, float]:
-                        self.critic_only_updates += 1
-                        return plain_update(actor=actor and self.critic_only_updates > n)
+def _job_env_class() -> type:
+    from edge.env import DarwinEnv
 
-                    agent.update = update
-                self._agent = agent
-                if self._serving is None:
-                    self._serving = {k: v.detach().clone() for k, v in agent.actor.state_dict().items()}
-            return self._agent
+    class JobEnv(DarwinEnv):
+        """The job's training env: the twin on the detected layout, whose trials start near the
+        robot (an anchor, jittered) and go to its target with probability `local_share`."""
 
-    def warm(self, *, block: bool = False) -> None:
-        """Load the agent (checkpoint, optimisers, buffer) before the first job, so that the first
-        retrain after a trigger does not also pay for it. In a background thread unless `block`."""
-        if block:
-            self._ensure_agent()
-            return
+        def __init__(self, sc, layout, cfg, rid, anchors, target, st, rng) -> None:
+            super().__init__(sc, layout, cfg, robot_id=rid)
+            self._anchors, self._target, self._st, self._rng = list(anchors), target, st, rng
 
-        def work() -> None:
-            try:
-                self._ensure_agent()
-            except Exception as exc:  # noqa: BLE001 - the first job reports the same error
-                log.warning("retrainer warm-up failed: %s", exc)
+        def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+            if options is None and self._anchors and self._rng.random() < self._st.local_share:
+                st, rng = self._st, self._rng
+                for _ in range(20):
+                    a = self._anchors[int(rng.integers(len(self._anchors)))]
+                    p = Pose2D(
+                        a.x_m + rng.uniform(-st.jitter_m, st.jitter_m),
+                        a.y_m + rng.uniform(-st.jitter_m, st.jitter_m),
+                        a.yaw_rad + rng.uniform(-st.jitter_yaw_rad, st.jitter_yaw_rad),
+                    )
+                    if _free(self, p, 0.2):
+                        options = {"start": p, "target": self._target}
+                        break
+            return super().reset(seed=seed, options=options)
 
-        threading.Thread(target=work, name="darwin-retrain-warm", daemon=True).start()
+    return JobEnv
 
-    def copy_actor_state(self) -> dict[str, torch.Tensor] | None:
-        """The retrainer's current actor weights (tests); None before the first job."""
-        if self._agent is None:
-            return None
-        return copy.deepcopy(self._agent.actor.state_dict())
+
+def _JobEnv(*args: Any) -> Any:  # noqa: N802 - a class built lazily (edge.env imports gymnasium)
+    return _job_env_class()(*args)
+
+
+def planner_warm_start(
+    core: Any,
+    learner: Any,
+    rid: str,
+    anchors: list[Pose2D],
+    target: Point2D,
+    settings: RetrainSettings,
+    rng: np.random.Generator,
+    seed: int,
+) -> dict[str, float]:
+    """The A* planner on the detected layout drives pure pursuit from the anchors (and jittered
+    copies) to the target; every transition goes into the learner's replay buffer (a warm start:
+    the critic sees a way around the change; the actor is still trained only by RL)."""
+    from edge.policy import encode_action
+    from edge.training import pursuit_command
+
+    planner = LayoutPlanner(core, settings)
+    rb = learner.model.replay_buffer
+    scale = learner.cfg.reward_scale
+    starts = list(anchors)
+    for a in anchors:
+        for _ in range(max(settings.planner_demos - 1, 0)):
+            p = Pose2D(
+                a.x_m + rng.uniform(-settings.jitter_m, settings.jitter_m),
+                a.y_m + rng.uniform(-settings.jitter_m, settings.jitter_m),
+                a.yaw_rad + rng.uniform(-settings.jitter_yaw_rad, settings.jitter_yaw_rad),
+            )
+            if _free(core, p, 0.2):
+                starts.append(p)
+    demos = arrived = added = 0
+    for k, s in enumerate(starts):
+        path = planner.plan(s, target)
+        if path is None:
+            continue
+        obs, _ = core.reset(seed=seed + k, options=_trip(rid, s, target))
+        idx = 0
+        info: dict[str, Any] = {}
+        watch = _StallWatch(rid, target)
+        while core.agents and not watch.stop.is_set() and added < rb.buffer_size - 1:
+            r = core.robot(rid)
+            p = r.odom_pose  # as the edge would: the planner drives on odometry
+            lv, av, idx = pursuit_command(
+                path, idx, p.x_m, p.y_m, p.yaw_rad, core.lv_max_mps, core.av_max_radps
+            )
+            a = encode_action(
+                lv, av, int(np.argmax(r.snr_db)), core.n_aps, core.lv_max_mps, core.av_max_radps
+            )
+            a = a.astype(np.float32)
+            nxt, rew, term, trunc, info = core.step({rid: a})
+            rb.add(
+                obs[rid][None],
+                nxt[rid][None],
+                a[None],
+                np.array([rew[rid] * scale], dtype=np.float32),
+                np.array([term[rid] or trunc[rid]]),
+                [{"TimeLimit.truncated": bool(trunc[rid] and not term[rid])}],
+            )
+            added += 1
+            watch(info)
+            obs = nxt
+        demos += 1
+        arrived += int(bool(info) and info[rid]["arrived"])
+    return {"demo_trials": float(demos), "demo_arrived": float(arrived), "demo_transitions": float(added)}
 
 
 def _free(env: Any, start: Pose2D, clearance_m: float = 0.15) -> bool:
@@ -548,94 +631,6 @@ def outage_risk(snr_db: np.ndarray, threshold_db: float, reach_m: float, cell_m:
     return risk
 
 
-def demonstrate_on_layout(
-    core: Any,
-    agent: Any,
-    rid: str,
-    anchors: list[Pose2D],
-    target: Point2D,
-    settings: RetrainSettings,
-    rng: np.random.Generator,
-    seed: int,
-) -> dict[str, float]:
-    """Planner demonstrations to `target` from `anchors` and jittered starts around them, each once
-    as planned and once with DART noise; every transition into `agent`'s buffer, the arrived
-    demonstrations' (state, action) pairs become its demonstrations (the BC anchor)."""
-    from edge.policy import encode_action
-    from edge.training import pursuit_command
-
-    planner = LayoutPlanner(core, settings)
-    starts = list(anchors)
-    per_anchor = max(1, settings.demo_jitter // max(len(anchors), 1))
-    for a in anchors:
-        for _ in range(per_anchor):
-            p = Pose2D(
-                a.x_m + rng.uniform(-settings.jitter_m, settings.jitter_m),
-                a.y_m + rng.uniform(-settings.jitter_m, settings.jitter_m),
-                a.yaw_rad + rng.uniform(-settings.jitter_yaw_rad, settings.jitter_yaw_rad),
-            )
-            if _free(core, p, 0.2):
-                starts.append(p)
-    obs_keep: list[np.ndarray] = []
-    act_keep: list[np.ndarray] = []
-    trials = arrived = 0
-    noisy = np.zeros(core.action_space(rid).shape, dtype=np.float32)
-    noisy[:2] = settings.dart_noise  # only (lv, av): the AP output is the planner's best-SNR pick
-    for k, s in enumerate(starts):
-        path = planner.plan(s, target)
-        if path is None:
-            continue
-        for sigma in (None, noisy) if settings.dart_noise > 0 else (None,):
-            obs, _ = core.reset(seed=seed + 2 * k + (sigma is not None), options=_trip(rid, s, target))
-            idx = 0
-            pairs: list[tuple[np.ndarray, np.ndarray]] = []
-            info: dict[str, Any] = {}
-            watch = _StallWatch(rid, target)  # a demonstration stuck in an outage is over
-            while core.agents and not watch.stop.is_set():
-                r = core.robot(rid)
-                p = r.odom_pose  # as the edge would: the planner drives on odometry
-                lv, av, idx = pursuit_command(
-                    path, idx, p.x_m, p.y_m, p.yaw_rad, core.lv_max_mps, core.av_max_radps
-                )
-                label = encode_action(
-                    lv, av, int(np.argmax(r.snr_db)), core.n_aps, core.lv_max_mps, core.av_max_radps
-                )
-                executed = label if sigma is None else np.clip(label + rng.normal(0.0, sigma), -1.0, 1.0)
-                executed = executed.astype(np.float32)
-                nxt, rew, term, _trunc, info = core.step({rid: executed})
-                agent.buffer.add(obs[rid], executed, rew[rid], nxt[rid], term[rid])
-                if info[rid]["decided"]:  # only actions that reached the robot teach the actor
-                    pairs.append((obs[rid], label))
-                watch(info)
-                obs = nxt
-            trials += 1
-            if info and info[rid]["arrived"]:
-                arrived += 1
-                obs_keep += [o for o, _ in pairs]
-                act_keep += [a for _, a in pairs]
-    if obs_keep:
-        agent.set_demonstrations(np.stack(obs_keep), np.stack(act_keep))
-    return {"demo_trials": float(trials), "demo_arrived": float(arrived), "demo_pairs": float(len(obs_keep))}
-
-
-def clone_demonstrations(agent: Any, settings: RetrainSettings, *, fit_ap: bool, seed: int) -> float:
-    """Fit `agent`'s actor to its demonstrations (MSE on minibatches, Adam), then copy it to the
-    target actor. Only (lv, av) unless `fit_ap`. Returns the last minibatch's loss."""
-    x, y = agent.demo_obs, agent.demo_act
-    cols = slice(None) if fit_ap else slice(0, 2)
-    opt = torch.optim.Adam(agent.actor.parameters(), lr=settings.bc_lr)
-    gen = torch.Generator().manual_seed(seed)
-    loss = torch.zeros(())
-    for _ in range(settings.bc_steps):
-        idx = torch.randint(0, x.shape[0], (min(agent.config.batch_size, x.shape[0]),), generator=gen)
-        loss = torch.nn.functional.mse_loss(agent.actor(x[idx])[:, cols], y[idx][:, cols])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    agent.actor_target.load_state_dict(agent.actor.state_dict())
-    return float(loss.detach())
-
-
 def guard_score(
     core: Any,
     act: Callable[[np.ndarray], np.ndarray],
@@ -689,6 +684,11 @@ class _StallWatch:
             self.best_m, self.best_step = d, i["steps"]
         elif i["steps"] - self.best_step >= GUARD_STALL_STEPS:
             self.stop.set()
+
+
+def _score_key(s: dict[str, float]) -> tuple[float, float, float]:
+    """Candidates during a job: more arrivals, then fewer collisions, then less distance left."""
+    return (s["arrived"], -s["collided"], -s["left_m"])
 
 
 GUARD_LEFT_TOLERANCE_M = 0.05  # on equal arrivals and collisions: "not worse" within 5 cm left

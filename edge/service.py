@@ -46,7 +46,7 @@ import numpy as np
 from edge import gate as gate_mod
 from edge.gate import FrameEvent, Gate, GateResult
 from edge.policy import Policy, command_from_action, encode_action
-from edge.retrain import SAFETY_STOP_TRIALS, TRIGGER_TRIALS, Retrainer, RetrainJob, RetrainResult
+from edge.retrain import SAFETY_BUDGET_STEPS, TRIGGER_BUDGET_STEPS, Retrainer, RetrainJob, RetrainResult
 from edge.safety import STOP
 from edge.safety import Command as DriveCommand
 from edge.state import CAMERA_BINS, LASER_RAYS, build_state, state_size, target_error
@@ -117,8 +117,10 @@ class EdgeSettings:
     # The first ticks the edge serves build the twin from nothing: every shelf "appears". Firings
     # then rebase the trigger's reference without retraining (the policy was trained on this floor).
     trigger_warmup_ticks: int = 5
-    trigger_trials: int = TRIGGER_TRIALS  # Sec. 4.2: one trial after a trigger
-    safety_trials: int = SAFETY_STOP_TRIALS  # Sec. 4.2: a few trials after a safety stop
+    # RL fine-tuning budgets in env steps (edge.retrain): Sec. 4.2's "one trial" after a trigger
+    # and "a few trials" after a safety stop
+    trigger_budget_steps: int = TRIGGER_BUDGET_STEPS
+    safety_budget_steps: int = SAFETY_BUDGET_STEPS
     safety_retrain_cooldown_ticks: int = 50
     retrain_max_steps: int | None = None  # per retraining trial; None: the scenario's max_steps
     twin_event_every: int = 1  # publish the twin instance every N ticks (similarity: every tick)
@@ -645,7 +647,9 @@ class EdgeCore:
         while self._pending_safety and self._pending_safety[0][0] <= tick:
             stop_tick, rid = self._pending_safety.pop(0)
             pub.extend(
-                self._submit(tick, "safety_stop", self.settings.safety_trials, self.robots[rid], bucket.poses)
+                self._submit(
+                    tick, "safety_stop", self.settings.safety_budget_steps, self.robots[rid], bucket.poses
+                )
             )
         self.times.m2_s += time.perf_counter() - t3
         return pub, self.twin_pending()
@@ -792,7 +796,7 @@ class EdgeCore:
                 tick, "trigger", text=text, similarity=float(np.clip(fired.similarity, 0, 1)), values=values
             )
         ]
-        pub.extend(self._submit(tick, "trigger", s.trigger_trials, None, poses))
+        pub.extend(self._submit(tick, "trigger", s.trigger_budget_steps, None, poses))
         return pub
 
     def _on_safety_stop(self, tick: int, r: _Robot, lv: float, av: float) -> list[tuple[str, _Msg]]:
@@ -814,9 +818,9 @@ class EdgeCore:
         return pub
 
     def _submit(
-        self, tick: int, cause: str, trials: int, robot: _Robot | None, poses: dict | None = None
+        self, tick: int, cause: str, budget_steps: int, robot: _Robot | None, poses: dict | None = None
     ) -> list[tuple[str, _Msg]]:
-        """Ask the retrainer for `trials` trials on D_tick, around `robot` (default: the first
+        """Ask the retrainer for `budget_steps` env steps of RL on D_tick, around `robot` (default: the first
         live robot) at its pose in `poses` (the snapshot of the tick's close)."""
         if self.retrainer is None:
             why = (
@@ -835,7 +839,7 @@ class EdgeCore:
             cause=cause,
             tick=tick,
             layout=self.instance.as_boxes(),
-            trials=trials,
+            budget_steps=budget_steps,
             robot_id=robot.rid if robot else "",
             start=poses.get(robot.rid) if robot else None,
             target=robot.target if robot else None,
@@ -865,8 +869,14 @@ class EdgeCore:
             tick,
             "retrain_start",
             job.robot_id,
-            f"{job.cause}: training {job.trials} trial(s) on {len(job.layout)} detected obstacle(s)",
-            values={"tick": tick, "cause_tick": job.tick, "trials": job.trials, "obstacles": len(job.layout)},
+            f"{job.cause}: RL fine-tuning for up to {job.budget_steps} env steps on {len(job.layout)} "
+            "detected obstacle(s)",
+            values={
+                "tick": tick,
+                "cause_tick": job.tick,
+                "budget_steps": job.budget_steps,
+                "obstacles": len(job.layout),
+            },
             obstacles=self._obstacles(job.layout),
         )
 
@@ -924,7 +934,9 @@ class EdgeCore:
             "end_tick": tick,
             "wall_s": res.wall_s,
             "trials": res.trials_done,
+            "env_steps": res.env_steps,
             "updates": res.updates,
+            "held_ticks": self.held_ticks,
         }
         if not res.ok or res.actor_state is None:
             self.retrains_failed += 1
@@ -941,7 +953,8 @@ class EdgeCore:
                 tick,
                 "retrain_end",
                 job.robot_id,
-                f"{job.cause}: {res.trials_done} trial(s), {res.updates} updates in {res.wall_s:.2f} s",
+                f"{job.cause}: {res.env_steps} env steps ({res.trials_done} twin trials), {res.updates} updates "
+                f"in {res.wall_s:.2f} s",
                 values=values,
             )
         ]

@@ -124,7 +124,9 @@ def demo_scenario(out_dir: Path) -> Path:
     start = f"start = {{ x_m = {x}, y_m = {y}, yaw_rad = {yaw} }}  # darwin demo: west of the dead zone"
     text, n_start = re.subn(r"(?m)^start = \{[^}]*\}.*$", start, text, count=1)
     tx, ty = DEMO_TARGET
-    text, n_target = re.subn(r"(?m)^target = \{[^}]*\}.*$", f"target = {{ x_m = {tx}, y_m = {ty} }}", text, count=1)
+    text, n_target = re.subn(
+        r"(?m)^target = \{[^}]*\}.*$", f"target = {{ x_m = {tx}, y_m = {ty} }}", text, count=1
+    )
     rf = (src.parent / "rf" / "s2.csv").resolve()
     text, n_rf = re.subn(r'(?m)^data = "[^"]*"', f'data = "{rf.as_posix()}"', text, count=1)
     if (n_start, n_target, n_rf) != (1, 1, 1):
@@ -210,7 +212,9 @@ class DemoStory:
                 self.trigger_tick, self.trigger_similarity = tick, e.similarity
         elif e.kind == "retrain_start" and self.trigger_tick is not None and self.retrain_start_tick is None:
             self.retrain_start_tick = tick
-        elif e.kind == "retrain_end" and self.retrain_start_tick is not None and self.retrain_end_tick is None:
+        elif (
+            e.kind == "retrain_end" and self.retrain_start_tick is not None and self.retrain_end_tick is None
+        ):
             self.retrain_end_tick, self.retrain_end = tick, dict(e.values)
         elif e.kind == "swap" and self.retrain_end_tick is not None:
             self.swaps += 1
@@ -237,7 +241,9 @@ class DemoStory:
         dz = self.dead_zone()
         dropped = len(self.dropped_ticks)
         if dz is None:
-            out.append(("dead zone", False, f"{self.robot_id} never was in outage; gate dropped {dropped} frame(s)"))
+            out.append(
+                ("dead zone", False, f"{self.robot_id} never was in outage; gate dropped {dropped} frame(s)")
+            )
         else:
             a, b = dz
             n_drop = sum(a <= t <= b + 1 for t in self.dropped_ticks)
@@ -255,12 +261,16 @@ class DemoStory:
             (
                 "shelf D moves",
                 self.move_tick is not None,
-                f"tick {self.move_tick} ({self.move_cause})" if self.move_tick is not None else "no move reached the world",
+                f"tick {self.move_tick} ({self.move_cause})"
+                if self.move_tick is not None
+                else "no move reached the world",
             )
         )
         if self.trigger_tick is not None and self.move_tick is not None:
             sim = "" if self.trigger_similarity is None else f", S = {self.trigger_similarity:.3f}"
-            what = f"tick {self.trigger_tick}, {self.trigger_tick - self.move_tick} tick(s) after the move{sim}"
+            what = (
+                f"tick {self.trigger_tick}, {self.trigger_tick - self.move_tick} tick(s) after the move{sim}"
+            )
         else:
             what = "Module 2 did not fire after the move"
         out.append(("twin detects it", self.trigger_tick is not None, what))
@@ -280,10 +290,16 @@ class DemoStory:
             out.append(("retrainer swaps", won, what))
         else:
             out.append(("retrainer swaps", False, "no retraining after the trigger was swapped in"))
-        on_new = self.reached_tick is not None and self.swap_tick is not None and self.reached_tick > self.swap_tick
+        on_new = (
+            self.reached_tick is not None
+            and self.swap_tick is not None
+            and self.reached_tick > self.swap_tick
+        )
         if self.reached_tick is not None:
             what = f"reached at tick {self.reached_tick}" + (
-                f", {self.reached_tick - self.swap_tick} ticks on the new policy" if on_new else " before any swap"
+                f", {self.reached_tick - self.swap_tick} ticks on the new policy"
+                if on_new
+                else " before any swap"
             )
         else:
             what = f"not reached (last at {self.last_xy_m})"
@@ -306,7 +322,9 @@ class DemoStory:
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(
-        prog="darwin demo", description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="darwin demo",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--exchange-only", action="store_true", help="skip the live run")
     parser.add_argument("--steps", type=int, default=DEMO_STEPS, help=f"tick budget (default {DEMO_STEPS})")
@@ -342,7 +360,16 @@ def main(argv: list[str]) -> int:
     args.out_dir.mkdir(parents=True, exist_ok=True)
     rrd, summary = args.out_dir / "demo.rrd", args.out_dir / "demo.json"
     scenario = demo_scenario(args.out_dir)
-    argv = [str(scenario), "--headless", "--steps", str(args.steps), "--record", str(rrd), "--summary", str(summary)]
+    argv = [
+        str(scenario),
+        "--headless",
+        "--steps",
+        str(args.steps),
+        "--record",
+        str(rrd),
+        "--summary",
+        str(summary),
+    ]
     argv += ["--rtf", str(args.rtf)] if args.rtf > 0 else ["--lockstep"]
     policies = Path(__file__).resolve().parent / "policies"
     policy = next((policies / n for n in ("s2.pt", "s2_best.pt") if (policies / n).is_file()), None)
@@ -357,7 +384,9 @@ def main(argv: list[str]) -> int:
     if move and not args.no_hold:
         argv += ["--edge-arg=--hold-while-retraining"]
     print(f"\n== live run: darwin up {' '.join(argv)}")
-    print(f"   route: {DEMO_ROBOT} from {DEMO_START[:2]} to {DEMO_TARGET}, through the dead zone around (-0.5, 0)")
+    print(
+        f"   route: {DEMO_ROBOT} from {DEMO_START[:2]} to {DEMO_TARGET}, through the dead zone around (-0.5, 0)"
+    )
     if move:
         print(f"   once {DEMO_ROBOT} passes x = {MOVE_AFTER_X_M:g} m: darwin obstacle {' '.join(MOVE)}")
     story = DemoStory()
@@ -408,7 +437,17 @@ class _Move:
         endpoint, run_id = self.where
         # the CLI a user would type, in its own process; the run is not held up by it
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "scenarios.cli", "obstacle", *MOVE, "--run", run_id, "--connect", endpoint],
+            [
+                sys.executable,
+                "-m",
+                "scenarios.cli",
+                "obstacle",
+                *MOVE,
+                "--run",
+                run_id,
+                "--connect",
+                endpoint,
+            ],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,

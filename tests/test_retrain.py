@@ -1,23 +1,21 @@
-"""Background retraining (Sec. 4.2) with a tiny policy: jobs, queueing, failures, and the edge's
-trigger -> retrain -> atomic swap path on frames rendered by the real world model; with the shipped
-policy: demonstrations on the detected layout, and the guard that keeps the serving actor when the
-retrained one is worse."""
+"""Background retraining (Sec. 4.2) by RL with a tiny policy and tiny budgets: jobs, queueing,
+failures, the guard, and the edge's trigger -> retrain -> atomic swap path (and the demo's hold)
+on frames rendered by the real world model."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from edge.env import DarwinEnv
+from edge.learner import LearnerConfig, make_learner
 from edge.policy import Policy
 from edge.retrain import Retrainer, RetrainJob, RetrainSettings, not_worse, outage_risk
 from edge.service import EdgeCore, EdgeSettings
-from edge.training import new_agent, policy_meta
 from proto import keys
 from proto.codec import decode_any, encode
 from proto.messages import EdgeEvent, LinkState, Uplink, float32_bin
@@ -25,9 +23,16 @@ from proto.stamp import Stamper
 from twin.scenario import Box, Point2D, Pose2D, load_scenario
 from twin.world import World
 
-# Mechanics tests: a job still predicts, demonstrates, clones, trains and guards, but briefly.
-QUICK = RetrainSettings(predict_steps=20, demo_jitter=2, dart_noise=0.0, bc_steps=50, rollout_max_steps=150)
-SHIPPED = Path(__file__).resolve().parents[1] / "scenarios" / "policies" / "s2.pt"
+# Mechanics tests: a job predicts, trains by RL in chunks, scores and guards, but briefly.
+QUICK = RetrainSettings(
+    warmup_steps=40,
+    chunk_steps=60,
+    batch_size=32,
+    predict_steps=20,
+    rollout_max_steps=80,
+    stop_when_perfect=False,
+)
+BUDGET = 120  # env steps per job in these tests
 
 
 @pytest.fixture(scope="module")
@@ -37,23 +42,31 @@ def s2():
 
 @pytest.fixture(scope="module")
 def tiny_ckpt(s2, tmp_path_factory):
+    torch.set_num_threads(1)
     path = tmp_path_factory.mktemp("policy") / "tiny.pt"
-    env = DarwinEnv(s2)
-    agent = new_agent(env, seed=0, hidden=(16, 16), batch_size=32)
-    agent.save(path, policy_meta(env))
+    lr = make_learner(DarwinEnv(s2), LearnerConfig(net_arch=(16, 16), batch_size=32, seed=0, device="cpu"))
+    lr.write_policy(path, best=False)
     return path
+
+
+def edge_settings(run: str, policy_path, **kw) -> EdgeSettings:
+    """An edge on S2 with the tiny policy and the test budget."""
+    base = dict(
+        strategy="best", policy_path=policy_path, seed=1, retrain_max_steps=60, trigger_budget_steps=BUDGET
+    )
+    return EdgeSettings(run=run, scenario=load_scenario("s2"), **{**base, **kw})
 
 
 def weights(sd) -> np.ndarray:
     return np.concatenate([v.detach().numpy().ravel() for v in sd.values()])
 
 
-def job(s2, tick=10, trials=1, layout=None, max_steps=80) -> RetrainJob:
+def job(s2, tick=10, budget=BUDGET, layout=None, max_steps=60) -> RetrainJob:
     return RetrainJob(
         cause="trigger",
         tick=tick,
         layout=tuple(s2.obstacles) if layout is None else layout,
-        trials=trials,
+        budget_steps=budget,
         robot_id="r0",
         start=Pose2D(0.0, 0.0, 0.0),
         target=Point2D(2.0, 0.0),
@@ -61,16 +74,15 @@ def job(s2, tick=10, trials=1, layout=None, max_steps=80) -> RetrainJob:
     )
 
 
-def test_one_trial_on_a_detected_layout_updates_the_weights_in_the_background(s2, tiny_ckpt):
+def test_rl_on_a_detected_layout_updates_the_weights_in_the_background_within_its_budget(s2, tiny_ckpt):
     before = Policy.load(tiny_ckpt)
     w0 = weights(before.actor.state_dict())
     moved = (Box("T1", -1.5, 1.0, 0.56, 0.77), Box("T2", 1.0, 0.0, 0.56, 0.77))  # D across the route
-    settings = RetrainSettings(guard=False, bc_steps=50, demo_jitter=2, rollout_max_steps=150)
-    rt = Retrainer(s2, tiny_ckpt, seed=3, critic_warmup_updates=0, settings=settings)
+    rt = Retrainer(s2, tiny_ckpt, seed=3, settings=replace(QUICK, guard=False))
     try:
-        assert rt.copy_actor_state() is None
-        rt.warm(block=True)  # the agent is loaded before any job, with the checkpoint's weights
-        assert np.array_equal(weights(rt.copy_actor_state()), w0)
+        assert rt.serving_state() is None
+        rt.warm(block=True)  # the serving policy is loaded before any job
+        assert np.array_equal(weights(rt.serving_state()), w0)
         assert rt.submit(job(s2, layout=moved)) == "started"
         # inference goes on in this thread while the worker trains
         obs = np.zeros(before.obs_dim, dtype=np.float32)
@@ -78,39 +90,77 @@ def test_one_trial_on_a_detected_layout_updates_the_weights_in_the_background(s2
         while rt.busy and served < 10_000:
             before.raw(obs)
             served += 1
-        assert rt.wait_idle(60)
+        assert rt.wait_idle(120)
         (res,) = rt.poll()
     finally:
         rt.close()
     assert res.ok, res.error
-    assert res.trials_done == 1 and res.updates > 0 and res.winner == "new"
-    assert res.guard["demo_pairs"] > 0 and res.guard["bc_s"] > 0.0  # demonstrations on `moved`
-    assert 0.0 < res.setup_s < res.wall_s  # building the twin env is part of the job, training the rest
+    # the budget is env steps of RL (warm-up included), scored every chunk: 2 chunks of 60
+    assert res.env_steps == BUDGET and res.updates > 0 and res.winner == "new"
+    assert [r["env_steps"] for r in res.rows] == [60, 120]
+    assert res.guard["anchors"] >= 1 and res.guard["budget_steps"] == BUDGET
+    assert 0.0 < res.setup_s < res.wall_s  # building the twin envs is part of the job, training the rest
     assert served > 0
     w1 = weights(res.actor_state)
     assert w1.shape == w0.shape and not np.allclose(w0, w1)
     # the result is a private copy: loading it changes a live policy exactly to those weights
     before.actor.load_state_dict(res.actor_state)
     assert np.array_equal(weights(before.actor.state_dict()), w1)
+    # and the next job starts from what the edge now serves
+    assert np.array_equal(weights(rt.serving_state()), w1)
     assert rt.poll() == []
+
+
+def test_the_job_trains_near_the_robot_on_the_detected_boxes_only(s2, tiny_ckpt, monkeypatch):
+    # The twin env of a job is built from the job's layout (the detected boxes), never the true
+    # one, and most of its trials start near the robot and go to the robot's target.
+    import edge.env
+
+    built, resets = [], []
+    real_init, real_reset = edge.env.DarwinEnv.__init__, edge.env.DarwinEnv.reset
+
+    def init(self, sc, layout=None, config=None, robot_id=None):
+        built.append(tuple(layout))
+        real_init(self, sc, layout, config, robot_id)
+
+    def reset(self, *, seed=None, options=None):
+        resets.append(options)
+        return real_reset(self, seed=seed, options=options)
+
+    monkeypatch.setattr(edge.env.DarwinEnv, "__init__", init)
+    monkeypatch.setattr(edge.env.DarwinEnv, "reset", reset)
+    detected = (Box("T7", -1.45, 0.95, 0.6, 0.8), Box("T9", 1.0, 0.6, 0.56, 0.77))
+    rt = Retrainer(s2, tiny_ckpt, seed=5, settings=replace(QUICK, local_share=1.0, predict_steps=0))
+    try:
+        rt.submit(replace(job(s2, layout=detected, budget=200, max_steps=20), start=Pose2D(-1.0, -0.5, 0.3)))
+        assert rt.wait_idle(120)
+        (res,) = rt.poll()
+    finally:
+        rt.close()
+    assert res.ok, res.error
+    assert built and all(b == detected for b in built)
+    local = [o for o in resets if o and "start" in o]
+    assert len(local) >= 5  # 200 steps of 20-step trials
+    for o in local:
+        assert abs(o["start"].x_m + 1.0) <= 0.25 + 1e-9 and abs(o["start"].y_m + 0.5) <= 0.25 + 1e-9
+        assert o["target"] == Point2D(2.0, 0.0)
 
 
 def test_jobs_while_busy_queue_and_the_newest_replaces_the_waiting_one(s2, tiny_ckpt):
     rt = Retrainer(s2, tiny_ckpt, seed=0, settings=QUICK)
     try:
-        assert rt.submit(job(s2, tick=1, max_steps=60)) == "started"
-        assert rt.submit(job(s2, tick=2, max_steps=60)) == "queued"
-        assert rt.submit(job(s2, tick=3, max_steps=60)) == "replaced"
-        assert rt.wait_idle(60)
+        assert rt.submit(job(s2, tick=1)) == "started"
+        assert rt.submit(job(s2, tick=2)) == "queued"
+        assert rt.submit(job(s2, tick=3)) == "replaced"
+        assert rt.wait_idle(120)
         results = rt.poll()
     finally:
         rt.close()
     assert [r.job.tick for r in results] == [1, 3]
     assert all(r.ok for r in results)
-    # the agent (and its buffer) carries over between jobs: experience accumulates
-    assert results[1].env_steps > results[0].env_steps
-    with pytest.raises(ValueError, match="at least one trial"):
-        rt.submit(job(s2, trials=0))
+    assert all(r.env_steps == BUDGET for r in results)  # each job has its own budget
+    with pytest.raises(ValueError, match="at least one env step"):
+        rt.submit(job(s2, budget=0))
 
 
 def test_a_broken_checkpoint_fails_the_job_with_its_name_not_the_edge(s2, tmp_path):
@@ -169,28 +219,29 @@ class Robot:
         ]
         return up, links
 
+    def feed(self, core: EdgeCore, tick: int, move_tick: int = 12) -> None:
+        """Tick `tick`'s frames into `core`; at `move_tick` someone moves shelf D half a metre
+        toward the robot's path first."""
+        if tick == move_tick:
+            self.world.move_obstacle("D", 1.0, -0.6)
+        up, links = self.frames(tick)
+        core.on_uplink(up)
+        for ls in links:
+            core.on_link(ls)
+
 
 def test_edge_trigger_retrains_on_the_detected_layout_and_swaps_between_ticks(s2, tiny_ckpt):
     torch.set_num_threads(1)
-    settings = EdgeSettings(
-        run="rt", scenario=s2, strategy="best", policy_path=tiny_ckpt, seed=1, retrain_max_steps=80
-    )
+    settings = edge_settings("rt", tiny_ckpt)
     policy = Policy.load(tiny_ckpt)
     w0 = weights(policy.actor.state_dict())
-    retrainer = Retrainer(
-        s2, tiny_ckpt, seed=1, critic_warmup_updates=0, settings=replace(QUICK, guard=False)
-    )
+    retrainer = Retrainer(s2, tiny_ckpt, seed=1, settings=replace(QUICK, guard=False))
     core = EdgeCore(settings, policy=policy, boot=1, retrainer=retrainer)
     robot = Robot(s2, "rt")
     events = []
     try:
         for tick in range(40):
-            if tick == 12:  # someone moves shelf D half a metre toward the robot's path
-                robot.world.move_obstacle("D", 1.0, -0.6)
-            up, links = robot.frames(tick)
-            core.on_uplink(up)
-            for ls in links:
-                core.on_link(ls)
+            robot.feed(core, tick)
             assert core.complete(tick, ("ap1", "ap2"))
             out = core.process_tick(tick).publish + core.poll_retrain(tick)
             for key, msg in out:  # everything the edge publishes survives the strict codec
@@ -198,7 +249,7 @@ def test_edge_trigger_retrains_on_the_detected_layout_and_swaps_between_ticks(s2
             events += [m for _, m in out if isinstance(m, EdgeEvent)]
             if any(e.kind == "retrain_start" for e in events):
                 # wait for the background job so that the swap lands within this test
-                retrainer.wait_idle(60)
+                retrainer.wait_idle(120)
         time.sleep(0.01)
         for _key, msg in core.poll_retrain(40):
             assert decode_any(encode(msg)) == msg
@@ -224,14 +275,21 @@ def test_edge_trigger_retrains_on_the_detected_layout_and_swaps_between_ticks(s2
         == swap.values["swap_tick"]
     )
     assert kinds.index("retrain_end") < kinds.index("swap")
-    assert end.values["updates"] > 0
+    assert end.values["updates"] > 0 and end.values["env_steps"] == BUDGET
+    assert start.values["budget_steps"] == BUDGET
     assert not np.allclose(weights(policy.actor.state_dict()), w0)
     assert core.swaps >= 1 and core.policy_version == core.swaps
 
 
-def test_safety_stop_sends_a_stop_and_schedules_a_few_trials_once_per_cooldown(s2, tiny_ckpt):
+def test_safety_stop_sends_a_stop_and_schedules_a_larger_budget_once_per_cooldown(s2, tiny_ckpt):
     settings = EdgeSettings(
-        run="ss", scenario=s2, strategy="best", policy_path=tiny_ckpt, retrain_max_steps=30
+        run="ss",
+        scenario=s2,
+        strategy="best",
+        policy_path=tiny_ckpt,
+        retrain_max_steps=30,
+        trigger_budget_steps=BUDGET,
+        safety_budget_steps=2 * BUDGET,
     )
     policy = Policy.load(tiny_ckpt)
     retrainer = Retrainer(s2, tiny_ckpt, seed=0, settings=QUICK)
@@ -239,7 +297,7 @@ def test_safety_stop_sends_a_stop_and_schedules_a_few_trials_once_per_cooldown(s
     st = Stamper("ss", "r0", boot=1)
     aps = {a.id: Stamper("ss", a.id, boot=1) for a in s2.aps}
     laser = np.full(360, 3.5)
-    laser[350:] = laser[:11] = 0.26  # a wall 26 cm ahead: any forward motion ends inside 25 cm
+    laser[300:] = laser[:61] = 0.255  # a wall 25.5 cm ahead, +-60 deg: any forward motion ends inside 25 cm
     pubs = []
     try:
         for tick in range(3):
@@ -284,7 +342,7 @@ def test_safety_stop_sends_a_stop_and_schedules_a_few_trials_once_per_cooldown(s
     assert all(e.values["proposed_lv_mps"] > 0.0 for e in stops)
     starts = [m for m in pubs if isinstance(m, EdgeEvent) and m.kind == "retrain_start"]
     assert len(starts) == 1  # one job per 50-tick cooldown, not one per stopped tick
-    assert starts[0].values["trials"] == 3 and "safety_stop" in starts[0].text
+    assert starts[0].values["budget_steps"] == 2 * BUDGET and "safety_stop" in starts[0].text
     assert core.safety_stops == 3
 
 
@@ -298,12 +356,7 @@ def test_the_twin_and_trigger_do_not_depend_on_how_serving_and_twin_work_interle
         robot = Robot(s2, run)
         events = []
         for tick in range(24):
-            if tick == 12:
-                robot.world.move_obstacle("D", 1.0, -0.6)
-            up, links = robot.frames(tick)
-            core.on_uplink(up)
-            for ls in links:
-                core.on_link(ls)
+            robot.feed(core, tick)
             core.serve_tick(tick)
             if tick % twin_every == twin_every - 1:
                 while core.twin_pending():  # slice by slice, as the service does
@@ -320,26 +373,6 @@ def test_the_twin_and_trigger_do_not_depend_on_how_serving_and_twin_work_interle
     assert interleaved == at_once
 
 
-def test_an_actor_only_checkpoint_first_fits_its_fresh_critic_and_leaves_the_actor(s2, tmp_path):
-    from edge.retrain import CRITIC_WARMUP_UPDATES
-
-    env = DarwinEnv(s2)
-    path = tmp_path / "actor_only.pt"
-    new_agent(env, seed=2, hidden=(16, 16), batch_size=32).export_policy(path, policy_meta(env))
-    w0 = weights(Policy.load(path).actor.state_dict())
-    # no demonstrations (they clone the actor on purpose) and no guard: DDPG's own updates only
-    rt = Retrainer(s2, path, seed=0, settings=replace(QUICK, demos=False, guard=False))
-    try:
-        rt.submit(job(s2, max_steps=80))
-        assert rt.wait_idle(60)
-        (res,) = rt.poll()
-    finally:
-        rt.close()
-    assert res.ok and 0 < res.updates <= CRITIC_WARMUP_UPDATES
-    assert rt.critic_only_updates == res.updates
-    assert np.array_equal(weights(res.actor_state), w0)  # a random critic never moved the actor
-
-
 def test_retrain_hold_ticks_swaps_at_a_fixed_tick_whatever_the_training_takes(s2, tiny_ckpt):
     def run_edge() -> tuple[int, int, int]:
         settings = EdgeSettings(
@@ -349,6 +382,7 @@ def test_retrain_hold_ticks_swaps_at_a_fixed_tick_whatever_the_training_takes(s2
             policy_path=tiny_ckpt,
             retrain_max_steps=60,
             retrain_hold_ticks=3,
+            trigger_budget_steps=BUDGET,
         )
         retrainer = Retrainer(s2, tiny_ckpt, seed=1, settings=QUICK)
         core = EdgeCore(settings, policy=Policy.load(tiny_ckpt), boot=1, retrainer=retrainer)
@@ -360,12 +394,7 @@ def test_retrain_hold_ticks_swaps_at_a_fixed_tick_whatever_the_training_takes(s2
                     events += [m for _, m in core.update_twin() + core.poll_retrain(core.last_tick)]
                     time.sleep(0.005)
                 events += [m for _, m in core.poll_retrain(max(core.last_tick, 0))]
-                if tick == 12:
-                    robot.world.move_obstacle("D", 1.0, -0.6)
-                up, links = robot.frames(tick)
-                core.on_uplink(up)
-                for ls in links:
-                    core.on_link(ls)
+                robot.feed(core, tick)
                 events += [m for _, m in core.process_tick(tick).publish]
         finally:
             retrainer.close()
@@ -404,58 +433,88 @@ def test_the_swap_rule_is_not_worse_on_arrivals_then_collisions_then_distance_le
     assert not not_worse({"arrived": 2.0, "collided": 0.0, "left_m": 0.7}, cur)
 
 
-@pytest.mark.skipif(not SHIPPED.exists(), reason=f"needs the shipped policy {SHIPPED}")
-def test_shelf_moved_across_the_route_the_shipped_policy_retrains_to_go_around_it(s2):
-    # The layout the e2e test (c) detects after `darwin obstacle move D --x 1.0 --y 0.0`, and r0
-    # where the trigger finds it. The shipped (behaviour-cloned) actor parks in front of the shelf.
-    torch.set_num_threads(1)
-    layout = (Box("T1", -1.497, 1.009, 0.56, 0.77), Box("T3", 0.999, -0.004, 0.56, 0.77))
-    at_trigger = Pose2D(0.16, -0.03, -0.9)  # r0's odometry pose at the trigger (tick 12-14)
-    rt = Retrainer(s2, SHIPPED, seed=2)
+def run_job(ckpt, one: RetrainJob, settings: RetrainSettings) -> tuple:
+    """One job to its end on a fresh retrainer (closed): (result, retrainer)."""
+    rt = Retrainer(load_scenario("s2"), ckpt, seed=0, settings=settings)
     try:
-        rt.submit(replace(job(s2, tick=14, layout=layout, max_steps=100), start=at_trigger))
-        assert rt.wait_idle(180)
-        (res,) = rt.poll()
-    finally:
-        rt.close()
-    assert res.ok, res.error
-    g = res.guard
-    assert g["demo_arrived"] >= 0.5 * g["demo_trials"] and g["demo_pairs"] > 1000, g
-    # from the robot's pose and where the serving actor takes it: the old actor never arrives,
-    # the retrained one always does
-    assert g["current_arrived"] == 0 and g["new_arrived"] == g["new_rollouts"] >= 3, g
-    assert g["new_collided"] == 0 and res.winner == "new"
-    assert not np.array_equal(weights(res.actor_state), weights(Policy.load(SHIPPED).actor.state_dict()))
-
-
-@pytest.mark.skipif(not SHIPPED.exists(), reason=f"needs the shipped policy {SHIPPED}")
-def test_the_guard_keeps_the_serving_actor_when_the_retrained_one_is_worse(s2, monkeypatch):
-    # On S2's own layout the shipped actor arrives; a "training" that makes the actor stand still
-    # must not be swapped in: the job hands back the serving weights and the agent returns to them.
-    import edge.training
-
-    torch.set_num_threads(1)
-
-    def freeze_the_actor(agent, *args, **kwargs):
-        with torch.no_grad():
-            last = agent.actor.net[-1]
-            last.weight.zero_()
-            last.bias.zero_()
-            last.bias[0] = -5.0  # lv output tanh(-5) ~ -1: 0 m/s
-        return []
-
-    monkeypatch.setattr(edge.training, "train_trials", freeze_the_actor)
-    w0 = weights(Policy.load(SHIPPED).actor.state_dict())
-    rt = Retrainer(s2, SHIPPED, seed=0, settings=RetrainSettings(demos=False, predict_steps=30))
-    try:
-        rt.submit(job(s2, tick=3, max_steps=100))
+        rt.submit(one)
         assert rt.wait_idle(120)
         (res,) = rt.poll()
-        assert res.ok, res.error
-        assert res.winner == "current" and res.guard["new_won"] == 0.0
-        assert res.guard["current_arrived"] == res.guard["current_rollouts"] >= 2
-        assert res.guard["new_arrived"] == 0
-        assert np.array_equal(weights(res.actor_state), w0)
-        assert np.array_equal(weights(rt.copy_actor_state()), w0)
     finally:
         rt.close()
+    return res, rt
+
+
+def scripted_scores(monkeypatch, arrived: list[float]):
+    """guard_score returns these arrivals in call order (the first call scores the serving actor)
+    and records each scored actor's output on a fixed state."""
+    import edge.retrain
+
+    calls = []
+
+    def score(core, act, rid, starts, target, seed):
+        out = act(np.zeros((1, core.obs_dim), dtype=np.float32))[0].copy()
+        a = arrived[min(len(calls), len(arrived) - 1)]
+        calls.append(out)
+        return {"arrived": a, "collided": 0.0, "left_m": 1.0 - 0.1 * a, "rollouts": 3.0}
+
+    monkeypatch.setattr(edge.retrain, "guard_score", score)
+    return calls
+
+
+def test_the_guard_keeps_the_serving_actor_when_no_candidate_is_as_good(s2, tiny_ckpt, monkeypatch):
+    calls = scripted_scores(monkeypatch, [3.0, 1.0, 2.0])  # serving 3/3; candidates 1/3, 2/3
+    w0 = weights(Policy.load(tiny_ckpt).actor.state_dict())
+    res, rt = run_job(tiny_ckpt, job(s2, tick=3), QUICK)
+    assert res.ok, res.error
+    assert len(calls) == 3  # the serving actor, then one candidate per chunk
+    assert res.winner == "current" and res.guard["new_won"] == 0.0
+    assert res.guard["current_arrived"] == 3.0 and res.guard["new_arrived"] == 2.0  # the best candidate
+    assert np.array_equal(weights(res.actor_state), w0)
+    assert np.array_equal(weights(rt.serving_state()), w0)
+
+
+def test_the_best_scored_candidate_is_handed_back_not_the_last(s2, tiny_ckpt, monkeypatch):
+    calls = scripted_scores(monkeypatch, [0.0, 1.0, 3.0, 2.0])  # serving 0; chunks 1, 3, 2
+    res, rt = run_job(tiny_ckpt, job(s2, tick=4), replace(QUICK, chunk_steps=40))
+    assert res.ok and res.winner == "new" and len(calls) == 4
+    assert [r["arrived"] for r in res.rows] == [1.0, 3.0, 2.0]
+    handed = Policy.load(tiny_ckpt)
+    handed.actor.load_state_dict(res.actor_state)
+    out = handed.raw(np.zeros((1, handed.obs_dim), dtype=np.float32))[0]
+    assert np.allclose(out, calls[2], atol=1e-6) and not np.allclose(out, calls[3], atol=1e-6)
+
+
+def test_a_perfect_candidate_ends_the_job_before_its_budget(s2, tiny_ckpt, monkeypatch):
+    scripted_scores(monkeypatch, [0.0, 3.0])  # the first candidate arrives from every anchor
+    res, rt = run_job(tiny_ckpt, job(s2, tick=5, budget=600), replace(QUICK, stop_when_perfect=True))
+    assert res.ok and res.winner == "new" and res.env_steps == QUICK.chunk_steps
+
+
+def test_hold_while_retraining_holds_the_robot_from_the_trigger_to_the_swap(s2, tiny_ckpt):
+    torch.set_num_threads(1)
+    settings = edge_settings("hd", tiny_ckpt, hold_while_retraining=True)
+    policy = Policy.load(tiny_ckpt)
+    retrainer = Retrainer(s2, tiny_ckpt, seed=1, settings=replace(QUICK, guard=False))
+    core = EdgeCore(settings, policy=policy, boot=1, retrainer=retrainer)
+    robot = Robot(s2, "hd")
+    log = []  # (tick, lv, av, holding) per command, and the swap tick
+    swap_tick = None
+    try:
+        for tick in range(40):
+            for _, m in core.poll_retrain(max(core.last_tick, 0)):
+                if isinstance(m, EdgeEvent) and m.kind == "swap":
+                    swap_tick = tick
+            robot.feed(core, tick)
+            out = core.process_tick(tick).publish
+            log += [(tick, m.lv_mps, m.av_radps) for _, m in out if type(m).__name__ == "Command"]
+            if tick == 30:
+                assert retrainer.wait_idle(120)  # the swap lands before tick 31
+    finally:
+        retrainer.close()
+    held = [t for t, lv, av in log if lv == 0.0 and av == 0.0]
+    assert swap_tick is not None and held, (swap_tick, log)
+    # held from the tick after the trigger's job was asked for until the swap, and only then
+    assert held == list(range(held[0], swap_tick)) and 12 <= held[0] <= 20
+    assert core.held_ticks == len(held) and core.summary()["held_ticks"] == len(held)
+    assert all((lv, av) != (0.0, 0.0) for t, lv, av in log if t >= swap_tick)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.metadata
 import platform
 import sys
+from dataclasses import asdict, dataclass
 from typing import Any
 
 
@@ -45,39 +46,45 @@ def versions() -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------------
-# Experiment runner: fine-tune (or train from scratch) under one configuration, then evaluate.
+# Experiment runner: train each configuration from scratch with the learner (edge.learner), for
+# several seeds, then evaluate the best actor; report the training trials beside the evaluation.
 
-POLICY_DIR_NAME = "policies"
-BASE_POLICY_NAME = "s2.pt"  # the shipped policy (darwin train on S2, best AP)
-
-
-def base_policy_path() -> Any:
-    from twin.scenario import SHIPPED_DIR
-
-    return SHIPPED_DIR / POLICY_DIR_NAME / BASE_POLICY_NAME
+DEFAULT_SEEDS = (0, 1, 2)
+# TD3's defaults reached 20/20 on S2 after 10k env steps from scratch (docs/module3.md); the
+# experiments train each configuration for at most this many, evaluating every EVAL_EVERY and
+# stopping at the first evaluation with 100 % success and no collision (the best actor is kept).
+DEFAULT_STEPS = 10_000
+EVAL_EVERY = 2_500
+SELECT_TRIALS = 10  # held-out trials of each selection evaluation during training
+SPREAD_EVAL_TRIALS = 20  # after training: from the scenario's start to targets spread over the floor
+PAPER_RUN_TRIALS = 3  # after training: the paper's one run (scenario start -> target), noise seeds
+EVAL_MAX_STEPS = 800  # cap of an evaluation trial (4x the longest S1-S4 route at full speed)
+CACHE_DIR = "runs/experiments-cache"
 
 
 def experiment_parser(prog: str, description: str) -> Any:
     import argparse
 
     p = argparse.ArgumentParser(prog=prog, description=description)
-    p.add_argument("--json", default=None, help="write the result JSON here")
+    p.add_argument("--json", default=None, help="write the result JSON here (and the table beside it, .txt)")
     p.add_argument("--plot", default=None, help="write the figure (PNG) here")
     p.add_argument(
-        "--trials",
-        type=int,
-        default=None,
-        help="training trials per configuration (default 20 fine-tuning, 100 with --scratch)",
+        "--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS), help="training seeds (default 0 1 2)"
     )
-    p.add_argument("--eval-trials", type=int, default=10, help="evaluation trials per configuration")
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument(
-        "--scratch",
-        action="store_true",
-        help="train every configuration from scratch instead of fine-tuning the shipped policy",
+        "--steps",
+        type=int,
+        default=DEFAULT_STEPS,
+        help=f"env steps of training per configuration and seed, at most (default {DEFAULT_STEPS})",
     )
-    p.add_argument("--init", default=None, help="weights to fine-tune from (default: the shipped S2 policy)")
-    p.add_argument("--quick", action="store_true", help="a small version: 2 training, 3 evaluation trials")
+    p.add_argument(
+        "--eval-every", type=int, default=EVAL_EVERY, help="env steps between selection evaluations"
+    )
+    p.add_argument(
+        "--eval-trials", type=int, default=SPREAD_EVAL_TRIALS, help="evaluation trials to spread targets"
+    )
+    p.add_argument("--algo", default="td3", help="ddpg | td3 | sac (edge.learner; default td3)")
+    p.add_argument("--quick", action="store_true", help="a small version: 1 seed, 2,000 steps, 3 evaluations")
     p.add_argument(
         "--assoc-control",
         choices=["robot", "edge"],
@@ -85,90 +92,287 @@ def experiment_parser(prog: str, description: str) -> Any:
         help="who switches the AP: robot (via delivered commands, the live system) or edge (network-side)",
     )
     p.add_argument(
-        "--spread",
-        action="store_true",
-        help="evaluate from the scenario start to targets spread over the floor (as darwin eval) "
-        "instead of the paper's one start-target run",
-    )
-    p.add_argument(
-        "--demos",
-        type=int,
-        default=0,
-        help="train each configuration from scratch the shipped policy's way: N A* demonstrations in "
-        "that configuration's twin + behaviour cloning, then --trials DDPG trials",
+        "--cache",
+        default=CACHE_DIR,
+        help=f"one JSON per trained configuration and seed, reused across experiments (default {CACHE_DIR}; "
+        "'none' to retrain)",
     )
     return p
 
 
-def resolve_budget(args: Any) -> tuple[int, int]:
-    """(training trials, evaluation trials); --trials 0 evaluates without any DDPG trial."""
-    if args.trials is not None:
-        if args.trials < 0 or args.eval_trials < 1:
-            raise ArgError(f"--trials {args.trials} / --eval-trials {args.eval_trials} out of range")
-        return args.trials, (min(args.eval_trials, 3) if args.quick else args.eval_trials)
-    if args.quick:
-        return 2, min(args.eval_trials, 3)
-    return (100 if args.scratch else 20), args.eval_trials
+@dataclass(frozen=True)
+class Budget:
+    seeds: tuple[int, ...]
+    steps: int
+    eval_every: int
+    eval_trials: int
+    algo: str
+    cache: str | None
+
+
+def resolve_budget(args: Any) -> Budget:
+    """The run's budget from the shared flags (ArgError on values out of range)."""
+    from edge.learner import ALGOS
+
+    if args.algo not in ALGOS:
+        raise ArgError(f"--algo {args.algo!r}: allowed {', '.join(ALGOS)}")
+    seeds = tuple(args.seeds[:1]) if args.quick else tuple(args.seeds)
+    steps = min(args.steps, 2_000) if args.quick else args.steps
+    n_eval = min(args.eval_trials, 3) if args.quick else args.eval_trials
+    check_range("--steps", steps, 1, 10_000_000)
+    check_range("--eval-every", args.eval_every, 1, 10_000_000)
+    check_range("--eval-trials", n_eval, 1, 10_000)
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise ArgError(f"--seeds {list(args.seeds)}: need distinct seeds >= 0")
+    cache = None if str(args.cache).lower() == "none" else str(args.cache)
+    return Budget(seeds, steps, min(args.eval_every, steps), n_eval, args.algo, cache)
+
+
+def add_step(s: Any, reward: float, truncated: bool, info: dict[str, Any]) -> None:
+    """Fold one env step's info into an `edge.training.TrialStats`."""
+    s.steps += 1
+    s.ret += reward
+    s.ret_db += info["reward_terms"]["total_db"]
+    s.outage_steps += int(info["outage"])
+    s.handovers += int(info["handover"])
+    s.safety_stops += int(info["safety_stop"])
+    s.ap_steps[info["assoc"]] += 1
+    s.arrived |= bool(info["arrived"])
+    s.collided |= bool(info["collided"])
+    s.truncated |= bool(truncated)
+
+
+def _trial_recorder() -> Any:
+    """A DarwinEnv that keeps the statistics of every trial it runs (the training trials)."""
+    from edge.env import DarwinEnv
+    from edge.training import TrialStats
+
+    class RecordingEnv(DarwinEnv):
+        def __init__(self, *a: Any, **kw: Any) -> None:
+            super().__init__(*a, **kw)
+            self.trials: list[dict[str, Any]] = []
+            self._cur: Any = None
+
+        def _close(self) -> None:
+            if self._cur is not None and self._cur.steps > 0:
+                self._cur.truncated |= not (self._cur.arrived or self._cur.collided)
+                self.trials.append(self._cur.as_dict())
+            self._cur = None
+
+        def reset(self, **kw: Any) -> Any:
+            self._close()
+            out = super().reset(**kw)
+            self._cur = TrialStats(ap_steps=[0] * self.core.n_aps)
+            return out
+
+        def step(self, action: Any) -> Any:
+            obs, r, term, trunc, info = super().step(action)
+            add_step(self._cur, r, trunc, info)
+            if term or trunc:
+                self._close()
+            return obs, r, term, trunc, info
+
+    return RecordingEnv
+
+
+def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
+    """What a trained configuration is: the resolved env (not the flags), the learner budget, the seed."""
+    return {
+        "scenario": core.scenario.name,
+        "layout": [
+            [b.id, round(b.cx_m, 6), round(b.cy_m, 6), round(b.w_m, 6), round(b.h_m, 6)] for b in core.layout
+        ],
+        "strategy": core.strategy,
+        "omega": float(core.omega),
+        "kappa": float(core.kappa),
+        "outage_db": float(core.outage_db),
+        # the rest of the env's config (strategy, omega, kappa, lambda resolved above)
+        "config": {
+            k: v
+            for k, v in asdict(core.config).items()
+            if k not in ("strategy", "omega", "kappa", "outage_db")
+        },
+        "algo": budget.algo,
+        "steps": budget.steps,
+        "eval_every": budget.eval_every,
+        "eval_trials": budget.eval_trials,
+        "seed": int(seed),
+        "version": 1,
+    }
 
 
 def run_config(
     scenario: Any,
-    *,
-    train_trials: int,
-    eval_trials: int,
+    budget: Budget,
     seed: int,
-    scratch: bool,
-    init: str | None = None,
+    *,
     train_layout: tuple[Any, ...] | None = None,
     eval_layout: tuple[Any, ...] | None = None,
-    fixed_eval: bool = True,
-    demos: int = 0,
+    log: Any = print,
     **env_kw: Any,
 ) -> dict[str, Any]:
-    """Train in the twin on `train_layout` under `env_kw`, evaluate on `eval_layout` (default the
-    scenario's own); evaluation starts from the scenario's start and target (the paper's run),
-    unless `fixed_eval` is False (targets spread over the floor)."""
+    """Train from scratch in the twin on `train_layout` under `env_kw` (edge.learner, `budget`),
+    keep the best actor by the selection evaluations, then evaluate it on `eval_layout` (default
+    the scenario's own): `budget.eval_trials` trials to targets spread over the floor and the paper's
+    one run (start -> target). Returns the training trials' summary beside both evaluations.
+    Cached by `config_key` under `budget.cache`."""
+    import hashlib
+    import json
     import time
+    from pathlib import Path
 
-    import numpy as np
-
-    from edge.ddpg import DdpgAgent
-    from edge.training import evaluate, make_env, new_agent, set_torch_threads, summarise
-    from edge.training import train_trials as tt
+    from edge.env import EnvConfig
+    from edge.learner import LearnerConfig, make_learner
+    from edge.training import evaluate, make_env, set_torch_threads, summarise
 
     set_torch_threads(1)
-    t0 = time.perf_counter()
     # the paper's robots start connected (Sec. 5.1); with the live rule (closest AP) the S1/S3/S4
     # origin start is in AP1's outage and the robot never moves (docs/module3.md)
     env_kw.setdefault("initial_ap", "best")
-    env = make_env(scenario, train_layout, **env_kw)
-    demo_stats = None
-    if demos:
-        from edge.training import demonstrate
+    probe = make_env(scenario, train_layout, **env_kw)
+    key = config_key(probe.core, budget, seed)
+    cached = None
+    if budget.cache:
+        digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+        cached = Path(budget.cache) / f"{key['scenario'].lower()}-{digest}.json"
+        if cached.is_file():
+            out = json.loads(cached.read_text(encoding="utf-8"))
+            if out.get("key") == key:
+                log(f"  (cached: {cached})")
+                return out
+    rec_cls = _trial_recorder()
+    made: list[Any] = []
 
-        agent = new_agent(env, seed, bc_weight=1.0)
-        demo_stats = demonstrate(agent, env, demos, seed=seed, bc_steps=1500)
-    elif scratch:
-        agent = new_agent(env, seed)
-    else:
-        path = init or base_policy_path()
-        agent = DdpgAgent.load(path, seed=seed)
-        if agent.config.obs_dim != env.observation_space.shape[0]:
-            raise ArgError(f"{path}: state size {agent.config.obs_dim} does not fit {scenario.name}")
-    rows = tt(agent, env, train_trials, seed=seed) if train_trials > 0 else []
-    eval_env = make_env(scenario, eval_layout, **env_kw)
-    opts = [{"random_starts": False, "random_targets": False}] * eval_trials if fixed_eval else None
-    res = evaluate(agent, eval_env, eval_trials, seed=seed + 10_000, options_list=opts)
-    train_summary = summarise(rows, eval_env.core.n_aps) if rows else None
-    return {
-        "eval": res["summary"],
-        "train": train_summary,
-        "demos": demo_stats,
-        "train_trials": train_trials,
-        "eval_trials": eval_trials,
+    def factory() -> Any:
+        # the learner's first env is its training env (recorded); later ones evaluate
+        e = (
+            rec_cls(scenario, train_layout, EnvConfig(**env_kw))
+            if not made
+            else make_env(scenario, train_layout, **env_kw)
+        )
+        made.append(e)
+        return e
+
+    t0 = time.perf_counter()
+    learner = make_learner(factory, LearnerConfig(algo=budget.algo, seed=int(seed), device="cpu"))
+    evals = learner.learn(
+        budget.steps, eval_every=budget.eval_every, eval_trials=SELECT_TRIALS, eval_seed=500, patience=0
+    )
+    train_s = time.perf_counter() - t0
+    policy = learner.export_policy(best=True)
+    eval_env = make_env(scenario, eval_layout, max_steps=EVAL_MAX_STEPS, **env_kw)
+    spread = evaluate(policy, eval_env, budget.eval_trials, seed=1000)
+    opts = [{"random_starts": False, "random_targets": False}] * PAPER_RUN_TRIALS
+    paper = evaluate(policy, eval_env, PAPER_RUN_TRIALS, seed=seed + 10_000, options_list=opts)
+    trials = made[0].trials
+    out = {
+        "key": key,
+        "train": summarise(trials, eval_env.core.n_aps) if trials else None,
+        "train_trials": len(trials),
+        "env_steps": learner.env_steps,
+        "best_env_steps": (learner.state.best or {}).get("env_steps"),
+        "selection": [
+            {k: r[k] for k in ("env_steps", "success_rate", "collisions", "avg_steps") if k in r}
+            for r in evals
+        ],
+        "eval": spread["summary"],
+        "eval_paper_run": paper["summary"],
+        "train_s": train_s,
         "wall_s": time.perf_counter() - t0,
-        "mean_train_return_last10": float(np.mean([r["return"] for r in rows[-10:]])) if rows else None,
     }
+    if cached is not None:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        cached.write_text(json.dumps(out, indent=1, default=float), encoding="utf-8")
+    return out
+
+
+def run_seeds(scenario: Any, budget: Budget, label: str, log: Any = print, **kw: Any) -> dict[str, Any]:
+    """`run_config` for every seed of `budget`; the runs and their mean / std / min / max."""
+    runs = []
+    for seed in budget.seeds:
+        log(f"{label}: seed {seed} ...")
+        r = run_config(scenario, budget, seed, log=log, **kw)
+        log(
+            f"{label}: seed {seed}: eval success {r['eval']['success_rate']:.2f}, steps {r['eval']['avg_steps']:.1f}; "
+            f"train trials {r['train_trials']}, steps {(r['train'] or {}).get('avg_steps', float('nan')):.1f} "
+            f"({r['env_steps']} env steps, {r['wall_s']:.0f} s)"
+        )
+        runs.append(r)
+    return {"runs": runs, "stats": aggregate(runs)}
+
+
+SUMMARY_KEYS = (
+    "success_rate",
+    "collisions",
+    "avg_steps",
+    "avg_step_reward_db",
+    "outage_ratio",
+    "handovers_per_trial",
+)
+
+
+def aggregate(runs: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
+    """Per part (train, eval, eval_paper_run) and quantity: mean, std (population), min, max, n."""
+    import numpy as np
+
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for part in ("train", "eval", "eval_paper_run"):
+        q: dict[str, dict[str, float]] = {}
+        for k in (*SUMMARY_KEYS, "ap_share"):
+            if k == "ap_share":
+                vals = [r[part][k][0] for r in runs if r.get(part)]
+                name = "ap1_share"
+            else:
+                vals = [float(r[part][k]) for r in runs if r.get(part)]
+                name = k
+            if vals:
+                a = np.asarray(vals, dtype=float)
+                q[name] = {
+                    "mean": float(a.mean()),
+                    "std": float(a.std()),
+                    "min": float(a.min()),
+                    "max": float(a.max()),
+                    "n": len(vals),
+                }
+        out[part] = q
+    return out
+
+
+def ms(stats: dict[str, Any], part: str, key: str, fmt: str = "{:.1f}") -> str:
+    """'mean ± std' of one aggregated quantity, or '-'."""
+    s = stats.get(part, {}).get(key)
+    if not s:
+        return "-"
+    return f"{fmt.format(s['mean'])} ± {fmt.format(s['std'])}"
+
+
+def mean_of(stats: dict[str, Any], part: str, key: str) -> float | None:
+    s = stats.get(part, {}).get(key)
+    return None if not s else float(s["mean"])
+
+
+def rel_change(a: float | None, b: float | None) -> float | None:
+    """100 (a - b) / |b|, or None."""
+    return None if a is None or b is None or b == 0 else 100.0 * (a - b) / abs(b)
+
+
+def verdict(ours: float | None, paper: float) -> str:
+    """Does the paper's direction reproduce, and by how much of its size?"""
+    if ours is None:
+        return "n/a"
+    same = (ours > 0) == (paper > 0) and ours != 0
+    return f"{'reproduces' if same else 'does NOT reproduce'} ({ours:+.1f}% vs paper {paper:+.1f}%)"
+
+
+def write_text(json_path: str | None, text: str) -> None:
+    """The printed table beside the JSON (same name, .txt)."""
+    if not json_path:
+        return
+    from pathlib import Path
+
+    p = Path(json_path).with_suffix(".txt")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(text + "\n", encoding="utf-8")
 
 
 def pct(ours: float, paper: float) -> float | None:
@@ -199,8 +403,8 @@ def text_table(header: list[str], rows: list[list[Any]]) -> str:
 REASONS = (
     "why ours differ: (1) the paper's step counts (657-1100 for a 2 m run, >= 84 steps at 0.22 m/s) "
     "can only be averages over training trials including failures and timeouts; 'ours' are "
-    "evaluation trials of a trained policy, 'train steps' the fine-tuning trials' average; "
-    "(2) our RF maps are synthetic campaigns calibrated to Table 4's statistics, not the lab's "
+    "evaluation trials of a trained policy, 'train' the averages over every training trial "
+    "(capped at 400 steps, random starts and targets, exploration on); (2) our RF maps are synthetic campaigns calibrated to Table 4's statistics, not the lab's "
     "measurements, so outage regions differ in shape; (3) our reward/step is f_NV + omega (Omega_dB + "
     "Phi_dB) per step, the paper's scale, while training uses Omega normalised by 25 dB."
 )
@@ -214,7 +418,3 @@ def diff_line(label: str, ours: dict[str, float], paper: dict[str, float]) -> st
         d = pct(o, p)
         parts.append(f"{k} {o:.3g} vs {p:.3g} ({d:+.0f}%)" if d is not None else f"{k} {o:.3g} vs {p:.3g}")
     return f"{label}: " + ", ".join(parts)
-
-
-def train_steps(res: dict[str, Any]) -> float | str:
-    return res["train"]["avg_steps"] if res.get("train") else "-"

@@ -1,7 +1,10 @@
-"""`darwin experiment fig11`: the bars of Fig. 11a on S2.
+"""`darwin experiment fig11`: the bars of Fig. 11a on S2, with learned policies.
 
-closest vs best AP (paper: best takes 43% fewer steps), omega = 2 (paper: 12% more steps than
-omega = 1), kappa = 2 (paper: 11% more steps than kappa = 1), and the learned (joint) AP choice.
+Each configuration is trained from scratch by RL (edge.learner, TD3 by default) for every seed,
+then evaluated: closest vs best AP (paper: best takes 43% fewer steps), omega = 2 (paper: 12% more
+steps than omega = 1), kappa = 2 (paper: 11% more steps than kappa = 1), and the learned (joint) AP
+choice. Steps are reported twice: averaged over the training trials (what the paper's step counts
+look like: failures and timeouts included) and over the evaluation trials of the best actor.
 """
 
 from __future__ import annotations
@@ -11,11 +14,15 @@ from typing import Any
 from scenarios.experiments.common import (
     REASONS,
     experiment_parser,
+    mean_of,
+    ms,
+    rel_change,
     resolve_budget,
-    run_config,
+    run_seeds,
     text_table,
-    train_steps,
+    verdict,
     write_json,
+    write_text,
 )
 
 CONFIGS = {
@@ -30,83 +37,123 @@ PAPER_RELATIVE = [("best", "closest", -43.0), ("best_omega2", "best", 12.0), ("b
 
 
 def main(argv: list[str]) -> int:
-    args = experiment_parser("darwin experiment fig11", __doc__ or "").parse_args(argv)
-    n_train, n_eval = resolve_budget(args)
+    p = experiment_parser("darwin experiment fig11", __doc__ or "")
+    p.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS), help="which bars")
+    args = p.parse_args(argv)
+    budget = resolve_budget(args)
     from twin.scenario import load_scenario
 
     sc = load_scenario("s2")
     results: dict[str, Any] = {}
-    rows = []
-    for name, kw in CONFIGS.items():
-        res = run_config(
-            sc,
-            train_trials=n_train,
-            eval_trials=n_eval,
-            seed=args.seed,
-            scratch=args.scratch,
-            init=args.init,
-            demos=args.demos,
-            fixed_eval=not args.spread,
-            assoc_control=args.assoc_control,
-            **kw,
-        )
-        results[name] = res
-        s = res["eval"]
-        rows.append(
-            [
-                name,
-                s["avg_steps"],
-                s["avg_step_reward_db"],
-                s["outage_ratio"],
-                s["handovers_per_trial"],
-                s["success_rate"],
-                train_steps(res),
-            ]
-        )
-    print(f"Fig. 11a (S2); ours: {n_train} training trials, {n_eval} evaluation trials")
-    print(
-        text_table(["config", "steps", "reward/step", "outage", "handovers", "success", "train steps"], rows)
-    )
-    rel = []
-    for cfg, ref, paper in PAPER_RELATIVE:
-        a, b = results[cfg]["eval"]["avg_steps"], results[ref]["eval"]["avg_steps"]
-        ours = 100.0 * (a - b) / b if b else None
-        rel.append({"config": cfg, "reference": ref, "paper_pct": paper, "ours_pct": ours})
-        if ours is not None:
-            print(
-                f"steps {cfg} vs {ref}: paper {paper:+.0f}%, ours {ours:+.1f}% ({ours - paper:+.1f} points)"
-            )
-    print(
-        "why: with best-SNR allocation the robot leaves an outage as soon as another AP is above "
-        "lambda; with closest it keeps the outaged AP and repeats its last command until it drives out, "
-        "so closest costs steps only where the closest AP is in outage on the way (here: "
-        "eval paths cross few such cells). " + REASONS
-    )
+    for name in args.configs:
+        results[name] = run_seeds(sc, budget, name, assoc_control=args.assoc_control, **CONFIGS[name])
+    text, rel = report(results, budget)
+    print(text)
+    write_text(args.json, text)
     write_json(
         args.json,
         {
             "experiment": "fig11",
-            "train_trials": n_train,
-            "eval_trials": n_eval,
-            "scratch": args.scratch,
-            "seed": args.seed,
-            "spread_targets": args.spread,
+            "budget": budget.__dict__,
             "assoc_control": args.assoc_control,
-            "demos": args.demos,
             "results": results,
             "relative": rel,
         },
     )
     if args.plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(7, 3.5))
-        ax.bar(list(results), [r["eval"]["avg_steps"] for r in results.values()])
-        ax.set_ylabel("average steps (S2)")
-        ax.set_title("Fig. 11a: AP strategy and reward weights")
-        fig.tight_layout()
-        fig.savefig(args.plot, dpi=120)
+        plot(results, args.plot)
     return 0
+
+
+def report(results: dict[str, Any], budget: Any) -> tuple[str, list[dict[str, Any]]]:
+    rows = []
+    for name, r in results.items():
+        st = r["stats"]
+        rows.append(
+            [
+                name,
+                ms(st, "train", "avg_steps"),
+                ms(st, "eval", "avg_steps"),
+                ms(st, "eval_paper_run", "avg_steps"),
+                ms(st, "eval", "success_rate", "{:.2f}"),
+                ms(st, "eval", "collisions", "{:.1f}"),
+                ms(st, "eval", "avg_step_reward_db", "{:.2f}"),
+                ms(st, "eval", "outage_ratio", "{:.3f}"),
+                ms(st, "eval", "handovers_per_trial", "{:.2f}"),
+            ]
+        )
+    lines = [
+        f"Fig. 11a (S2), learned policies ({budget.algo}, <= {budget.steps} env steps each, seeds "
+        f"{list(budget.seeds)}; mean ± std over seeds; eval: {budget.eval_trials} spread targets, "
+        "paper run: the scenario's start -> target)",
+        text_table(
+            [
+                "config",
+                "train steps",
+                "eval steps",
+                "paper-run steps",
+                "success",
+                "collisions",
+                "reward/step dB",
+                "outage",
+                "handovers",
+            ],
+            rows,
+        ),
+    ]
+    rel = []
+    for cfg, ref, paper in PAPER_RELATIVE:
+        if cfg not in results or ref not in results:
+            continue
+        entry: dict[str, Any] = {"config": cfg, "reference": ref, "paper_pct": paper}
+        for part in ("train", "eval", "eval_paper_run"):
+            a = mean_of(results[cfg]["stats"], part, "avg_steps")
+            b = mean_of(results[ref]["stats"], part, "avg_steps")
+            entry[f"{part}_pct"] = rel_change(a, b)
+        rel.append(entry)
+        lines.append(
+            f"steps {cfg} vs {ref} (paper {paper:+.0f}%): training trials {verdict(entry['train_pct'], paper)}; "
+            f"evaluation {verdict(entry['eval_pct'], paper)}"
+        )
+    lines.append(REASONS)
+    return "\n".join(lines), rel
+
+
+def plot(results: dict[str, Any], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names = list(results)
+    x = np.arange(len(names))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, part, title in zip(
+        axes,
+        ("train", "eval"),
+        ("training trials (as the paper counts)", "evaluation (best actor)"),
+        strict=True,
+    ):
+        st = [results[n]["stats"][part].get("avg_steps") for n in names]
+        means = [s["mean"] if s else 0.0 for s in st]
+        lo = [s["mean"] - s["min"] if s else 0.0 for s in st]
+        hi = [s["max"] - s["mean"] if s else 0.0 for s in st]
+        ax.bar(x, means, yerr=[lo, hi], capsize=4)
+        for run_i in range(max(len(results[n]["runs"]) for n in names)):
+            ys = [
+                results[n]["runs"][run_i][part]["avg_steps"]
+                if run_i < len(results[n]["runs"]) and results[n]["runs"][run_i][part]
+                else np.nan
+                for n in names
+            ]
+            ax.plot(x, ys, "k.", ms=4)
+        ax.set_xticks(x, names, rotation=20)
+        ax.set_ylabel("average steps")
+        ax.set_title(title, fontsize=10)
+    fig.suptitle(
+        "Fig. 11a on S2: AP strategy and reward weights (bars: mean, whiskers: min-max over seeds)",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)

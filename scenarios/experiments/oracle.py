@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from scenarios.experiments.common import experiment_parser, text_table, write_json
+from scenarios.experiments.common import add_step, experiment_parser, text_table, write_json
 
 _PLANNERS: dict[tuple[int, float, float], Any] = {}
 
@@ -56,17 +56,7 @@ def drive(
         )
         a = encode_action(lv, av, 0, core.n_aps, core.lv_max_mps, core.av_max_radps)
         _, r, term, trunc, info = env.step(a)
-        s.steps += 1
-        s.ret += r
-        s.ret_db += info["reward_terms"]["total_db"]
-        s.outage_steps += int(info["outage"])
-        s.handovers += int(info["handover"])
-        s.safety_stops += int(info["safety_stop"])
-        assert s.ap_steps is not None
-        s.ap_steps[info["assoc"]] += 1
-        s.arrived |= info["arrived"]
-        s.collided |= info["collided"]
-        s.truncated |= trunc
+        add_step(s, r, trunc, info)
         if term or trunc:
             return s.as_dict()
 
