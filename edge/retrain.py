@@ -87,6 +87,10 @@ class RetrainSettings:
     lr: float = 1e-3  # stable-baselines3 TD3's default (edge.learner.LearnerConfig)
     batch_size: int = 256
     warmup_steps: int = 200  # the serving actor (+ noise) drives before the first update
+    # the first updates fit the new critic alone (the actor's learning rate is held at 0): a critic
+    # that has not seen this floor points the actor's gradient anywhere (measured: 500 steps of
+    # plain TD3 took a policy that arrived from 5 of 5 anchors to 0 of 5)
+    critic_warmup_updates: int = 300
     noise: float = 0.1  # Gaussian exploration sigma, action units
     chunk_steps: int = 500  # a candidate is scored every this many env steps
     stop_when_perfect: bool = True  # end early once a candidate arrives from every anchor
@@ -341,6 +345,7 @@ class Retrainer:
         )
         t = time.perf_counter()
         learner = fine_tune(serving, factory, 0, lcfg, eval_every=0)
+        hold_actor_until(learner.model, st.critic_warmup_updates)
         if st.planner_demos > 0 and anchors:
             values.update(planner_warm_start(short.core, learner, rid, anchors, target, st, rng, job.tick))
         values["learner_s"] = time.perf_counter() - t
@@ -407,6 +412,23 @@ class Retrainer:
         )
         learner.vec_env.close()
         return handed, res
+
+
+def hold_actor_until(model: Any, updates: int) -> None:
+    """Keep a stable-baselines3 model's actor still (learning rate 0) for its first `updates`
+    gradient updates, while its critic learns; the learning-rate schedule is re-applied by every
+    `train()` call, so the hold is applied right after it."""
+    if updates <= 0 or not hasattr(model, "actor"):
+        return
+    plain = model._update_learning_rate
+
+    def update_learning_rate(optimizers: Any) -> None:
+        plain(optimizers)
+        if model._n_updates < updates:
+            for g in model.actor.optimizer.param_groups:
+                g["lr"] = 0.0
+
+    model._update_learning_rate = update_learning_rate
 
 
 def _job_env_class() -> type:

@@ -26,6 +26,7 @@ from twin.world import World
 # Mechanics tests: a job predicts, trains by RL in chunks, scores and guards, but briefly.
 QUICK = RetrainSettings(
     warmup_steps=40,
+    critic_warmup_updates=20,
     chunk_steps=60,
     batch_size=32,
     predict_steps=20,
@@ -109,6 +110,14 @@ def test_rl_on_a_detected_layout_updates_the_weights_in_the_background_within_it
     # and the next job starts from what the edge now serves
     assert np.array_equal(weights(rt.serving_state()), w1)
     assert rt.poll() == []
+
+
+def test_the_first_updates_fit_the_critic_alone_and_leave_the_actor(s2, tiny_ckpt):
+    w0 = weights(Policy.load(tiny_ckpt).actor.state_dict())
+    settings = replace(QUICK, guard=False, critic_warmup_updates=10_000)
+    res, _ = run_job(tiny_ckpt, job(s2), settings)
+    assert res.ok and res.updates > 0
+    assert np.array_equal(weights(res.actor_state), w0)  # a fresh critic never moved the actor
 
 
 def test_the_job_trains_near_the_robot_on_the_detected_boxes_only(s2, tiny_ckpt, monkeypatch):

@@ -58,6 +58,7 @@ EVAL_EVERY = 2_500
 SELECT_TRIALS = 10  # held-out trials of each selection evaluation during training
 SPREAD_EVAL_TRIALS = 20  # after training: from the scenario's start to targets spread over the floor
 PAPER_RUN_TRIALS = 3  # after training: the paper's one run (scenario start -> target), noise seeds
+SELECT_MAX_STEPS = 800  # cap of a selection trial (edge.learner's default)
 EVAL_MAX_STEPS = 800  # cap of an evaluation trial (4x the longest S1-S4 route at full speed)
 CACHE_DIR = "runs/experiments-cache"
 
@@ -256,11 +257,16 @@ def run_config(
     t0 = time.perf_counter()
     learner = make_learner(factory, LearnerConfig(algo=budget.algo, seed=int(seed), device="cpu"))
     evals = learner.learn(
-        budget.steps, eval_every=budget.eval_every, eval_trials=SELECT_TRIALS, eval_seed=500, patience=0
+        budget.steps,
+        eval_every=budget.eval_every,
+        eval_trials=SELECT_TRIALS,
+        eval_seed=500,
+        eval_max_steps=SELECT_MAX_STEPS,
+        patience=0,
     )
     train_s = time.perf_counter() - t0
     policy = learner.export_policy(best=True)
-    eval_env = make_env(scenario, eval_layout, max_steps=EVAL_MAX_STEPS, **env_kw)
+    eval_env = make_env(scenario, eval_layout, **{**env_kw, "max_steps": EVAL_MAX_STEPS})
     spread = evaluate(policy, eval_env, budget.eval_trials, seed=1000)
     opts = [{"random_starts": False, "random_targets": False}] * PAPER_RUN_TRIALS
     paper = evaluate(policy, eval_env, PAPER_RUN_TRIALS, seed=seed + 10_000, options_list=opts)
@@ -282,23 +288,31 @@ def run_config(
     }
     if cached is not None:
         cached.parent.mkdir(parents=True, exist_ok=True)
+        learner.write_policy(cached.with_suffix(".pt"))  # the best actor, as the edge loads it
+        out["policy"] = str(cached.with_suffix(".pt"))
         cached.write_text(json.dumps(out, indent=1, default=float), encoding="utf-8")
     return out
 
 
-def run_seeds(scenario: Any, budget: Budget, label: str, log: Any = print, **kw: Any) -> dict[str, Any]:
-    """`run_config` for every seed of `budget`; the runs and their mean / std / min / max."""
-    runs = []
+def run_grid(
+    configs: dict[str, tuple[Any, dict[str, Any]]], budget: Budget, log: Any = print
+) -> dict[str, dict[str, Any]]:
+    """`run_config` for every configuration (name -> (scenario, keyword arguments)) and every seed
+    of `budget`, seed by seed (so that a cut-short run has every configuration on its first seeds);
+    per configuration the runs and their mean / std / min / max."""
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name in configs}
     for seed in budget.seeds:
-        log(f"{label}: seed {seed} ...")
-        r = run_config(scenario, budget, seed, log=log, **kw)
-        log(
-            f"{label}: seed {seed}: eval success {r['eval']['success_rate']:.2f}, steps {r['eval']['avg_steps']:.1f}; "
-            f"train trials {r['train_trials']}, steps {(r['train'] or {}).get('avg_steps', float('nan')):.1f} "
-            f"({r['env_steps']} env steps, {r['wall_s']:.0f} s)"
-        )
-        runs.append(r)
-    return {"runs": runs, "stats": aggregate(runs)}
+        for name, (scenario, kw) in configs.items():
+            log(f"{name}: seed {seed} ...")
+            r = run_config(scenario, budget, seed, log=log, **kw)
+            train_steps = (r["train"] or {}).get("avg_steps", float("nan"))
+            log(
+                f"{name}: seed {seed}: eval success {r['eval']['success_rate']:.2f}, steps "
+                f"{r['eval']['avg_steps']:.1f}; train trials {r['train_trials']}, steps {train_steps:.1f} "
+                f"({r['env_steps']} env steps, {r['wall_s']:.0f} s)"
+            )
+            runs[name].append(r)
+    return {name: {"runs": rs, "stats": aggregate(rs)} for name, rs in runs.items()}
 
 
 SUMMARY_KEYS = (
@@ -418,3 +432,40 @@ def diff_line(label: str, ours: dict[str, float], paper: dict[str, float]) -> st
         d = pct(o, p)
         parts.append(f"{k} {o:.3g} vs {p:.3g} ({d:+.0f}%)" if d is not None else f"{k} {o:.3g} vs {p:.3g}")
     return f"{label}: " + ", ".join(parts)
+
+
+PAPER_PANELS = [
+    ("steps", "avg_steps", "steps"),
+    ("reward", "avg_step_reward_db", "reward / step (dB scale)"),
+    ("outage", "outage_ratio", "outage ratio"),
+]
+
+
+def plot_vs_paper(results: dict[str, Any], title: str, path: str, log_steps: bool = False) -> None:
+    """Steps, reward and outage panels: per row of `results` that has the paper's numbers, the
+    paper's bar beside ours over the training trials and over the evaluation (mean, whiskers: std
+    over seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names = [n for n, r in results.items() if "paper" in r]
+    x = np.arange(len(names))
+    fig, axes = plt.subplots(1, len(PAPER_PANELS), figsize=(12, 3.4))
+    for ax, (q, key, label) in zip(axes, PAPER_PANELS, strict=True):
+        ax.bar(x - 0.27, [results[n].get("paper", {}).get(q, 0.0) for n in names], 0.27, label="paper")
+        for off, part, lab in ((0.0, "train", "ours: training trials"), (0.27, "eval", "ours: eval")):
+            st = [results[n]["stats"][part].get(key) for n in names]
+            means = [s["mean"] if s else 0.0 for s in st]
+            errs = [s["std"] if s else 0.0 for s in st]
+            ax.bar(x + off, means, 0.27, yerr=errs, capsize=3, label=lab)
+        ax.set_xticks(x, names)
+        ax.set_title(label)
+        if log_steps and key == "avg_steps":
+            ax.set_yscale("log")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)

@@ -18,7 +18,7 @@ from scenarios.experiments.common import (
     ms,
     rel_change,
     resolve_budget,
-    run_seeds,
+    run_grid,
     text_table,
     verdict,
     write_json,
@@ -44,9 +44,8 @@ def main(argv: list[str]) -> int:
     from twin.scenario import load_scenario
 
     sc = load_scenario("s2")
-    results: dict[str, Any] = {}
-    for name in args.configs:
-        results[name] = run_seeds(sc, budget, name, assoc_control=args.assoc_control, **CONFIGS[name])
+    grid = {name: (sc, {"assoc_control": args.assoc_control, **CONFIGS[name]}) for name in args.configs}
+    results = run_grid(grid, budget)
     text, rel = report(results, budget)
     print(text)
     write_text(args.json, text)

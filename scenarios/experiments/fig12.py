@@ -13,9 +13,9 @@ End-to-end overhead of one control step (Sec. 5, Fig. 12) is the sum of
   framing (a few bytes per message) is not counted. The same model is applied to the paper's
   payload sizes (state 81 values, action 3, float32) for comparison.
 - **Retraining time** is measured: `edge.retrain.Retrainer` (the edge's own background retrainer,
-  its agent loaded beforehand as the live edge does at start) builds the twin env of a changed
-  layout (shelf D moved 0.42 m toward the S2 path; `retrain_setup_s`) and trains the policy in it for
-  N trials with outage threshold lambda; the measured wall time of the job is reported and amortised
+  warmed beforehand as the live edge does at start) builds the twin env of a changed
+  layout (shelf D moved 0.42 m toward the S2 path; `retrain_setup_s`) and fine-tunes the policy by RL in it for
+  N env steps with outage threshold lambda; the measured wall time of the job is reported and amortised
   over the steps of the evaluation trials that follow it (a trigger happens once per change, not
   once per step).
 - **Inference time** is measured in the edge: `edge.service.EdgeCore`'s Module 3 stage per frame
@@ -23,7 +23,8 @@ End-to-end overhead of one control step (Sec. 5, Fig. 12) is the sum of
 - **Accuracy** is the share of evaluation trials that reach the target without a collision within
   the step limit, from S2's start to its target on the changed layout (`edge.training.evaluate`).
 
-Each lambda (5, 10, 15 dB) gives one curve: one point per retraining budget (`--budgets`, trials).
+Each lambda (5, 10, 15 dB) gives one curve: one point per retraining budget (`--budgets`, env steps of
+RL fine-tuning in the twin, `edge.retrain`).
 `--quick` trims the budgets, the evaluation trials and the per-trial step limit so the whole figure
 takes a few minutes on two shared cores.
 """
@@ -240,20 +241,22 @@ def main(argv: list[str]) -> int:
     p.add_argument("--json", help="write the result JSON here")
     p.add_argument("--plot", help="write the figure (PNG) here")
     p.add_argument("--init", help="policy to start from (default: the shipped S2 policy)")
-    p.add_argument("--budgets", type=int, nargs="+", help="retraining trials per point (default 0 1 3)")
+    p.add_argument(
+        "--budgets", type=int, nargs="+", help="retraining env steps per point (default 0 500 2000)"
+    )
     p.add_argument("--eval-trials", type=int, default=10, help="evaluation trials per point")
     p.add_argument("--max-steps", type=int, help="step limit per trial (default: the scenario's, 2000)")
     p.add_argument("--mcs", type=int, default=4, help="802.11n HT20 MCS for the airtime model (default 4)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quick", action="store_true", help="budgets 0 1, 3 evaluation trials, 300 steps")
+    p.add_argument("--quick", action="store_true", help="budgets 0 500, 3 evaluation trials, 300 steps")
     try:
         args = p.parse_args(argv)
         check_range("--eval-trials", args.eval_trials, 1, 10_000)
         check_range("--mcs", args.mcs, 0, 7)
         check_range("--max-steps", args.max_steps, 10, 100_000)
-        budgets = args.budgets or ([0, 1] if args.quick else [0, 1, 3])
+        budgets = args.budgets or ([0, 500] if args.quick else [0, 500, 2000])
         for b in budgets:
-            check_range("--budgets", b, 0, 1000)
+            check_range("--budgets", b, 0, 10_000_000)
         eval_trials = min(args.eval_trials, 3) if args.quick else args.eval_trials
         max_steps = args.max_steps or (300 if args.quick else None)
         return run(args, budgets, eval_trials, max_steps)
@@ -301,7 +304,7 @@ def run(args: Any, budgets: list[int], eval_trials: int, max_steps: int | None) 
                             cause="trigger",
                             tick=0,
                             layout=layout,
-                            trials=budget,
+                            budget_steps=budget,
                             robot_id=base.robots[0].id,
                             start=start,
                             target=target,
@@ -327,7 +330,7 @@ def run(args: Any, budgets: list[int], eval_trials: int, max_steps: int | None) 
             points.append(
                 {
                     "lambda_db": lam,
-                    "retrain_trials": budget,
+                    "retrain_steps": budget,
                     "accuracy": ev["success_rate"],
                     "avg_steps": ev["avg_steps"],
                     "collisions": ev["collisions"],
@@ -340,7 +343,7 @@ def run(args: Any, budgets: list[int], eval_trials: int, max_steps: int | None) 
                 }
             )
             print(
-                f"lambda {lam:>4g} dB, {budget} retrain trial(s): accuracy {ev['success_rate']:.2f}, "
+                f"lambda {lam:>4g} dB, {budget} retrain env steps: accuracy {ev['success_rate']:.2f}, "
                 f"overhead {overhead_us / 1e3:.3f} ms/step (retrain {retrain_s:.1f} s)",
                 flush=True,
             )
@@ -382,14 +385,14 @@ def run(args: Any, budgets: list[int], eval_trials: int, max_steps: int | None) 
     rows = [
         [
             f"{pt['lambda_db']:g} dB",
-            pt["retrain_trials"],
+            pt["retrain_steps"],
             pt["accuracy"],
             pt["overhead_per_step_ms"],
             pt["retrain_s"],
         ]
         for pt in points
     ]
-    print(text_table(["lambda", "retrain trials", "accuracy", "overhead ms/step", "retrain s"], rows))
+    print(text_table(["lambda", "retrain steps", "accuracy", "overhead ms/step", "retrain s"], rows))
     print(f"total {time.perf_counter() - t_all:.0f} s")
     result = {
         "experiment": "fig12",
@@ -431,7 +434,7 @@ def plot(points: list[dict[str, Any]], path: str, up: dict, dn: dict, inf: dict)
             label=f"lambda = {lam:g} dB",
         )
         for p in pts:
-            ax.annotate(f"{p['retrain_trials']}", (p["overhead_per_step_ms"], p["accuracy"]), fontsize=7)
+            ax.annotate(f"{p['retrain_steps']}", (p["overhead_per_step_ms"], p["accuracy"]), fontsize=7)
     ax.set_xscale("symlog", linthresh=1.0)
     ax.set_xlabel("overhead per step (ms) = uplink + retrain + inference + downlink")
     ax.set_ylabel("path-planning accuracy (success rate)")

@@ -1,8 +1,10 @@
-"""`darwin experiment table5`: S1-S4 with best-SNR AP allocation, omega = kappa = 1 (Table 5).
+"""`darwin experiment table5`: S1-S4 with best-SNR AP allocation, omega = kappa = 1 (Table 5), with
+learned policies.
 
-Each scenario: fine-tune the shipped S2 policy in that scenario's twin (or train from scratch with
---scratch), then evaluate from the scenario's start to its target (the paper's run). Printed beside
-the paper: steps, reward per step on the paper's dB scale, share of time on AP1/AP2, outage ratio.
+Each scenario's policy is trained from scratch by RL (edge.learner) in that scenario's twin for
+every seed, then evaluated. Printed beside the paper, mean ± std over seeds: steps (over the
+training trials, and over the evaluation trials of the best actor), reward per step on the paper's
+dB scale, share of time on AP1, outage ratio.
 """
 
 from __future__ import annotations
@@ -11,14 +13,16 @@ from typing import Any
 
 from scenarios.experiments.common import (
     REASONS,
-    diff_line,
     experiment_parser,
+    mean_of,
+    ms,
     pct,
+    plot_vs_paper,
     resolve_budget,
-    run_config,
+    run_grid,
     text_table,
-    train_steps,
     write_json,
+    write_text,
 )
 
 # Table 5: steps, reward, AP1 share, AP2 share, outage ratio
@@ -28,71 +32,47 @@ PAPER = {
     "S3": (751.34, 35.39, 0.30, 0.70, 0.025),
     "S4": (809.25, 32.69, 0.36, 0.64, 0.025),
 }
-
-
-def ours_tuple(summary: dict[str, Any]) -> tuple[float, float, float, float, float]:
-    return (
-        summary["avg_steps"],
-        summary["avg_step_reward_db"],
-        summary["ap_share"][0],
-        summary["ap_share"][1],
-        summary["outage_ratio"],
-    )
+QUANTITIES = (
+    ("steps", "avg_steps"),
+    ("reward", "avg_step_reward_db"),
+    ("ap1", "ap1_share"),
+    ("outage", "outage_ratio"),
+)
 
 
 def main(argv: list[str]) -> int:
-    args = experiment_parser("darwin experiment table5", __doc__ or "").parse_args(argv)
-    n_train, n_eval = resolve_budget(args)
+    p = experiment_parser("darwin experiment table5", __doc__ or "")
+    p.add_argument("--scenarios", nargs="+", default=["s1", "s2", "s3", "s4"], help="which rows")
+    args = p.parse_args(argv)
+    budget = resolve_budget(args)
     from twin.scenario import load_scenario
 
-    results: dict[str, Any] = {}
-    rows = []
-    for name in ("s1", "s2", "s3", "s4"):
+    grid = {}
+    for name in args.scenarios:
         sc = load_scenario(name)
-        res = run_config(
+        grid[sc.name] = (
             sc,
-            train_trials=n_train,
-            eval_trials=n_eval,
-            seed=args.seed,
-            scratch=args.scratch,
-            init=args.init,
-            demos=args.demos,
-            fixed_eval=not args.spread,
-            assoc_control=args.assoc_control,
-            strategy="best",
-            omega=1.0,
-            kappa=1.0,
+            {"assoc_control": args.assoc_control, "strategy": "best", "omega": 1.0, "kappa": 1.0},
         )
-        ours = ours_tuple(res["eval"])
-        paper = PAPER[sc.name]
-        res["paper"] = dict(zip(("steps", "reward", "ap1", "ap2", "outage"), paper, strict=True))
-        res["ours"] = dict(zip(("steps", "reward", "ap1", "ap2", "outage"), ours, strict=True))
-        res["diff_pct"] = {k: pct(o, p) for k, o, p in zip(res["ours"], ours, paper, strict=True)}
-        results[sc.name] = res
-        rows.append([sc.name, "paper", *paper, "", ""])
-        rows.append([sc.name, "ours", *ours, res["eval"]["success_rate"], train_steps(res)])
-    print(
-        f"Table 5 (best AP, omega = kappa = 1); ours: {n_train} training trials, {n_eval} evaluation trials"
-    )
-    print(
-        text_table(
-            ["scen.", "", "steps", "reward/step", "AP1", "AP2", "outage", "success", "train steps"], rows
-        )
-    )
+    results = run_grid(grid, budget)
     for name, res in results.items():
-        print(diff_line(name, res["ours"], res["paper"]))
-    print(REASONS)
+        paper = PAPER.get(name)
+        if paper is None:
+            continue
+        res["paper"] = dict(zip(("steps", "reward", "ap1", "ap2", "outage"), paper, strict=True))
+        res["diff_pct"] = {
+            part: {q: pct(mean_of(res["stats"], part, key) or 0.0, res["paper"][q]) for q, key in QUANTITIES}
+            for part in ("train", "eval")
+        }
+    text = report(results, budget)
+    print(text)
+    write_text(args.json, text)
     write_json(
         args.json,
         {
             "experiment": "table5",
-            "train_trials": n_train,
-            "eval_trials": n_eval,
-            "scratch": args.scratch,
-            "seed": args.seed,
-            "spread_targets": args.spread,
+            "budget": budget.__dict__,
             "assoc_control": args.assoc_control,
-            "demos": args.demos,
             "results": results,
         },
     )
@@ -101,26 +81,47 @@ def main(argv: list[str]) -> int:
     return 0
 
 
+def report(results: dict[str, Any], budget: Any) -> str:
+    rows = []
+    for name, res in results.items():
+        st = res["stats"]
+        if "paper" in res:
+            p = res["paper"]
+            rows.append([name, "paper", p["steps"], p["reward"], p["ap1"], p["outage"], "", ""])
+        for part in ("train", "eval", "eval_paper_run"):
+            rows.append(
+                [
+                    name,
+                    {
+                        "train": "ours, training trials",
+                        "eval": "ours, eval (spread)",
+                        "eval_paper_run": "ours, eval (paper run)",
+                    }[part],
+                    ms(st, part, "avg_steps"),
+                    ms(st, part, "avg_step_reward_db", "{:.2f}"),
+                    ms(st, part, "ap1_share", "{:.2f}"),
+                    ms(st, part, "outage_ratio", "{:.3f}"),
+                    ms(st, part, "success_rate", "{:.2f}"),
+                    ms(st, part, "collisions", "{:.1f}"),
+                ]
+            )
+    lines = [
+        f"Table 5 (best AP, omega = kappa = 1), learned policies ({budget.algo}, <= {budget.steps} env steps, "
+        f"seeds {list(budget.seeds)}; mean ± std over seeds)",
+        text_table(
+            ["scen.", "", "steps", "reward/step dB", "AP1 share", "outage", "success", "collisions"], rows
+        ),
+    ]
+    for name, res in results.items():
+        if "diff_pct" in res:
+            d = res["diff_pct"]
+            lines.append(
+                f"{name}: steps vs paper: training trials {d['train']['steps']:+.0f}%, eval {d['eval']['steps']:+.0f}%; "
+                f"outage vs paper: training {d['train']['outage']:+.0f}%, eval {d['eval']['outage']:+.0f}%"
+            )
+    lines.append(REASONS)
+    return "\n".join(lines)
+
+
 def plot(results: dict[str, Any], path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    names = list(results)
-    fig, axes = plt.subplots(1, 3, figsize=(11, 3.2))
-    x = np.arange(len(names))
-    for ax, key, label in zip(
-        axes,
-        ("steps", "reward", "outage"),
-        ("steps", "reward / step (dB scale)", "outage ratio"),
-        strict=True,
-    ):
-        ax.bar(x - 0.2, [results[n]["paper"][key] for n in names], 0.4, label="paper")
-        ax.bar(x + 0.2, [results[n]["ours"][key] for n in names], 0.4, label="ours")
-        ax.set_xticks(x, names)
-        ax.set_title(label)
-    axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    plot_vs_paper(results, "Table 5: paper vs ours (mean ± std over seeds)", path)

@@ -1,0 +1,96 @@
+"""Time to swap of the live retrainer (edge.retrain) on this machine.
+
+    .venv/bin/python benchmarks/bench_retrain.py [--policy scenarios/policies/s2.pt] [--budgets 500 2000]
+        [--repeats 1] [--seed 0]
+
+The `darwin demo` situation, in-process: S2 with shelf D moved to (1.0, 0.6) (the demo's move, as
+the twin detects it), r0 where the trigger finds it (about (0.05, 0), heading east) going to
+(2, 0). For each budget (env steps of RL in the twin) one job runs on a fresh `Retrainer` the way
+the edge runs it (warmed first, one torch thread), and the benchmark prints: the wall time from
+submit to a result in `poll()` (time to swap: the edge swaps between the next two ticks), its
+phases (env setup, prediction, candidate scoring, RL), env steps, updates, env steps per second,
+and the guard's verdict (arrivals of the new and the serving actor from the job's anchors).
+The budget in env steps fixes what a job does; its wall time is what differs between machines
+(and with the other engineers' load, printed with each row). No timing is asserted anywhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+DETECTED = (("T1", -1.5, 1.0, 0.56, 0.77), ("T2", 1.0, 0.6, 0.56, 0.77))  # A, and D after the demo's move
+AT_TRIGGER = (0.05, 0.0, 0.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", default=None, help="serving policy (default scenarios/policies/s2.pt)")
+    p.add_argument("--budgets", type=int, nargs="+", default=[500, 2000], help="env steps per job")
+    p.add_argument("--repeats", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-early-stop", action="store_true", help="always spend the whole budget")
+    args = p.parse_args(argv)
+    import torch
+
+    from edge.retrain import Retrainer, RetrainJob, RetrainSettings
+    from twin.scenario import SHIPPED_DIR, Box, Point2D, Pose2D, load_scenario
+
+    torch.set_num_threads(1)  # as the edge
+    policy = Path(args.policy) if args.policy else SHIPPED_DIR / "policies" / "s2.pt"
+    if not policy.is_file():
+        print(f"bench_retrain: no policy {policy}", file=sys.stderr)
+        return 2
+    sc = load_scenario("s2")
+    layout = tuple(Box(i, x, y, w, h) for i, x, y, w, h in DETECTED)
+    settings = RetrainSettings(stop_when_perfect=not args.no_early_stop)
+    print(
+        f"policy {policy}; S2 with D detected at (1.0, 0.6); r0 at {AT_TRIGGER} -> (2, 0); cpus {os.cpu_count()}"
+    )
+    print(
+        f"{'budget':>7} {'swap s':>7} {'setup':>6} {'predict':>7} {'score':>6} {'RL s':>6} {'env steps':>9} "
+        f"{'updates':>7} {'steps/s':>7}  guard (new vs serving arrivals)      load"
+    )
+    for budget in args.budgets:
+        for rep in range(args.repeats):
+            rt = Retrainer(sc, policy, seed=args.seed + rep, settings=settings)
+            rt.warm(block=True)  # the live edge warms its retrainer at start
+            job = RetrainJob(
+                "trigger",
+                100 + rep,
+                layout,
+                budget_steps=budget,
+                robot_id="r0",
+                start=Pose2D(*AT_TRIGGER),
+                target=Point2D(2.0, 0.0),
+            )
+            t0 = time.perf_counter()
+            try:
+                rt.submit(job)
+                rt.wait_idle(24 * 3600)
+                (res,) = rt.poll()
+            finally:
+                rt.close()
+            swap_s = time.perf_counter() - t0
+            if not res.ok:
+                print(f"{budget:>7} failed: {res.error}")
+                continue
+            g = res.guard
+            rl_s = g.get("train_s", 0.0)
+            print(
+                f"{budget:>7} {swap_s:>7.1f} {g.get('setup_s', 0):>6.2f} {g.get('predict_s', 0):>7.2f} "
+                f"{g.get('score_s', 0):>6.1f} {rl_s:>6.1f} {res.env_steps:>9} {res.updates:>7} "
+                f"{res.env_steps / max(rl_s, 1e-9):>7.0f}  {res.winner} ({g.get('new_arrived', 0):.0f} vs "
+                f"{g.get('current_arrived', 0):.0f} of {g.get('new_rollouts', 0):.0f})"
+                f"{'':>12}{os.getloadavg()[0]:.1f}"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
