@@ -23,7 +23,8 @@ A job, in order:
    (`noise`), not random actions, so the critic first sees the policy's own states. Optionally
    (`planner_demos` > 0) the A* planner on the detected boxes warm-starts the replay buffer with
    pure-pursuit transitions from the anchors; the actor is still trained only by RL.
-3. **Keep the best candidate.** Every `chunk_steps` env steps the current actor is scored by
+3. **Keep the best candidate.** Every `chunk_steps` env steps, once the actor has started to
+   learn (after `critic_warmup_updates`; the actor handed back is always RL-trained), the current actor is scored by
    deterministic twin rollouts from the anchors to the target (`guard_score`); the best one by the
    swap rule is kept (TD3's actor moves a lot between checkpoints: keeping the best one by
    evaluation matters, docs/module3.md). The job stops at its budget, or earlier once a candidate
@@ -364,6 +365,8 @@ class Retrainer:
             learner.learn(
                 min(st.chunk_steps, job.budget_steps - learner.env_steps), eval_every=0, stop_event=self._stop
             )
+            if learner.updates <= st.critic_warmup_updates:
+                continue  # the actor has not moved yet: nothing RL-trained to score
             cand = learner.export_policy().actor
             t = time.perf_counter()
             s = score(_act_fn(cand))

@@ -26,7 +26,7 @@ from twin.world import World
 # Mechanics tests: a job predicts, trains by RL in chunks, scores and guards, but briefly.
 QUICK = RetrainSettings(
     warmup_steps=40,
-    critic_warmup_updates=20,
+    critic_warmup_updates=10,
     chunk_steps=60,
     batch_size=32,
     predict_steps=20,
@@ -118,6 +118,8 @@ def test_the_first_updates_fit_the_critic_alone_and_leave_the_actor(s2, tiny_ckp
     res, _ = run_job(tiny_ckpt, job(s2), settings)
     assert res.ok and res.updates > 0
     assert np.array_equal(weights(res.actor_state), w0)  # a fresh critic never moved the actor
+    # nothing RL-trained to hand back: no candidate was scored, the serving weights stay
+    assert res.rows == [] and res.winner == "current"
 
 
 def test_the_job_trains_near_the_robot_on_the_detected_boxes_only(s2, tiny_ckpt, monkeypatch):
@@ -485,7 +487,8 @@ def test_the_guard_keeps_the_serving_actor_when_no_candidate_is_as_good(s2, tiny
 
 def test_the_best_scored_candidate_is_handed_back_not_the_last(s2, tiny_ckpt, monkeypatch):
     calls = scripted_scores(monkeypatch, [0.0, 1.0, 3.0, 2.0])  # serving 0; chunks 1, 3, 2
-    res, rt = run_job(tiny_ckpt, job(s2, tick=4), replace(QUICK, chunk_steps=40))
+    # chunks of 40 steps: the first (the 40-step warm-up, no update) is not scored
+    res, rt = run_job(tiny_ckpt, job(s2, tick=4, budget=160), replace(QUICK, chunk_steps=40))
     assert res.ok and res.winner == "new" and len(calls) == 4
     assert [r["arrived"] for r in res.rows] == [1.0, 3.0, 2.0]
     handed = Policy.load(tiny_ckpt)
