@@ -35,6 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-early-stop", action="store_true", help="always spend the whole budget")
+    p.add_argument("--critic-warmup", type=int, default=None, help="RetrainSettings.critic_warmup_updates")
+    p.add_argument("--actor-lr-scale", type=float, default=None, help="RetrainSettings.actor_lr_scale")
     args = p.parse_args(argv)
     import torch
 
@@ -48,7 +50,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     sc = load_scenario("s2")
     layout = tuple(Box(i, x, y, w, h) for i, x, y, w, h in DETECTED)
-    settings = RetrainSettings(stop_when_perfect=not args.no_early_stop)
+    over = {"stop_when_perfect": not args.no_early_stop}
+    if args.critic_warmup is not None:
+        over["critic_warmup_updates"] = args.critic_warmup
+    if args.actor_lr_scale is not None:
+        over["actor_lr_scale"] = args.actor_lr_scale
+    settings = RetrainSettings(**over)
     print(
         f"policy {policy}; S2 with D detected at (1.0, 0.6); r0 at {AT_TRIGGER} -> (2, 0); cpus {os.cpu_count()}"
     )
@@ -89,6 +96,12 @@ def main(argv: list[str] | None = None) -> int:
                 f"{g.get('current_arrived', 0):.0f} of {g.get('new_rollouts', 0):.0f})"
                 f"{'':>12}{os.getloadavg()[0]:.1f}"
             )
+            for r in res.rows:  # each scored candidate: arrivals from the anchors, distance left
+                print(
+                    f"{'':>9}candidate at {r['env_steps']} env steps ({r['updates']} updates): "
+                    f"{r.get('arrived', 0):.0f}/{r.get('rollouts', 0):.0f} arrived, "
+                    f"{r.get('collided', 0):.0f} collided, {r.get('left_m', 0):.2f} m left"
+                )
     return 0
 
 

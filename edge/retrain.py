@@ -88,12 +88,16 @@ class RetrainSettings:
     lr: float = 1e-3  # stable-baselines3 TD3's default (edge.learner.LearnerConfig)
     batch_size: int = 256
     warmup_steps: int = 200  # the serving actor (+ noise) drives before the first update
-    # the first updates fit the new critic alone (the actor's learning rate is held at 0): a critic
-    # that has not seen this floor points the actor's gradient anywhere (measured: 500 steps of
-    # plain TD3 took a policy that arrived from 5 of 5 anchors to 0 of 5)
-    critic_warmup_updates: int = 300
+    # the first updates fit the new critic alone (the actor's learning rate is held at 0), then the
+    # actor learns at `actor_lr_scale` x `lr` (1e-4, Sec. 5.2's DDPG rate). A critic fit on a few
+    # thousand twin transitions points the actor's gradient anywhere: measured on S2 with D at the
+    # demo's (1.0, 0.6) and a policy arriving from 5 of 5 anchors, 300 critic-only updates then
+    # lr 1e-3 gave candidates with 0 of 5, lr 1e-4 1 of 5; 1,000 critic-only updates then lr 1e-4
+    # gave 5 of 5 (benchmarks/bench_retrain.py). A policy that drives is adjusted, not relearnt.
+    critic_warmup_updates: int = 1_000
+    actor_lr_scale: float = 0.1
     noise: float = 0.1  # Gaussian exploration sigma, action units
-    chunk_steps: int = 500  # a candidate is scored every this many env steps
+    chunk_steps: int = 250  # a candidate is scored every this many env steps
     stop_when_perfect: bool = True  # end early once a candidate arrives from every anchor
     local_share: float = 0.75  # training trials from an anchor to the robot's target (else random)
     jitter_m: float = 0.25  # such a trial's start: an anchor moved by up to this, per axis...
@@ -346,7 +350,7 @@ class Retrainer:
         )
         t = time.perf_counter()
         learner = fine_tune(serving, factory, 0, lcfg, eval_every=0)
-        hold_actor_until(learner.model, st.critic_warmup_updates)
+        slow_actor(learner.model, st.critic_warmup_updates, st.actor_lr_scale)
         if st.planner_demos > 0 and anchors:
             values.update(planner_warm_start(short.core, learner, rid, anchors, target, st, rng, job.tick))
         values["learner_s"] = time.perf_counter() - t
@@ -417,19 +421,19 @@ class Retrainer:
         return handed, res
 
 
-def hold_actor_until(model: Any, updates: int) -> None:
-    """Keep a stable-baselines3 model's actor still (learning rate 0) for its first `updates`
-    gradient updates, while its critic learns; the learning-rate schedule is re-applied by every
-    `train()` call, so the hold is applied right after it."""
-    if updates <= 0 or not hasattr(model, "actor"):
+def slow_actor(model: Any, hold_updates: int, scale: float) -> None:
+    """A stable-baselines3 model's actor learns at `scale` x its learning rate, and not at all for
+    the first `hold_updates` gradient updates (its critic learns meanwhile). The learning-rate
+    schedule is re-applied by every `train()` call, so this is applied right after it."""
+    if not hasattr(model, "actor") or (hold_updates <= 0 and scale == 1.0):
         return
     plain = model._update_learning_rate
 
     def update_learning_rate(optimizers: Any) -> None:
         plain(optimizers)
-        if model._n_updates < updates:
-            for g in model.actor.optimizer.param_groups:
-                g["lr"] = 0.0
+        factor = 0.0 if model._n_updates < hold_updates else scale
+        for g in model.actor.optimizer.param_groups:
+            g["lr"] *= factor
 
     model._update_learning_rate = update_learning_rate
 

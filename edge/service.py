@@ -278,7 +278,7 @@ class EdgeCore:
         self._pending_safety: list[tuple[int, str]] = []  # (stop tick, robot): retrains to submit
         self._swap_at: dict[int, int] = {}  # retrain_hold_ticks: job id -> first tick on new weights
         self._held_results: list[RetrainResult] = []
-        self._open_jobs = 0  # jobs asked for and not yet finished (`hold_while_retraining`)
+        self._holding = False  # `hold_while_retraining`: a job was asked for, none has finished since
         self.held_ticks = 0  # ticks on which the robots were held for a retraining
         self._last_held_tick = -1
         self._open_tick = -1
@@ -846,8 +846,8 @@ class EdgeCore:
             max_steps=self.settings.retrain_max_steps,
         )
         status = self.retrainer.submit(job)
-        if status in ("started", "queued"):
-            self._open_jobs += 1  # "replaced": the waiting job it replaces never finishes
+        if status in ("started", "queued", "replaced"):
+            self._holding = True
         if status == "started":
             return [self._retrain_started(tick, job)]
         return [
@@ -918,12 +918,15 @@ class EdgeCore:
 
     @property
     def holding_for_retrain(self) -> bool:
-        """`hold_while_retraining` and a job asked for is not swapped in yet: robots get (0, 0)."""
-        return self.settings.hold_while_retraining and self._open_jobs > 0
+        """`hold_while_retraining` and no job has finished since one was asked for: robots get
+        (0, 0). The first job to finish (swapped in, or failed) releases them, even if a newer one
+        waits: a held robot's twin keeps changing a little (odometry heading drift at rest moves
+        the boxes it registers), so waiting for every re-trigger could hold it for good."""
+        return self.settings.hold_while_retraining and self._holding
 
     def _finish(self, tick: int, res: RetrainResult) -> list[tuple[str, _Msg]]:
         job = res.job
-        self._open_jobs = max(self._open_jobs - 1, 0)
+        self._holding = False
         self._swap_at.pop(id(job), None)
         start_tick = self._job_start_tick.pop(id(job), tick)
         self._announced.discard(id(job))

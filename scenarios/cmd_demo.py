@@ -337,6 +337,9 @@ def main(argv: list[str]) -> int:
         "the story then depends on how fast this machine trains)",
     )
     parser.add_argument(
+        "--policy", type=Path, default=None, help="policy checkpoint (default: the shipped S2 policy)"
+    )
+    parser.add_argument(
         "--rtf",
         type=float,
         default=1.0,
@@ -372,7 +375,12 @@ def main(argv: list[str]) -> int:
     ]
     argv += ["--rtf", str(args.rtf)] if args.rtf > 0 else ["--lockstep"]
     policies = Path(__file__).resolve().parent / "policies"
-    policy = next((policies / n for n in ("s2.pt", "s2_best.pt") if (policies / n).is_file()), None)
+    policy = args.policy or next(
+        (policies / n for n in ("s2.pt", "s2_best.pt") if (policies / n).is_file()), None
+    )
+    if policy is not None and not policy.is_file():
+        print(f"darwin demo: error: --policy {policy}: no such file", file=sys.stderr)
+        return 2
     if policy is None:
         print(f"\n(no shipped policy in {policies} yet: the edge drives with its go-to-target controller)")
         argv += ["--policy", "none"]

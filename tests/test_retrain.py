@@ -530,3 +530,82 @@ def test_hold_while_retraining_holds_the_robot_from_the_trigger_to_the_swap(s2, 
     assert held == list(range(held[0], swap_tick)) and 12 <= held[0] <= 20
     assert core.held_ticks == len(held) and core.summary()["held_ticks"] == len(held)
     assert all((lv, av) != (0.0, 0.0) for t, lv, av in log if t >= swap_tick)
+
+
+def test_the_demo_story_reads_each_step_from_the_run_messages():
+    from proto.messages import RobotTruth, WorldLayout
+    from scenarios.cmd_demo import DemoStory
+
+    st = Stamper("demo", "x", boot=1)
+    story = DemoStory()
+
+    def ev(tick, kind, **kw):
+        return EdgeEvent(h=st.header(tick, "event"), kind=kind, **kw)
+
+    def truth(tick, x, reached=False):
+        return RobotTruth(
+            h=st.header(tick, "truth"),
+            robot_id="r0",
+            x_m=x,
+            y_m=0.0,
+            yaw_rad=0.0,
+            lv_mps=0.2,
+            av_radps=0.0,
+            collided=False,
+            reached=reached,
+        )
+
+    for t in range(40, 46):  # r0 crosses a dead zone: outage on its AP, the gate drops its frames
+        story.feed(
+            LinkState(
+                h=st.header(t, "link"),
+                ap_id="ap1",
+                robot_id="r0",
+                snr_db=5.0,
+                associated=True,
+                outage=True,
+                in_handover=False,
+                until_tick=t,
+            )
+        )
+        story.feed(ev(t, "frame_dropped", robot_id="r0", text="uplink:outage"))
+    story.feed(WorldLayout(h=st.header(0, "world"), revision=1, obstacles=[]))
+    text, whole = story.report()
+    assert not whole and "MISSING" in text  # nothing after the dead zone yet
+    story.feed(WorldLayout(h=st.header(90, "world"), revision=2, obstacles=[], cause="move D"))
+    story.feed(ev(92, "trigger", similarity=0.3))
+    story.feed(ev(92, "retrain_start"))
+    story.feed(ev(400, "retrain_end", values={"env_steps": 1250.0, "updates": 1050.0, "wall_s": 30.0}))
+    story.feed(
+        ev(
+            400,
+            "swap",
+            values={
+                "new_won": 1.0,
+                "new_arrived": 5.0,
+                "current_arrived": 5.0,
+                "new_rollouts": 5.0,
+                "version": 1.0,
+                "held_ticks": 307.0,
+            },
+        )
+    )
+    story.feed(truth(401, 0.2))
+    story.feed(truth(500, 2.0, reached=True))
+    steps = story.steps()
+    assert [done for _, done, _ in steps] == [True] * 5, steps
+    assert "ticks 40-45" in steps[0][2] and "dropped 6" in steps[0][2]
+    assert "2 tick(s) after the move" in steps[2][2] and "held 307 ticks" in steps[3][2]
+    assert "100 ticks on the new policy" in steps[4][2]
+    # the guard keeping the serving policy is not the story's swap
+    kept = DemoStory()
+    for m in (
+        WorldLayout(h=st.header(0, "world"), revision=1, obstacles=[]),
+        WorldLayout(h=st.header(9, "world"), revision=2, obstacles=[], cause="move D"),
+        ev(10, "trigger"),
+        ev(10, "retrain_start"),
+        ev(20, "retrain_end"),
+        ev(20, "swap", values={"new_won": 0.0}),
+    ):
+        kept.feed(m)
+    assert kept.steps()[3][1] is False
