@@ -141,6 +141,10 @@ class EdgeSettings:
     # that its story (move, detection, retraining, swap, the route finished on the new policy) does
     # not depend on how fast the machine trains; default off (Sec. 4.2: the old policy keeps serving).
     hold_while_retraining: bool = False
+    # ...but not again within this many ticks of a release: a held robot's twin keeps changing a
+    # little (odometry heading drift at rest moves the boxes it registers) and re-triggers, and each
+    # new hold would stop it again (measured in the demo: a trigger every 40-70 s while held)
+    hold_cooldown_ticks: int = 600
 
 
 # ---------------------------------------------------------------------------------------------
@@ -279,6 +283,7 @@ class EdgeCore:
         self._swap_at: dict[int, int] = {}  # retrain_hold_ticks: job id -> first tick on new weights
         self._held_results: list[RetrainResult] = []
         self._holding = False  # `hold_while_retraining`: a job was asked for, none has finished since
+        self._released_tick: int | None = None  # the tick the last hold ended
         self.held_ticks = 0  # ticks on which the robots were held for a retraining
         self._last_held_tick = -1
         self._open_tick = -1
@@ -846,7 +851,10 @@ class EdgeCore:
             max_steps=self.settings.retrain_max_steps,
         )
         status = self.retrainer.submit(job)
-        if status in ("started", "queued", "replaced"):
+        cooled = (
+            self._released_tick is None or tick - self._released_tick >= self.settings.hold_cooldown_ticks
+        )
+        if status in ("started", "queued", "replaced") and cooled:
             self._holding = True
         if status == "started":
             return [self._retrain_started(tick, job)]
@@ -926,7 +934,8 @@ class EdgeCore:
 
     def _finish(self, tick: int, res: RetrainResult) -> list[tuple[str, _Msg]]:
         job = res.job
-        self._holding = False
+        if self._holding:
+            self._holding, self._released_tick = False, tick
         self._swap_at.pop(id(job), None)
         start_tick = self._job_start_tick.pop(id(job), tick)
         self._announced.discard(id(job))

@@ -3,8 +3,8 @@
 It checks every shipped scenario, then runs `darwin up` headless in real time on S2 with a demo
 route, recording `runs/demo.rrd` and writing `runs/demo.json`, and prints the story step by step:
 
-1. **Dead zone.** r0 drives from (-2, 0) to (2, 0) (S2's robot starts at the origin; the demo's
-   route is longer so that it crosses a dead zone first). Around (-0.5, 0) both APs read below
+1. **Dead zone.** r0 drives from (-1, 0) to (2, 0) (S2's robot starts at the origin; the demo's
+   route starts further west so that it crosses a dead zone first). Around (-0.5, 0) both APs read below
    lambda = 10 dB: the link is in outage, the edge's gate drops r0's frames and r0 keeps its last
    command (Sec. 4.3.5). The summary counts the outage ticks and the dropped frames.
 2. **Shelf D moves** once r0 has passed x = 0 m: `darwin obstacle move D --x 1.0 --y 0.6`, the CLI
@@ -87,11 +87,14 @@ def exchange_demo() -> int:
 
 
 LIVE_MODULES = ("robot_agent.__main__", "ap_emulator.__main__", "edge.__main__")
-# A tick budget, not the demo's length: the run ends when r0 arrives. 4 m at 0.22 m/s is ~190
+# A tick budget, not the demo's length: the run ends when r0 arrives. 3 m at 0.22 m/s is ~140
 # ticks; the rest is room for the hold while the retraining runs (5 min of real time in all).
 DEMO_STEPS = 3000
 DEMO_ROBOT = "r0"
-DEMO_START = (-2.0, 0.0, 0.0)  # x_m, y_m, yaw_rad: west of S2's dead zone around (-0.5, 0)
+# x_m, y_m, yaw_rad: 0.25 m west of S2's dead zone around (-0.5, 0), facing it. Measured in the
+# twin with a TD3 policy (6 trials each): from here 19-25 outage steps every trial; from (-2, 0)
+# 6-16, and live it once went round the zone (no outage at all)
+DEMO_START = (-1.0, 0.0, 0.0)
 DEMO_TARGET = (2.0, 0.0)  # S2's own target
 MOVE_AFTER_X_M = 0.0  # D moves once r0 has passed this x (after the dead zone, before D)
 MOVE_LATEST_TICK = 600  # ...or at this tick if r0 never gets there (the story still moves D)

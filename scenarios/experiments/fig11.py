@@ -112,7 +112,8 @@ def report(results: dict[str, Any], budget: Any) -> tuple[str, list[dict[str, An
         rel.append(entry)
         lines.append(
             f"steps {cfg} vs {ref} (paper {paper:+.0f}%): training trials {verdict(entry['train_pct'], paper)}; "
-            f"evaluation {verdict(entry['eval_pct'], paper)}"
+            f"evaluation, spread targets {verdict(entry['eval_pct'], paper)}; evaluation, the paper's run "
+            f"{verdict(entry['eval_paper_run_pct'], paper)}"
         )
     lines.append(REASONS)
     return "\n".join(lines), rel
