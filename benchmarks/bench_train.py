@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import torch
+from machine import print_machine
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -61,6 +62,7 @@ def ms_per_update(learner: object, n: int = 50, blocks: int = 5) -> float:
 
 
 def main() -> None:
+    print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="s2")
     p.add_argument("--steps", type=int, default=30_000, help="env steps per variant")
