@@ -88,8 +88,8 @@ def exchange_demo() -> int:
 
 LIVE_MODULES = ("robot_agent.__main__", "ap_emulator.__main__", "edge.__main__")
 # A tick budget, not the demo's length: the run ends when r0 arrives. 3 m at 0.22 m/s is ~140
-# ticks; the rest is room for the hold while the retraining runs (5 min of real time in all).
-DEMO_STEPS = 3000
+# ticks; the rest is room for the hold while the retraining runs (10 min of real time in all).
+DEMO_STEPS = 6000
 DEMO_ROBOT = "r0"
 # x_m, y_m, yaw_rad: 0.25 m west of S2's dead zone around (-0.5, 0), facing it. Measured in the
 # twin with a TD3 policy (6 trials each): from here 19-25 outage steps every trial; from (-2, 0)
