@@ -46,7 +46,7 @@ import numpy as np
 from edge import gate as gate_mod
 from edge.gate import FrameEvent, Gate, GateResult
 from edge.policy import Policy, command_from_action, encode_action
-from edge.retrain import SAFETY_STOP_TRIALS, TRIGGER_TRIALS, Retrainer, RetrainJob, RetrainResult
+from edge.retrain import SAFETY_BUDGET_STEPS, TRIGGER_BUDGET_STEPS, Retrainer, RetrainJob, RetrainResult
 from edge.safety import STOP
 from edge.safety import Command as DriveCommand
 from edge.state import CAMERA_BINS, LASER_RAYS, build_state, state_size, target_error
@@ -125,8 +125,10 @@ class EdgeSettings:
     # The first ticks the edge serves build the twin from nothing: every shelf "appears". Firings
     # then rebase the trigger's reference without retraining (the policy was trained on this floor).
     trigger_warmup_ticks: int = 5
-    trigger_trials: int = TRIGGER_TRIALS  # Sec. 4.2: one trial after a trigger
-    safety_trials: int = SAFETY_STOP_TRIALS  # Sec. 4.2: a few trials after a safety stop
+    # RL fine-tuning budgets in env steps (edge.retrain): Sec. 4.2's "one trial" after a trigger
+    # and "a few trials" after a safety stop
+    trigger_budget_steps: int = TRIGGER_BUDGET_STEPS
+    safety_budget_steps: int = SAFETY_BUDGET_STEPS
     safety_retrain_cooldown_ticks: int = 50
     retrain_max_steps: int | None = None  # per retraining trial; None: the scenario's max_steps
     twin_event_every: int = 1  # publish the twin instance every N ticks (similarity: every tick)
@@ -142,6 +144,15 @@ class EdgeSettings:
     # before tick t + 1 + N, which waits for it (lockstep runs with retraining stay reproducible;
     # give the clock an ack timeout above the retraining time).
     retrain_hold_ticks: int | None = None
+    # True: from the moment a retraining job is asked for until it is swapped in (or fails), every
+    # robot is held (lv = av = 0) and resumes on the retrained policy. `darwin demo` turns it on so
+    # that its story (move, detection, retraining, swap, the route finished on the new policy) does
+    # not depend on how fast the machine trains; default off (Sec. 4.2: the old policy keeps serving).
+    hold_while_retraining: bool = False
+    # ...but not again within this many ticks of a release: a held robot's twin keeps changing a
+    # little (odometry heading drift at rest moves the boxes it registers) and re-triggers, and each
+    # new hold would stop it again (measured in the demo: a trigger every 40-70 s while held)
+    hold_cooldown_ticks: int = 600
     # Localization before Module 1 (twin.localize): each robot's pose from its odometry and laser
     # against the walls and the twin's static obstacles. Module 1, the masks of the other robots
     # and the retraining start use the corrected pose; Module 3's state keeps the odometry pose
@@ -315,6 +326,10 @@ class EdgeCore:
         self._pending_safety: list[tuple[int, str]] = []  # (stop tick, robot): retrains to submit
         self._swap_at: dict[int, int] = {}  # retrain_hold_ticks: job id -> first tick on new weights
         self._held_results: list[RetrainResult] = []
+        self._holding = False  # `hold_while_retraining`: a job was asked for, none has finished since
+        self._released_tick: int | None = None  # the tick the last hold ended
+        self.held_ticks = 0  # ticks on which the robots were held for a retraining
+        self._last_held_tick = -1
         self._open_tick = -1
         self._served: set[str] = set()
         self._commanded: list[str] = []
@@ -715,7 +730,7 @@ class EdgeCore:
         while self._pending_safety and self._pending_safety[0][0] <= tick:
             stop_tick, rid = self._pending_safety.pop(0)
             pub.extend(
-                self._submit(tick, "safety_stop", self.settings.safety_trials, self.robots[rid], poses)
+                self._submit(tick, "safety_stop", self.settings.safety_budget_steps, self.robots[rid], poses)
             )
         self.times.m2_s += time.perf_counter() - t3
         return pub, self.twin_pending()
@@ -915,6 +930,11 @@ class EdgeCore:
             )
             ap = self.ap_ids[d.ap_index]
             cmd, stopped = DriveCommand(d.lv_mps, d.av_radps), d.safety_stop
+            if self.holding_for_retrain and not stopped:
+                cmd = DriveCommand(0.0, 0.0)  # hold_while_retraining: wait for the new policy
+                if tick != self._last_held_tick:
+                    self._last_held_tick = tick
+                    self.held_ticks += 1
             lv, av = d.proposed_lv_mps, d.proposed_av_radps
             if not res.downlink_usable:
                 continue  # the gate passed the frame (released) but the downlink is not usable
@@ -973,7 +993,7 @@ class EdgeCore:
                 tick, "trigger", text=text, similarity=float(np.clip(fired.similarity, 0, 1)), values=values
             )
         ]
-        pub.extend(self._submit(tick, "trigger", s.trigger_trials, None, poses))
+        pub.extend(self._submit(tick, "trigger", s.trigger_budget_steps, None, poses))
         return pub
 
     def _on_safety_stop(self, tick: int, r: _Robot, lv: float, av: float) -> list[tuple[str, _Msg]]:
@@ -995,9 +1015,9 @@ class EdgeCore:
         return pub
 
     def _submit(
-        self, tick: int, cause: str, trials: int, robot: _Robot | None, poses: dict | None = None
+        self, tick: int, cause: str, budget_steps: int, robot: _Robot | None, poses: dict | None = None
     ) -> list[tuple[str, _Msg]]:
-        """Ask the retrainer for `trials` trials on D_tick, around `robot` (default: the first
+        """Ask the retrainer for `budget_steps` env steps of RL on D_tick, around `robot` (default: the first
         live robot) at its pose in `poses` (the snapshot of the tick's close)."""
         if self.retrainer is None:
             why = (
@@ -1016,13 +1036,18 @@ class EdgeCore:
             cause=cause,
             tick=tick,
             layout=self.instance.as_boxes(),
-            trials=trials,
+            budget_steps=budget_steps,
             robot_id=robot.rid if robot else "",
             start=poses.get(robot.rid) if robot else None,
             target=robot.target if robot else None,
             max_steps=self.settings.retrain_max_steps,
         )
         status = self.retrainer.submit(job)
+        cooled = (
+            self._released_tick is None or tick - self._released_tick >= self.settings.hold_cooldown_ticks
+        )
+        if status in ("started", "queued", "replaced") and cooled:
+            self._holding = True
         if status == "started":
             return [self._retrain_started(tick, job)]
         return [
@@ -1044,8 +1069,14 @@ class EdgeCore:
             tick,
             "retrain_start",
             job.robot_id,
-            f"{job.cause}: training {job.trials} trial(s) on {len(job.layout)} detected obstacle(s)",
-            values={"tick": tick, "cause_tick": job.tick, "trials": job.trials, "obstacles": len(job.layout)},
+            f"{job.cause}: RL fine-tuning for up to {job.budget_steps} env steps on {len(job.layout)} "
+            "detected obstacle(s)",
+            values={
+                "tick": tick,
+                "cause_tick": job.tick,
+                "budget_steps": job.budget_steps,
+                "obstacles": len(job.layout),
+            },
             obstacles=self._obstacles(job.layout),
         )
 
@@ -1085,8 +1116,18 @@ class EdgeCore:
             return True
         return any(at <= tick for at in self._swap_at.values())
 
+    @property
+    def holding_for_retrain(self) -> bool:
+        """`hold_while_retraining` and no job has finished since one was asked for: robots get
+        (0, 0). The first job to finish (swapped in, or failed) releases them, even if a newer one
+        waits: a held robot's twin keeps changing a little (odometry heading drift at rest moves
+        the boxes it registers), so waiting for every re-trigger could hold it for good."""
+        return self.settings.hold_while_retraining and self._holding
+
     def _finish(self, tick: int, res: RetrainResult) -> list[tuple[str, _Msg]]:
         job = res.job
+        if self._holding:
+            self._holding, self._released_tick = False, tick
         self._swap_at.pop(id(job), None)
         start_tick = self._job_start_tick.pop(id(job), tick)
         self._announced.discard(id(job))
@@ -1097,7 +1138,9 @@ class EdgeCore:
             "end_tick": tick,
             "wall_s": res.wall_s,
             "trials": res.trials_done,
+            "env_steps": res.env_steps,
             "updates": res.updates,
+            "held_ticks": self.held_ticks,
         }
         if not res.ok or res.actor_state is None:
             self.retrains_failed += 1
@@ -1114,7 +1157,8 @@ class EdgeCore:
                 tick,
                 "retrain_end",
                 job.robot_id,
-                f"{job.cause}: {res.trials_done} trial(s), {res.updates} updates in {res.wall_s:.2f} s",
+                f"{job.cause}: {res.env_steps} env steps ({res.trials_done} twin trials), {res.updates} updates "
+                f"in {res.wall_s:.2f} s",
                 values=values,
             )
         ]
@@ -1146,6 +1190,7 @@ class EdgeCore:
             "safety_stops": self.safety_stops,
             "swaps": self.swaps,
             "retrains_failed": self.retrains_failed,
+            "held_ticks": self.held_ticks,
             "twin_frames_shed": self.twin_frames_skipped,
             "errors": dict(self.errors),
             "gate": {rid: self.gate.counts(rid) for rid in self.robots},
