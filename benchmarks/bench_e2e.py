@@ -63,13 +63,13 @@ def scenario_for(k: int) -> str:
 
 def tiny_policy(scenario: str, tmp: Path) -> Path:
     from edge.env import DarwinEnv
-    from edge.training import new_agent, policy_meta
+    from edge.training import untrained_policy
     from twin.scenario import load_scenario
 
     path = tmp / f"tiny_{scenario}.pt"
     if not path.exists():
         env = DarwinEnv(load_scenario(scenario))
-        new_agent(env, seed=0).save(path, policy_meta(env))
+        untrained_policy(env, seed=0).save(path)
     return path
 
 

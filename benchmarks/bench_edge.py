@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 def policy_path(arg: str | None, sc, tmp: Path) -> tuple[Path, str]:
     from edge.env import DarwinEnv
     from edge.service import default_policy_path
-    from edge.training import new_agent, policy_meta
+    from edge.training import untrained_policy
 
     if arg:
         return Path(arg), arg
@@ -52,7 +52,7 @@ def policy_path(arg: str | None, sc, tmp: Path) -> tuple[Path, str]:
         return shipped, str(shipped)
     env = DarwinEnv(sc)
     path = tmp / "untrained.pt"
-    new_agent(env, seed=0).export_policy(path, policy_meta(env))
+    untrained_policy(env, seed=0).save(path)
     return path, "untrained 3 x 500 actor (same inference cost)"
 
 

@@ -49,7 +49,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from edge.ddpg import Actor, CheckpointError, DdpgConfig, save_checkpoint
+from edge.ddpg import Actor, CheckpointError, save_checkpoint, save_policy
 from edge.env import DarwinEnv, DarwinParallelEnv
 from edge.policy import Policy
 
@@ -435,9 +435,6 @@ class Learner:
     ) -> None:
         """Write the serving policy file (format darwin-ddpg/1, atomic) the edge and `darwin up` load."""
         pol = self.export_policy(meta, best=best)
-        cfg = DdpgConfig(
-            obs_dim=self.obs_dim, act_dim=self.act_dim, hidden=self.cfg.net_arch, seed=self.cfg.seed
-        )
         trained = {
             "env_steps": self.env_steps,
             "updates": self.updates,
@@ -446,17 +443,13 @@ class Learner:
         }
         if best and self.state.best is not None:
             trained["env_steps"] = int(self.state.best.get("env_steps", self.env_steps))
-        save_checkpoint(
-            {
-                "format": "darwin-ddpg/1",
-                "config": cfg.to_json(),
-                "actor": pol.actor.state_dict(),
-                "train_state": trained,
-                "learner": self.cfg.to_json(),
-                "demos": None,
-                "meta": pol.meta,
-            },
+        save_policy(
             path,
+            pol.actor,
+            pol.meta,
+            seed=self.cfg.seed,
+            train_state=trained,
+            extra={"learner": self.cfg.to_json()},
         )
 
     def _episodes(self) -> int:

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from edge.ddpg import Actor, CheckpointError, DdpgConfig, load_checkpoint
+from edge.ddpg import Actor, CheckpointError, DdpgConfig, load_checkpoint, save_policy
 from edge.safety import SAFETY_DISTANCE_M, stop_needed
 from edge.state import build_state
 from edge.strategies import STRATEGIES, ap_distances_m, choose_ap
@@ -110,6 +110,20 @@ class Policy:
             raise CheckpointError(f"{path}: actor weights do not fit: {exc}") from None
         actor.eval()
         return cls(actor, n_aps, lv_max, av_max, strategy, meta)
+
+    @classmethod
+    def untrained(cls, meta: dict[str, Any], obs_dim: int, hidden: tuple[int, ...], seed: int = 0) -> Policy:
+        """A freshly initialised actor (tests and benchmarks that need a policy file, not a trained
+        one); `meta` is `edge.learner.policy_meta` of the env it is for."""
+        torch.manual_seed(seed)
+        actor = Actor(obs_dim, action_size(int(meta["n_aps"])), hidden)
+        actor.eval()
+        m = dict(meta)
+        return cls(actor, m["n_aps"], m["lv_max_mps"], m["av_max_radps"], m.get("strategy", "learned"), m)
+
+    def save(self, path: str | Path, *, seed: int = 0) -> None:
+        """Write this policy as a policy file (atomic; what `Policy.load` reads back)."""
+        save_policy(path, self.actor, self.meta, seed=seed)
 
     @property
     def obs_dim(self) -> int:

@@ -675,7 +675,7 @@ def guard_score(
     left_m = 0.0
     for k, s in enumerate(starts):
         watch = _StallWatch(rid, target)
-        stats, _ = run_trial(
+        stats = run_trial(
             core, act, seed=seed + k, options=_trip(rid, s, target), stop_event=watch.stop, on_step=watch
         )
         last = watch.last

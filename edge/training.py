@@ -1,52 +1,29 @@
-"""Training and evaluation loops shared by `darwin train`, `darwin eval`, the experiments and the edge.
+"""Evaluation loops and the A* planner shared by `darwin eval`, the experiments and the retrainer.
 
-`train_trials(agent, env, n_trials, ...)` is what the live edge calls in a background thread to
-"train N trials in the twin starting from these weights on this layout": it takes a `stop_event`
-(threading.Event), never touches global state and returns per-trial statistics.
-With K robots, one shared actor acts for each robot and every robot's transition goes to the one
-buffer (parameter sharing).
+Training is `edge.learner` (stable-baselines3). Here: `run_trial` (one trial of every robot under
+an action function; one shared actor acts for each robot), `evaluate` / `eval_targets` /
+`summarise` (what `darwin eval` prints), `make_env`, and the A* `Planner` with `pursuit_command`
+(the `oracle` experiment and the retrainer's `LayoutPlanner`).
 """
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from edge.ddpg import DdpgAgent, DdpgConfig
 from edge.env import DarwinEnv, DarwinParallelEnv, EnvConfig
-from edge.learner import policy_meta  # noqa: F401 - also imported from here
-from edge.policy import Policy, action_size
+from edge.learner import policy_meta
+from edge.policy import Policy
 from edge.state import state_size
 from twin.scenario import Box, Point2D, Scenario
 
 ActFn = Callable[[np.ndarray], np.ndarray]  # (N, obs_dim) -> (N, act_dim) in [-1, 1]
-
-TRIAL_FIELDS = (
-    "trial",
-    "steps",
-    "return",
-    "return_db",
-    "arrived",
-    "collided",
-    "truncated",
-    "outage_ratio",
-    "handovers",
-    "safety_stops",
-    "ap_share",
-    "critic_loss",
-    "actor_loss",
-    "env_steps",
-    "updates",
-)
 
 
 def set_torch_threads(n: int = 1) -> None:
@@ -60,10 +37,12 @@ def _core(env: DarwinEnv | DarwinParallelEnv) -> DarwinParallelEnv:
     return env.core if isinstance(env, DarwinEnv) else env
 
 
-def new_agent(env: DarwinEnv | DarwinParallelEnv, seed: int, **overrides: Any) -> DdpgAgent:
+def untrained_policy(
+    env: DarwinEnv | DarwinParallelEnv, seed: int = 0, hidden: tuple[int, ...] = (500, 500, 500)
+) -> Policy:
+    """A freshly initialised policy for `env` (tests and benchmarks that need a policy file)."""
     core = _core(env)
-    cfg = DdpgConfig(obs_dim=state_size(core.n_aps), act_dim=action_size(core.n_aps), seed=seed, **overrides)
-    return DdpgAgent(cfg)
+    return Policy.untrained(policy_meta(core), state_size(core.n_aps), hidden, seed)
 
 
 @dataclass
@@ -102,25 +81,21 @@ def run_trial(
     *,
     seed: int | None = None,
     options: dict[str, Any] | None = None,
-    agent: DdpgAgent | None = None,
-    learn: bool = False,
     stop_event: threading.Event | None = None,
     on_step: Callable[[dict[str, Any]], None] | None = None,
-) -> tuple[dict[str, TrialStats], dict[str, float]]:
-    """One trial of every robot. With `learn`, transitions go to `agent`'s buffer and it updates
-    once per robot-step after the warm-up. Returns per-robot statistics and the mean losses."""
+) -> dict[str, TrialStats]:
+    """One trial of every robot, acting with `act`; returns per-robot statistics."""
     core = _core(env)
     obs, _ = core.reset(seed=seed, options=options)
     stats = {rid: TrialStats(ap_steps=[0] * core.n_aps) for rid in core.agents}
-    losses: dict[str, list[float]] = {"critic_loss": [], "actor_loss": []}
     while core.agents:
         if stop_event is not None and stop_event.is_set():
             break
         ids = list(core.agents)
         batch = np.stack([obs[rid] for rid in ids])
         acts = act(batch)
-        nxt, rew, term, trunc, info = core.step({rid: acts[i] for i, rid in enumerate(ids)})
-        for i, rid in enumerate(ids):
+        nxt, rew, _term, trunc, info = core.step({rid: acts[i] for i, rid in enumerate(ids)})
+        for rid in ids:
             s, inf = stats[rid], info[rid]
             s.steps += 1
             s.ret += rew[rid]
@@ -133,131 +108,10 @@ def run_trial(
             s.arrived |= bool(inf["arrived"])
             s.collided |= bool(inf["collided"])
             s.truncated |= bool(trunc[rid])
-            if learn and agent is not None:
-                agent.buffer.add(obs[rid], acts[i], rew[rid], nxt[rid], term[rid])
-                agent.state.env_steps += 1
-                if agent.due():
-                    out = agent.update()
-                    losses["critic_loss"].append(out["critic_loss"])
-                    losses["actor_loss"].append(out["actor_loss"])
         if on_step is not None:
             on_step(info)
         obs = nxt
-    mean = {k: (float(np.mean(v)) if v else math.nan) for k, v in losses.items()}
-    return stats, mean
-
-
-def train_trials(
-    agent: DdpgAgent,
-    env: DarwinEnv | DarwinParallelEnv,
-    n_trials: int,
-    *,
-    seed: int | None = None,
-    progress: bool = False,
-    log_path: str | Path | None = None,
-    stop_event: threading.Event | None = None,
-    options_fn: Callable[[int, np.random.Generator], dict[str, Any] | None] | None = None,
-    on_trial: Callable[[dict[str, Any]], None] | None = None,
-    checkpoint_path: str | Path | None = None,
-    checkpoint_every: int = 10,
-    meta: dict[str, Any] | None = None,
-    snapshot_dir: str | Path | None = None,
-) -> list[dict[str, Any]]:
-    """Train `agent` for `n_trials` trials in `env` (the twin on a given layout).
-
-    Seeded: the first reset uses `seed`, later resets continue the env's generator. The log (CSV
-    if `log_path` ends in .csv, else JSON lines) gets one row per trial and robot under stable
-    names (`TRIAL_FIELDS`). `checkpoint_path` is saved atomically every `checkpoint_every` trials
-    and at the end; with `snapshot_dir`, an actor-only policy `trial<N>.pt` is also kept there at
-    every checkpoint (to pick the best one by `darwin eval` afterwards). Returns the rows.
-    """
-    core = _core(env)
-    rows: list[dict[str, Any]] = []
-    opt_rng = np.random.default_rng(seed)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_trials, desc="train", unit="trial", dynamic_ncols=True)
-    log_file = None
-    writer = None
-    if log_path is not None:
-        log_path = Path(log_path)
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-        log_file = open(log_path, "a", newline="", encoding="utf-8")  # noqa: SIM115 - closed below
-        if log_path.suffix == ".csv":
-            writer = csv.DictWriter(log_file, fieldnames=("robot",) + TRIAL_FIELDS)
-            if log_path.stat().st_size == 0:
-                writer.writeheader()
-    try:
-        for k in range(n_trials):
-            if stop_event is not None and stop_event.is_set():
-                break
-            opts = options_fn(k, opt_rng) if options_fn is not None else None
-            stats, losses = run_trial(
-                core,
-                agent.explore,
-                seed=seed if k == 0 else None,
-                options=opts,
-                agent=agent,
-                learn=True,
-                stop_event=stop_event,
-            )
-            agent.state.trials += 1
-            for rid, s in stats.items():
-                row = {
-                    "robot": rid,
-                    "trial": agent.state.trials,
-                    **s.as_dict(),
-                    **losses,
-                    "env_steps": agent.state.env_steps,
-                    "updates": agent.state.updates,
-                }
-                rows.append(row)
-                agent.state.history.append(
-                    {
-                        "trial": agent.state.trials,
-                        "return": row["return"],
-                        "arrived": float(row["arrived"]),
-                        "steps": float(row["steps"]),
-                    }
-                )
-                if writer is not None:
-                    writer.writerow({**row, "ap_share": json.dumps(row["ap_share"])})
-                elif log_file is not None:
-                    log_file.write(json.dumps(row) + "\n")
-                if on_trial is not None:
-                    on_trial(row)
-            if log_file is not None:
-                log_file.flush()
-            if bar is not None:
-                recent = rows[-20:]
-                bar.set_postfix(
-                    ret=f"{np.mean([r['return'] for r in recent]):.0f}",
-                    ok=f"{np.mean([r['arrived'] for r in recent]):.2f}",
-                )
-                bar.update(1)
-            if (k + 1) % checkpoint_every == 0:
-                if checkpoint_path is not None:
-                    agent.save(checkpoint_path, meta or policy_meta(core))
-                if snapshot_dir is not None:
-                    agent.export_policy(
-                        Path(snapshot_dir) / f"trial{agent.state.trials:05d}.pt", meta or policy_meta(core)
-                    )
-    finally:
-        if bar is not None:
-            bar.close()
-        if log_file is not None:
-            log_file.close()
-    if checkpoint_path is not None:
-        agent.save(checkpoint_path, meta or policy_meta(core))
-    return rows
-
-
-def policy_act_fn(policy: Policy | DdpgAgent) -> ActFn:
-    if isinstance(policy, DdpgAgent):
-        return policy.act
-    return policy.raw
+    return stats
 
 
 def eval_targets(core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dict[str, Any]]:
@@ -274,7 +128,7 @@ def eval_targets(core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dict
 
 
 def evaluate(
-    policy: Policy | DdpgAgent | ActFn,
+    policy: Policy | ActFn,
     env: DarwinEnv | DarwinParallelEnv,
     n_trials: int,
     *,
@@ -284,9 +138,7 @@ def evaluate(
 ) -> dict[str, Any]:
     """Deterministic policy (no noise) over `n_trials` trials; the summary `darwin eval` prints."""
     core = _core(env)
-    act = (
-        policy if callable(policy) and not isinstance(policy, (Policy, DdpgAgent)) else policy_act_fn(policy)
-    )
+    act = policy.raw if isinstance(policy, Policy) else policy
     opts = options_list if options_list is not None else eval_targets(core, n_trials, seed)
     trials: list[dict[str, Any]] = []
     it = range(len(opts))
@@ -295,7 +147,7 @@ def evaluate(
 
         it = tqdm(it, desc="eval", unit="trial", dynamic_ncols=True)
     for k in it:
-        stats, _ = run_trial(core, act, seed=seed + k, options=opts[k])
+        stats = run_trial(core, act, seed=seed + k, options=opts[k])
         for rid, s in stats.items():
             trials.append({"trial": k, "robot": rid, **s.as_dict()})
     return {"summary": summarise(trials, core.n_aps), "trials": trials}
@@ -326,11 +178,9 @@ def make_env(scenario: Scenario, layout: tuple[Box, ...] | None = None, **config
 
 
 # ---------------------------------------------------------------------------------------------
-# Scripted demonstrator: A* on the twin's occupancy grid + pure pursuit. It is the `oracle`
-# experiment's planner and, with `darwin train --demos N`, a source of demonstrations that
-# warm-start DDPG (behaviour cloning of the actor plus demo transitions in the replay buffer, as in
-# DDPG from demonstrations, Vecerik et al. 2017). It sees only what the twin knows: the layout the
-# env was built on and its radio map.
+# Scripted planner: A* on the twin's occupancy grid + pure pursuit. It is the `oracle` experiment's
+# planner and the base of the retrainer's `LayoutPlanner` (edge.retrain, the optional replay-buffer
+# warm start). It sees only what the twin knows: the layout the env was built on and its radio map.
 
 GRID_CELL_M = 0.05
 PLAN_CLEARANCE_M = 0.26  # just over the 25 cm safety stop, so a planned path never trips it
@@ -453,81 +303,3 @@ def pursuit_command(
     av = float(np.clip(3.0 * err, -av_max_radps, av_max_radps))
     lv = lv_max_mps * max(0.0, math.cos(err)) ** 4 if abs(err) < 1.0 else 0.0
     return lv, av, idx
-
-
-def demonstrate(
-    agent: DdpgAgent,
-    env: DarwinEnv | DarwinParallelEnv,
-    n_trials: int,
-    *,
-    seed: int = 0,
-    bc_steps: int = 2000,
-    critic_warmup: int = 1000,
-    stop_event: threading.Event | None = None,
-) -> dict[str, Any]:
-    """Warm-start `agent`: drive `n_trials` trials with the planner (on odometry, as the edge
-    would), store every transition in the replay buffer, then fit the actor to the demonstrated
-    actions for `bc_steps` minibatches (MSE) and copy it to the target actor. The AP output of a
-    demonstration is the best-SNR AP (Eq. 8). Then `critic_warmup` critic-only updates on the
-    demonstrations, so that DDPG's first actor gradients come from a critic that has seen them.
-    Returns the demonstrations' statistics."""
-    from edge.policy import encode_action
-
-    core = _core(env)
-    planner = Planner(core)
-    obs_list: list[np.ndarray] = []
-    act_list: list[np.ndarray] = []
-    arrived = 0
-    steps = 0
-    for k in range(n_trials):
-        if stop_event is not None and stop_event.is_set():
-            break
-        obs, _ = core.reset(seed=seed + k if k == 0 else None)
-        paths: dict[str, tuple[np.ndarray, int]] = {}
-        for rid in core.agents:
-            r = core.robot(rid)
-            try:
-                paths[rid] = (planner.plan(r.pose, r.target)[0], 0)
-            except ValueError:
-                paths[rid] = (np.array([[r.target.x_m, r.target.y_m]]), 0)
-        while core.agents:
-            acts = {}
-            for rid in core.agents:
-                r = core.robot(rid)
-                p = r.odom_pose
-                path, idx = paths[rid]
-                lv, av, idx = pursuit_command(
-                    path, idx, p.x_m, p.y_m, p.yaw_rad, core.lv_max_mps, core.av_max_radps
-                )
-                paths[rid] = (path, idx)
-                ap = int(np.argmax(r.snr_db))
-                acts[rid] = encode_action(lv, av, ap, core.n_aps, core.lv_max_mps, core.av_max_radps)
-            nxt, rew, term, _trunc, info = core.step(acts)
-            for rid, a in acts.items():
-                agent.buffer.add(obs[rid], a, rew[rid], nxt[rid], term[rid])
-                if info[rid]["decided"]:  # only actions that reached the robot teach the actor
-                    obs_list.append(obs[rid])
-                    act_list.append(a)
-                arrived += int(info[rid]["arrived"])
-                steps += 1
-            obs = nxt
-    if obs_list:
-        agent.set_demonstrations(np.stack(obs_list), np.stack(act_list))
-    if obs_list and bc_steps > 0:
-        x = torch.as_tensor(np.stack(obs_list))
-        y = torch.as_tensor(np.stack(act_list))
-        opt = torch.optim.Adam(agent.actor.parameters(), lr=1e-3)
-        gen = torch.Generator().manual_seed(seed)
-        for _ in range(bc_steps):
-            idx = torch.randint(0, x.shape[0], (min(agent.config.batch_size, x.shape[0]),), generator=gen)
-            loss = torch.nn.functional.mse_loss(agent.actor(x[idx]), y[idx])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-        agent.actor_target.load_state_dict(agent.actor.state_dict())
-    if len(agent.buffer) >= agent.config.batch_size:
-        for _ in range(critic_warmup):
-            agent.update(actor=False)
-    # the actor acts from now on: no random warm-up after demonstrations
-    agent.state.env_steps = max(agent.state.env_steps, agent.config.learning_starts)
-    return {"trials": n_trials, "steps": steps, "arrived": arrived, "bc_samples": len(obs_list)}

@@ -208,14 +208,14 @@ def test_b_frames_are_dropped_at_outage_ticks_and_delayed_through_handovers(tmp_
 
 @pytest.fixture(scope="module")
 def tiny_policy(tmp_path_factory):
-    """An untrained small DDPG checkpoint for S2 (the shipped policy may not exist yet)."""
+    """An untrained small policy file for S2 (the shipped policy may not exist yet)."""
     from edge.env import DarwinEnv
-    from edge.training import new_agent, policy_meta
+    from edge.training import untrained_policy
     from twin.scenario import load_scenario
 
     path = tmp_path_factory.mktemp("policy") / "tiny.pt"
     env = DarwinEnv(load_scenario("s2"))
-    new_agent(env, seed=0, hidden=(16, 16), batch_size=32).save(path, policy_meta(env))
+    untrained_policy(env, seed=0, hidden=(16, 16)).save(path)
     return path
 
 

@@ -270,13 +270,13 @@ def test_edge_commands_are_the_shared_decision_of_each_robots_frame(tmp_path, ba
     from edge.env import DarwinEnv
     from edge.policy import Policy, decide
     from edge.service import EdgeCore, EdgeSettings
-    from edge.training import new_agent, policy_meta
+    from edge.training import untrained_policy
     from scenarios.experiments.fig12 import world_frames
     from twin.scenario import load_scenario, with_robot_count
 
     sc = with_robot_count(load_scenario("s2"), 3)
     ckpt = tmp_path / "p.pt"
-    new_agent(DarwinEnv(sc), seed=4, hidden=(64, 64)).save(ckpt, policy_meta(DarwinEnv(sc)))
+    untrained_policy(DarwinEnv(sc), seed=4, hidden=(64, 64)).save(ckpt)
     policy = Policy.load(ckpt)
     settings = EdgeSettings(run="dec", scenario=sc, strategy="best", policy_path=ckpt, batch_inference=batch)
     core = EdgeCore(settings, policy=policy, boot=1)
@@ -324,13 +324,13 @@ def test_warm_up_before_ready_changes_no_command_and_no_twin(tmp_path, batch):
     from edge.env import DarwinEnv
     from edge.policy import Policy
     from edge.service import EdgeCore, EdgeSettings
-    from edge.training import new_agent, policy_meta
+    from edge.training import untrained_policy
     from scenarios.experiments.fig12 import world_frames
     from twin.scenario import load_scenario, with_robot_count
 
     sc = with_robot_count(load_scenario("s2"), 3)
     ckpt = tmp_path / "p.pt"
-    new_agent(DarwinEnv(sc), seed=4, hidden=(64, 64)).save(ckpt, policy_meta(DarwinEnv(sc)))
+    untrained_policy(DarwinEnv(sc), seed=4, hidden=(64, 64)).save(ckpt)
     settings = EdgeSettings(run="wu", scenario=sc, strategy="best", policy_path=ckpt, batch_inference=batch)
     frames = world_frames(sc, "wu", 3)
 

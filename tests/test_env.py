@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from edge.ddpg import DdpgAgent, DdpgConfig
 from edge.env import DarwinEnv, DarwinParallelEnv, EnvConfig, _NormalsAhead
 from edge.policy import Decision, Policy, decide, encode_action, new_decision
 from edge.safety import (
@@ -173,9 +172,8 @@ def test_stream_contract_matches_a_manual_replay(s2) -> None:
 
 def test_env_and_edge_share_one_decision_path(s2) -> None:
     """`edge.policy.decide` (what the live edge calls) gives the command the env executes."""
-    agent = DdpgAgent(DdpgConfig(obs_dim=82, act_dim=4, hidden=(16, 16), seed=3))
     meta = {"n_aps": 2, "lv_max_mps": 0.22, "av_max_radps": 2.84, "strategy": "best"}
-    policy = Policy(agent.actor, 2, 0.22, 2.84, "best", meta)
+    policy = Policy.untrained(meta, obs_dim=82, hidden=(16, 16), seed=3)
     env = DarwinParallelEnv(s2, robot_ids=["r0"], config=EnvConfig(outage_db=-50.0))
     obs, _ = env.reset(seed=4)
     decided = 0
