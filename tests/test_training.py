@@ -274,8 +274,8 @@ def test_planner_goes_around_a_shelf_and_pursuit_follows_it() -> None:
     ("argv", "cause"),
     [
         (["nope"], "unknown experiment 'nope'"),
-        (["table5", "--trials", "-1"], "--trials -1"),
-        (["table6", "--init", "/nonexistent/p.pt", "--trials", "1"], "no such checkpoint"),
+        (["table5", "--steps", "-1"], "--steps -1 out of range"),
+        (["table6", "--seeds", "-3"], "need distinct seeds >= 0"),
     ],
 )
 def test_experiments_refuse_bad_input(
