@@ -202,12 +202,14 @@ def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) 
         cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     try:
-        deadline = time.monotonic() + 120
+        # Hang guards, not timings: the first checkpoint and the exit after SIGINT take seconds on
+        # an idle machine and much longer beside other jobs on 2 shared cores.
+        deadline = time.monotonic() + 90
         while not out.is_file() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.2)
         assert out.is_file(), proc.communicate(timeout=30)
         proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
+        stdout, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
