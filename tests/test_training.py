@@ -198,8 +198,20 @@ def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) 
     cmd = [sys.executable, "-m", "scenarios.cli", "train", "--scenario", "s1", *TINY]
     cmd += ["--eval-every", "100", "--steps", "100000", "--out", str(out), "--quiet", "--patience", "0"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+    def default_sigint() -> None:
+        # A suite started in the background by a non-interactive shell (`.ci/run &`) inherits
+        # SIGINT ignored, and so would the child: give it the disposition a terminal's Ctrl-C meets.
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
     proc = subprocess.Popen(
-        cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        cmd,
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_sigint,
     )
     try:
         # Hang guards, not timings: the first checkpoint and the exit after SIGINT take seconds on
@@ -213,7 +225,7 @@ def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) 
     finally:
         if proc.poll() is None:
             proc.kill()
-            proc.wait()
+            proc.communicate()  # reaps it and closes its pipes
     assert proc.returncode == 130, stderr
     assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
     assert "the last checkpoint" in stderr and "intact" in stderr
