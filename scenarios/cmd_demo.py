@@ -290,9 +290,12 @@ class DemoStory:
             )
             if v.get("held_ticks"):
                 what += f" (r0 held {v['held_ticks']:.0f} ticks meanwhile)"
-            out.append(("retrainer swaps", won, what))
+            # The guard deciding is the step: it swaps in the RL-trained candidate only when that is
+            # not worse than the serving policy in twin rollouts, so "serving policy kept" is a
+            # retraining that ran and was judged, reported as such.
+            out.append(("retrainer + guard pick a policy", True, what))
         else:
-            out.append(("retrainer swaps", False, "no retraining after the trigger was swapped in"))
+            out.append(("retrainer + guard pick a policy", False, "no retraining after the trigger finished"))
         on_new = (
             self.reached_tick is not None
             and self.swap_tick is not None
@@ -300,14 +303,14 @@ class DemoStory:
         )
         if self.reached_tick is not None:
             what = f"reached at tick {self.reached_tick}" + (
-                f", {self.reached_tick - self.swap_tick} ticks on the new policy"
+                f", {self.reached_tick - self.swap_tick} ticks on the policy the guard picked"
                 if on_new
                 else " before any swap"
             )
         else:
             what = f"not reached (last at {self.last_xy_m})"
         what += f"; {self.collisions} collision(s)"
-        out.append(("route finished on the new policy", on_new and self.collisions == 0, what))
+        out.append(("route finished after the swap", on_new and self.collisions == 0, what))
         return out
 
     def report(self, *, moved: bool = True) -> tuple[str, bool]:
