@@ -12,8 +12,9 @@ route, recording `runs/demo.rrd` and writing `runs/demo.json`, and prints the st
    safety distance: the policy trained on S2 drives into the stop; it has to learn to keep off D.
 3. **The twin detects it** (Module 1 from r0's laser and camera; Module 2 fires).
 4. **The retrainer fine-tunes the serving policy by RL in the detected twin** (`edge.retrain`,
-   a budget in env steps), compares it with the serving one in twin rollouts and swaps it in.
-5. **r0 finishes its route on the new policy.**
+   a budget in env steps), compares it with the serving one in twin rollouts and swaps in
+   whichever the guard picks (the RL candidate unless it is worse).
+5. **r0 finishes its route on the policy the guard picked.**
 
 Why it does not depend on the machine's speed: the retraining takes a fixed number of env steps,
 but its wall time varies 3x between machines of this kind (AMX Xeon vs AVX2 EPYC) and with the
@@ -21,7 +22,7 @@ load. In real time the robot would drive on the old policy meanwhile, so on a fa
 swap lands before D and on a slow one r0 reaches its target (or D's safety stop) first: the demo
 printed "0 retrain(s), 0 swap(s)" on a fresh machine. So the demo runs the edge with
 `--hold-while-retraining`: from the trigger until the swap the edge holds every robot (lv = av =
-0), then r0 resumes on the new policy. Every step happens, in this order, on any machine; only the
+0), then r0 resumes on the policy the guard picked. Every step happens, in this order, on any machine; only the
 number of ticks r0 waits differs (printed). A longer route alone would not do it (a 2-core machine
 under load can take minutes), nor would lockstep (not real time).
 
