@@ -10,7 +10,8 @@ its true pose, the link status of tick t for its current association):
 
 1. if the link of tick t is usable (no outage, Eq. 12: SNR of the associated AP >= lambda; no
    handover running), the edge decides: `edge.policy.command_from_action` decodes the action
-   (lv, av, AP by the strategy: closest / best (Eq. 8) / learned) and applies the 25 cm safety stop;
+   (lv, av, AP by the strategy: closest / best (Eq. 8) / learned, the last through
+   `EnvConfig.ap_rule` from the AP in use) and applies the 25 cm safety stop;
    otherwise the uplink never reaches the edge and no command is sent: the robot repeats its previous
    command, AP included (Sec. 4.3.5), unless its radio roams (`twin.link.RoamRule`, [rf]
    roam_after_s: after that long in outage it switches itself to the strongest AP not in outage of
@@ -39,7 +40,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from edge.policy import Decision, action_size, command_from_action, new_decision
+from edge.policy import Decision, HandoverRule, action_size, command_from_action, new_decision
 from edge.reward import reward_terms
 from edge.state import (
     CAMERA_BINS,
@@ -91,6 +92,10 @@ class EnvConfig:
     # Client-side roaming after this long in outage (twin.link.RoamRule); None -> the scenario's
     # [rf] roam_after_s (default 1 s); 0 = off (the paper's literal Sec. 4.3.5).
     roam_after_s: float | None = None
+    # How the learned strategy reads the actor's AP outputs (edge.policy.HandoverRule: learned
+    # per-AP SNR offsets with a handover hysteresis, from the AP the robot is on); None: the plain
+    # argmax of the outputs, what policies trained before the rule used. closest / best ignore it.
+    ap_rule: HandoverRule | None = HandoverRule()
 
 
 @dataclass
@@ -145,6 +150,8 @@ def _configured(scenario: Scenario, layout: tuple[Box, ...] | None, cfg: EnvConf
         raise ValueError(f"unknown AP strategy {strategy!r}; allowed: {list(STRATEGIES)}")
     if cfg.assoc_control not in ("robot", "edge"):
         raise ValueError(f"unknown assoc_control {cfg.assoc_control!r}; allowed: ['robot', 'edge']")
+    if cfg.ap_rule is not None and not isinstance(cfg.ap_rule, HandoverRule):
+        raise ValueError(f"ap_rule must be an edge.policy.HandoverRule or None, got {cfg.ap_rule!r}")
     if cfg.initial_ap not in ("closest", "best"):
         raise ValueError(f"unknown initial_ap {cfg.initial_ap!r}; allowed: ['closest', 'best']")
     max_steps = sc.max_steps if cfg.max_steps is None else int(cfg.max_steps)
@@ -219,6 +226,7 @@ class DarwinParallelEnv:
         self.omega = sc.reward.omega
         self.kappa = sc.reward.kappa
         self.outage_db = sc.rf.outage_db
+        self.ap_rule = self.config.ap_rule
         self.dt_s = sc.dt_s
         self.max_steps = sc.max_steps
         # the robot's command watchdog in ticks (robot_agent.core.RobotCore.watchdog_ticks)
@@ -512,6 +520,10 @@ class DarwinParallelEnv:
                     av_max_radps=self.av_max_radps,
                     dt_s=self.dt_s,
                     laser_nearest_m=r.laser_nearest_m,
+                    # the learned strategy's handover rule runs from the AP the robot is on
+                    ap_rule=self.ap_rule,
+                    serving_ap=link.assoc,
+                    outage_db=self.outage_db,
                 )
             else:
                 # Sec. 4.3.5: nothing reaches the robot; it repeats its last command (and AP),

@@ -360,6 +360,7 @@ def policy_meta(env: EnvLike) -> dict[str, Any]:
         "omega": core.omega,
         "kappa": core.kappa,
         "outage_db": core.outage_db,
+        "ap_rule": None if core.ap_rule is None else core.ap_rule.to_json(),  # edge.policy.HandoverRule
         "scenario": core.scenario.name,
         "dt_s": core.dt_s,
     }

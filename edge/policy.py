@@ -4,7 +4,12 @@ Action encoding: the actor outputs a in [-1, 1]^(2 + M) (tanh).
 
 - lv = (a[0] + 1) / 2 x lv_max       in [0, lv_max]          (no reversing, as in TurtleBot3 DDPG)
 - av = a[1] x av_max                  in [-av_max, av_max]
-- AP = argmax(a[2:2+M])               one output per AP ("M logits + argmax")
+- AP: one output per AP, read by the learned strategy's handover rule (`HandoverRule`): each
+  output is that AP's offset on its measured SNR (a learned cell individual offset, +-offset_db),
+  and the robot leaves its serving AP only for an AP it can hear (SNR >= lambda) whose offset SNR
+  beats the serving AP's by hysteresis_db (the A3 "neighbour better than serving + hysteresis"
+  event a radio's handover runs). Policies without a rule in their meta (trained before it) and
+  calls without the serving AP use the plain argmax(a[2:2+M]) ("M logits + argmax").
 
 We chose M logits over one binned continuous index because an index orders the APs (AP2 would lie
 "between" AP1 and AP3), which has no meaning; with logits DDPG's deterministic gradient moves each
@@ -25,6 +30,7 @@ over K robots and adds exploration noise in between), so both run the same funct
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,6 +46,61 @@ from edge.strategies import STRATEGIES, ap_distances_m, choose_ap
 
 def action_size(n_aps: int) -> int:
     return 2 + n_aps
+
+
+@dataclass(frozen=True)
+class HandoverRule:
+    """How the learned strategy turns the actor's M AP outputs into the AP (Sec. 4.3.2).
+
+    The plain argmax of M outputs flips whenever two outputs cross, and a deterministic actor's
+    outputs cross all the time when the critic gives them no gradient (39 handovers per trial and
+    a 0.21 outage ratio on S2, docs/results/learned_ap.txt): the choice is noise. A radio never
+    hands over like that. Its handover (3GPP's A3 event, Wi-Fi roaming) moves to a neighbour only
+    when the neighbour's signal plus its offset beats the serving one's by a hysteresis margin, and
+    the cell individual offsets are what mobility-optimisation learners tune. So the actor's output
+    j is AP j's offset, `offset_db` x a_j dB, and from the serving AP c the robot moves to
+
+        j* = argmax_j  snr_j + offset_db x a_j   over the APs it can hear (snr_j >= lambda),
+             if that beats snr_c + offset_db x a_c + hysteresis_db; else it stays on c.
+
+    With outputs at 0 and no hysteresis this is best-SNR (Eq. 8); the actor shifts each AP by up to
+    offset_db either way, i.e. it can hold or leave any AP whose SNR is within 2 x offset_db of the
+    other's: on the paper's floors (SNR <= 23 dB) that is every AP it can hear.
+    """
+
+    offset_db: float = 10.0  # an AP output of +-1 moves that AP's SNR by +-10 dB
+    hysteresis_db: float = 2.0  # a typical Wi-Fi / LTE handover margin (2-3 dB)
+
+    def __post_init__(self) -> None:
+        for name, v in (("offset_db", self.offset_db), ("hysteresis_db", self.hysteresis_db)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 100.0:  # NaN too
+                raise ValueError(f"handover rule: {name} must be a number in [0, 100] dB, got {v!r}")
+
+    def to_json(self) -> dict[str, float]:
+        return {"offset_db": float(self.offset_db), "hysteresis_db": float(self.hysteresis_db)}
+
+    @classmethod
+    def from_meta(cls, meta: dict[str, Any]) -> HandoverRule | None:
+        """The rule a policy file records (`meta["ap_rule"]`); None for files from before it (the
+        plain argmax they were trained with)."""
+        d = meta.get("ap_rule")
+        if d is None:
+            return None
+        if not isinstance(d, dict) or set(d) != {"offset_db", "hysteresis_db"}:
+            raise ValueError(f"ap_rule must be {{offset_db, hysteresis_db}}, got {d!r}")
+        return cls(d["offset_db"], d["hysteresis_db"])  # __post_init__ checks and names each value
+
+    def choose(self, ap_out: list[float], snr_db: list[float], serving: int, outage_db: float) -> int:
+        """The AP for the next tick (pure; lists of M floats; `ap_out` already clipped to [-1, 1])."""
+        off = self.offset_db
+        best = serving
+        best_score = snr_db[serving] + off * ap_out[serving] + self.hysteresis_db
+        for j, s in enumerate(snr_db):
+            if j != serving and s >= outage_db:  # an AP below lambda cannot be associated (Eq. 12)
+                score = s + off * ap_out[j]
+                if score > best_score:
+                    best, best_score = j, score
+        return best
 
 
 def decode_action(
@@ -86,6 +147,9 @@ class Policy:
     av_max_radps: float
     strategy: str
     meta: dict[str, Any]
+    # the learned strategy's handover rule it was trained with (meta["ap_rule"]); None: a file from
+    # before the rule, whose AP is the plain argmax of its outputs
+    ap_rule: HandoverRule | None = None
 
     @classmethod
     def load(cls, path: str | Path) -> Policy:
@@ -99,6 +163,10 @@ class Policy:
             strategy = str(meta.get("strategy", "learned"))
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"{path}: checkpoint meta lacks {exc}") from None
+        try:
+            ap_rule = HandoverRule.from_meta(meta)
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{path}: checkpoint meta: {exc}") from None
         if strategy not in STRATEGIES or cfg.act_dim != action_size(n_aps):
             raise CheckpointError(
                 f"{path}: inconsistent checkpoint (strategy {strategy!r}, act_dim {cfg.act_dim})"
@@ -109,7 +177,7 @@ class Policy:
         except (RuntimeError, KeyError) as exc:
             raise CheckpointError(f"{path}: actor weights do not fit: {exc}") from None
         actor.eval()
-        return cls(actor, n_aps, lv_max, av_max, strategy, meta)
+        return cls(actor, n_aps, lv_max, av_max, strategy, meta, ap_rule)
 
     @classmethod
     def untrained(cls, meta: dict[str, Any], obs_dim: int, hidden: tuple[int, ...], seed: int = 0) -> Policy:
@@ -119,7 +187,10 @@ class Policy:
         actor = Actor(obs_dim, action_size(int(meta["n_aps"])), hidden)
         actor.eval()
         m = dict(meta)
-        return cls(actor, m["n_aps"], m["lv_max_mps"], m["av_max_radps"], m.get("strategy", "learned"), m)
+        strategy = m.get("strategy", "learned")
+        return cls(
+            actor, m["n_aps"], m["lv_max_mps"], m["av_max_radps"], strategy, m, HandoverRule.from_meta(m)
+        )
 
     def save(self, path: str | Path, *, seed: int = 0) -> None:
         """Write this policy as a policy file (atomic; what `Policy.load` reads back)."""
@@ -214,16 +285,25 @@ def command_from_action(
     dt_s: float,
     safety_distance_m: float = SAFETY_DISTANCE_M,
     laser_nearest_m: float | None = None,
+    ap_rule: HandoverRule | None = None,
+    serving_ap: int | None = None,
+    outage_db: float = -math.inf,
 ) -> Decision:
     """Actor output in [-1, 1]^(2+M) -> the command sent: decode (Sec. 4.3.2), AP by `strategy`
-    (closest by `ap_dist_m`, best by `snr_db` (Eq. 8), learned by the actor's logits), then the
-    edge's 25 cm safety stop on the laser scan the state was built from (Sec. 4.3.5).
-    `laser_nearest_m`, if given, must be min(laser_m) (the env has it from the reward)."""
+    (closest by `ap_dist_m`, best by `snr_db` (Eq. 8), learned by the actor's AP outputs: through
+    `ap_rule` from `serving_ap` (the AP the robot is on, lambda = `outage_db`) when both are given,
+    else their argmax), then the edge's 25 cm safety stop on the laser scan the state was built
+    from (Sec. 4.3.5). `laser_nearest_m`, if given, must be min(laser_m) (the env has it from the
+    reward)."""
     a = np.asarray(action, dtype=np.float64)
     lv, av = _velocities(a, lv_max_mps, av_max_radps)
-    # the logits only matter to the learned strategy (edge.strategies.choose_ap)
-    logits = _clipped_logits(a) if strategy == "learned" else a
-    ap = choose_ap(strategy, snr_db=np.asarray(snr_db), dist_m=np.asarray(ap_dist_m), ap_logits=logits)
+    if strategy == "learned" and ap_rule is not None and serving_ap is not None:
+        snr = snr_db.tolist() if isinstance(snr_db, np.ndarray) else [float(x) for x in snr_db]
+        ap = ap_rule.choose(_clipped_logits(a).tolist(), snr, int(serving_ap), outage_db)
+    else:
+        # the logits only matter to the learned strategy (edge.strategies.choose_ap)
+        logits = _clipped_logits(a) if strategy == "learned" else a
+        ap = choose_ap(strategy, snr_db=np.asarray(snr_db), dist_m=np.asarray(ap_dist_m), ap_logits=logits)
     if stop_needed(laser_m, lv, av, dt_s, safety_distance_m, nearest_m=laser_nearest_m):
         # stop the centre, keep the turn: a robot stopped facing a wall must be able to turn away
         # (with (0, 0) a deterministic policy proposing the same action froze there for good)
@@ -248,10 +328,14 @@ def decide(
     map_diagonal_m: float,
     dt_s: float,
     strategy: str | None = None,
+    serving_ap: int | None = None,
+    outage_db: float = -math.inf,
 ) -> Decision:
     """One robot's decision from what the edge has: the uplink's laser and camera (as received,
     float32), its odometry pose, the target, the last command sent, and each AP's SNR from the link
-    states. The env runs exactly these steps (docs/module3.md, "one code path")."""
+    states; for the learned strategy also the AP the robot is on (`serving_ap`) and lambda
+    (`outage_db`), which the policy's handover rule reads. The env runs exactly these steps
+    (docs/module3.md, "one code path")."""
     obs = build_state(
         laser_m=laser_m,
         camera_m=camera_m,
@@ -278,4 +362,7 @@ def decide(
         lv_max_mps=policy.lv_max_mps,
         av_max_radps=policy.av_max_radps,
         dt_s=dt_s,
+        ap_rule=policy.ap_rule,
+        serving_ap=serving_ap,
+        outage_db=outage_db,
     )

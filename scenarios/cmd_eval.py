@@ -88,6 +88,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         outage_db=args.outage_db if args.outage_db is not None else m.get("outage_db"),
         initial_ap=args.initial_ap,
         assoc_control=args.assoc_control,
+        ap_rule=policy.ap_rule,  # the learned strategy's handover rule it was trained with (None: argmax)
     )
     if env.observation_space.shape[0] != policy.obs_dim or env.core.n_aps != policy.n_aps:
         raise ArgError(

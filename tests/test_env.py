@@ -11,7 +11,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from edge.env import DarwinEnv, DarwinParallelEnv, EnvConfig, _NormalsAhead
-from edge.policy import Decision, Policy, decide, encode_action, new_decision
+from edge.policy import Decision, HandoverRule, Policy, decide, encode_action, new_decision
 from edge.safety import (
     STOP,
     Command,
@@ -170,11 +170,15 @@ def test_stream_contract_matches_a_manual_replay(s2) -> None:
     assert info["r0"]["stream_seed"] == 11
 
 
-def test_env_and_edge_share_one_decision_path(s2) -> None:
-    """`edge.policy.decide` (what the live edge calls) gives the command the env executes."""
-    meta = {"n_aps": 2, "lv_max_mps": 0.22, "av_max_radps": 2.84, "strategy": "best"}
+@pytest.mark.parametrize("strategy", ["best", "learned"])
+def test_env_and_edge_share_one_decision_path(s2, strategy: str) -> None:
+    """`edge.policy.decide` (what the live edge calls) gives the command the env executes; for
+    learned through the policy's handover rule from the AP in use (edge.policy.HandoverRule)."""
+    meta = {"n_aps": 2, "lv_max_mps": 0.22, "av_max_radps": 2.84, "strategy": strategy}
+    meta["ap_rule"] = HandoverRule().to_json()
     policy = Policy.untrained(meta, obs_dim=82, hidden=(16, 16), seed=3)
-    env = DarwinParallelEnv(s2, robot_ids=["r0"], config=EnvConfig(outage_db=-50.0))
+    cfg = EnvConfig(outage_db=-50.0, strategy=strategy, ap_rule=HandoverRule())
+    env = DarwinParallelEnv(s2, robot_ids=["r0"], config=cfg)
     obs, _ = env.reset(seed=4)
     decided = 0
     for _ in range(10):
@@ -194,6 +198,8 @@ def test_env_and_edge_share_one_decision_path(s2) -> None:
             ap_xy_m=env.ap_xy_m,
             map_diagonal_m=env.map_diagonal_m,
             dt_s=env.dt_s,
+            serving_ap=r.link.assoc,
+            outage_db=env.outage_db,
         )
         held = r.prev
         obs, _, _, _, info = env.step({"r0": policy.raw(obs["r0"])})

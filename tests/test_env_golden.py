@@ -161,7 +161,16 @@ def episode_cases() -> list[EpisodeCase]:
         for c in _recorded_cases()
     ]
     assert ROAMING_OFF <= {c.name for c in cases}
-    return cases + roaming_cases()
+    return [_argmax_ap(c) for c in cases + roaming_cases()]
+
+
+def _argmax_ap(case: EpisodeCase) -> EpisodeCase:
+    """The learned strategy's handover rule (edge.policy.HandoverRule, EnvConfig.ap_rule) came after
+    this record: the learned cases are pinned to ap_rule=None, the plain argmax of the AP outputs
+    they were recorded with (tests/test_env.py checks the rule). closest / best never read it."""
+    if case.config.strategy != "learned":
+        return case
+    return replace(case, config=replace(case.config, ap_rule=None))
 
 
 def _recorded_cases() -> list[EpisodeCase]:
