@@ -227,6 +227,10 @@ class DarwinParallelEnv:
         self.kappa = sc.reward.kappa
         self.outage_db = sc.rf.outage_db
         self.ap_rule = self.config.ap_rule
+        # the reward's AP-choice weight (edge.reward.reward_terms): the learned strategy's rule only
+        self.choice_weight = (
+            self.ap_rule.choice_weight if self.ap_rule is not None and self.strategy == "learned" else 1.0
+        )
         self.dt_s = sc.dt_s
         self.max_steps = sc.max_steps
         # the robot's command watchdog in ticks (robot_agent.core.RobotCore.watchdog_ticks)
@@ -590,6 +594,7 @@ class DarwinParallelEnv:
                 handover=handover,
                 omega=self.omega,
                 kappa=self.kappa,
+                choice_weight=self.choice_weight,
             )
             r.steps = steps = r.steps + 1
             terminated = arrived or collided

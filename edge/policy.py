@@ -66,18 +66,33 @@ class HandoverRule:
     With outputs at 0 and no hysteresis this is best-SNR (Eq. 8); the actor shifts each AP by up to
     offset_db either way, i.e. it can hold or leave any AP whose SNR is within 2 x offset_db of the
     other's: on the paper's floors (SNR <= 23 dB) that is every AP it can hear.
+
+    In training, `choice_weight` weighs the reward's part that the AP choice decides (the SNR lost
+    against the strongest AP, and Phi; edge.reward.reward_terms): at Eq. 6's weight 1 it is ~0.2
+    per step against ~9 of progress, and the critic gave the AP outputs no usable gradient.
     """
 
     offset_db: float = 10.0  # an AP output of +-1 moves that AP's SNR by +-10 dB
     hysteresis_db: float = 2.0  # a typical Wi-Fi / LTE handover margin (2-3 dB)
+    # Training: the weight of the reward's AP-choice part (edge.reward.reward_terms choice_weight);
+    # the velocities' reward stays Eq. 6-10
+    choice_weight: float = 10.0
 
     def __post_init__(self) -> None:
-        for name, v in (("offset_db", self.offset_db), ("hysteresis_db", self.hysteresis_db)):
+        for name, v in (
+            ("offset_db", self.offset_db),
+            ("hysteresis_db", self.hysteresis_db),
+            ("choice_weight", self.choice_weight),
+        ):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 100.0:  # NaN too
-                raise ValueError(f"handover rule: {name} must be a number in [0, 100] dB, got {v!r}")
+                raise ValueError(f"handover rule: {name} must be a number in [0, 100], got {v!r}")
 
     def to_json(self) -> dict[str, float]:
-        return {"offset_db": float(self.offset_db), "hysteresis_db": float(self.hysteresis_db)}
+        return {
+            "offset_db": float(self.offset_db),
+            "hysteresis_db": float(self.hysteresis_db),
+            "choice_weight": float(self.choice_weight),
+        }
 
     @classmethod
     def from_meta(cls, meta: dict[str, Any]) -> HandoverRule | None:
@@ -86,9 +101,11 @@ class HandoverRule:
         d = meta.get("ap_rule")
         if d is None:
             return None
-        if not isinstance(d, dict) or set(d) != {"offset_db", "hysteresis_db"}:
-            raise ValueError(f"ap_rule must be {{offset_db, hysteresis_db}}, got {d!r}")
-        return cls(d["offset_db"], d["hysteresis_db"])  # __post_init__ checks and names each value
+        keys = {"offset_db", "hysteresis_db", "choice_weight"}
+        if not isinstance(d, dict) or not {"offset_db", "hysteresis_db"} <= set(d) or not set(d) <= keys:
+            raise ValueError(f"ap_rule must be {{offset_db, hysteresis_db, choice_weight}}, got {d!r}")
+        # __post_init__ checks and names each value; a rule recorded without a weight trained at 1
+        return cls(d["offset_db"], d["hysteresis_db"], d.get("choice_weight", 1.0))
 
     def choose(self, ap_out: list[float], snr_db: list[float], serving: int, outage_db: float) -> int:
         """The AP for the next tick (pure; lists of M floats; `ap_out` already clipped to [-1, 1])."""

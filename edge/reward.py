@@ -133,12 +133,25 @@ def reward_terms(
     handover: bool,
     omega: float,
     kappa: float,
+    choice_weight: float = 1.0,
 ) -> RewardTerms:
     """All of Eq. 6-10 for one robot and one step.
 
     `lv_mps` / `av_radps` are the velocities the robot actually executed this step (after the link
     rule and the safety stop), `assoc_snr_db` the SNR of the AP allocated for this step, `handover`
     whether that allocation differs from the previous step's.
+
+    `choice_weight` (the learned strategy's, edge.policy.HandoverRule; 1 = Eq. 6 as written)
+    weighs the part of the network reward that the AP choice decides. Omega splits into where the
+    robot is, Omega_max = the SNR of the strongest AP, and what its AP choice costs there,
+    Omega - Omega_max <= 0; Phi is all choice. With weight w the network term is
+
+        omega (Omega + Phi) + omega (w - 1) (Omega - Omega_max + Phi),
+
+    so the velocities see Eq. 9-10 as before on the best AP, while a step on a 5 dB weaker AP
+    costs w x 0.2 instead of 0.2 against ~9 of progress per step (Table 3): at w = 1 the AP outputs
+    get no signal the critic can resolve (docs/results/learned_ap.txt). `network` and `total`
+    include it; the dB figures (`total_db`, the paper's scale) do not.
     """
     nav = navigation_terms(prev_dist_m, dist_m, arrived, min_laser_m, laser_unit, lv_mps, av_radps)
     f_nv = float(sum(nav.values()))
@@ -147,6 +160,9 @@ def reward_terms(
     omega_db = float(assoc_snr_db)
     phi_db = -kappa / 2.0 * float(max_snr_db) if handover else 0.0
     network = omega * (big_omega + phi)
+    if choice_weight != 1.0:
+        choice = big_omega - _snr_unit_scalar(float(max_snr_db)) + phi
+        network += omega * (choice_weight - 1.0) * choice
     # what RewardTerms(**nav, omega=..., ...) builds, without the frozen dataclass's per-field
     # object.__setattr__ (the env builds one per robot-step)
     nav["omega"] = big_omega

@@ -160,3 +160,13 @@ def test_the_policy_file_records_the_rule_and_old_files_use_the_argmax(tmp_path:
     bad.save(tmp_path / "bad.pt")
     with pytest.raises(CheckpointError, match=r"bad\.pt: checkpoint meta: .*offset_db"):
         Policy.load(tmp_path / "bad.pt")
+
+
+def test_only_the_learned_strategy_trains_with_the_choice_weight(s1) -> None:
+    assert (
+        DarwinEnv(s1, config=EnvConfig(strategy="learned")).core.choice_weight == HandoverRule().choice_weight
+    )
+    assert DarwinEnv(s1, config=EnvConfig(strategy="learned", ap_rule=None)).core.choice_weight == 1.0
+    assert DarwinEnv(s1, config=EnvConfig(strategy="best")).core.choice_weight == 1.0
+    # a rule recorded before the weight existed trained at weight 1
+    assert HandoverRule.from_meta({"ap_rule": {"offset_db": 10.0, "hysteresis_db": 2.0}}).choice_weight == 1.0

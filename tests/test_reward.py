@@ -62,22 +62,25 @@ def test_arrival() -> None:
     assert navigation_terms(1, 1, False, 3.5, FAR, 0.22, 0.0)["arrival"] == 0.0
 
 
+# SNR 12.5 dB allocated, 18.75 dB max, omega 2, kappa 1
+NETWORK_CASE = dict(
+    prev_dist_m=1.0,
+    dist_m=0.9,
+    arrived=False,
+    min_laser_m=0.3,
+    laser_unit=np.full(16, 0.5),
+    lv_mps=0.1,
+    av_radps=1.0,
+    assoc_snr_db=12.5,
+    max_snr_db=18.75,
+    omega=2.0,
+    kappa=1.0,
+)
+
+
 def test_network_terms_and_total() -> None:
-    # SNR 12.5 dB allocated, 18.75 dB max, handover, omega 2, kappa 1:
-    # Omega = 12.5/25 = 0.5, Phi = -1/2 * 18.75/25 = -0.375, network = 2 * 0.125 = 0.25
-    kw = dict(
-        prev_dist_m=1.0,
-        dist_m=0.9,
-        arrived=False,
-        min_laser_m=0.3,
-        laser_unit=np.full(16, 0.5),
-        lv_mps=0.1,
-        av_radps=1.0,
-        assoc_snr_db=12.5,
-        max_snr_db=18.75,
-        omega=2.0,
-        kappa=1.0,
-    )
+    # with a handover: Omega = 12.5/25 = 0.5, Phi = -1/2 * 18.75/25 = -0.375, network = 2 * 0.125 = 0.25
+    kw = NETWORK_CASE
     t = reward_terms(**kw, handover=True)
     assert t.omega == pytest.approx(0.5)
     assert t.phi == pytest.approx(-0.375)
@@ -94,3 +97,21 @@ def test_snr_unit_clips() -> None:
     assert snr_unit(-5.0) == 0.0
     assert snr_unit(25.0) == pytest.approx(1.0)
     assert snr_unit(100.0) == pytest.approx(1.5)
+
+
+@pytest.mark.parametrize("handover", [False, True])
+@pytest.mark.parametrize("assoc_snr_db", [12.5, 18.75])
+def test_the_choice_weight_scales_only_what_the_ap_choice_decides(
+    handover: bool, assoc_snr_db: float
+) -> None:
+    """The learned strategy's weight (edge.policy.HandoverRule.choice_weight) on the SNR lost
+    against the strongest AP and on Phi; weight 1 is Eq. 6 as written."""
+    kw = {**NETWORK_CASE, "assoc_snr_db": assoc_snr_db, "handover": handover}
+    plain = reward_terms(**kw)
+    assert reward_terms(**kw, choice_weight=1.0) == plain
+    heavy = reward_terms(**kw, choice_weight=10.0)
+    choice = (assoc_snr_db - 18.75) / 25.0 + plain.phi
+    assert heavy.network == pytest.approx(plain.network + 2.0 * 9.0 * choice)
+    assert heavy.nav == plain.nav and heavy.total_db == plain.total_db
+    if assoc_snr_db == 18.75 and not handover:  # on the strongest AP without a switch: no change
+        assert heavy.total == plain.total
