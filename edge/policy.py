@@ -68,8 +68,8 @@ class HandoverRule:
     other's: on the paper's floors (SNR <= 23 dB) that is every AP it can hear.
 
     In training, `choice_weight` weighs the reward's part that the AP choice decides (the SNR lost
-    against the strongest AP, and Phi; edge.reward.reward_terms): at Eq. 6's weight 1 it is ~0.2
-    per step against ~9 of progress, and the critic gave the AP outputs no usable gradient.
+    against the strongest AP; edge.reward.reward_terms): at Eq. 6's weight 1 it is ~0.2 per step
+    against ~9 of progress, and the critic gave the AP outputs no usable gradient.
     """
 
     offset_db: float = 10.0  # an AP output of +-1 moves that AP's SNR by +-10 dB

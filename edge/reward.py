@@ -142,16 +142,18 @@ def reward_terms(
     whether that allocation differs from the previous step's.
 
     `choice_weight` (the learned strategy's, edge.policy.HandoverRule; 1 = Eq. 6 as written)
-    weighs the part of the network reward that the AP choice decides. Omega splits into where the
-    robot is, Omega_max = the SNR of the strongest AP, and what its AP choice costs there,
-    Omega - Omega_max <= 0; Phi is all choice. With weight w the network term is
+    weighs the SNR the AP choice gives up. Omega splits into where the robot is, Omega_max = the
+    SNR of the strongest AP, and what its AP choice costs there, Omega - Omega_max <= 0. With
+    weight w the network term is
 
-        omega (Omega + Phi) + omega (w - 1) (Omega - Omega_max + Phi),
+        omega (Omega + Phi) + omega (w - 1) (Omega - Omega_max),
 
-    so the velocities see Eq. 9-10 as before on the best AP, while a step on a 5 dB weaker AP
+    so the velocities see Eq. 9-10 as before on the strongest AP, while a step on a 5 dB weaker AP
     costs w x 0.2 instead of 0.2 against ~9 of progress per step (Table 3): at w = 1 the AP outputs
-    get no signal the critic can resolve (docs/results/learned_ap.txt). `network` and `total`
-    include it; the dB figures (`total_db`, the paper's scale) do not.
+    got no signal the critic could resolve (docs/results/learned_ap.txt). Phi keeps its weight: a
+    handover costs what Eq. 10 says, and weighing it by w too taught the actor (which does not see
+    its AP) to hold one AP everywhere. `network` and `total` include the term; the dB figures
+    (`total_db`, the paper's scale) do not.
     """
     nav = navigation_terms(prev_dist_m, dist_m, arrived, min_laser_m, laser_unit, lv_mps, av_radps)
     f_nv = float(sum(nav.values()))
@@ -161,8 +163,7 @@ def reward_terms(
     phi_db = -kappa / 2.0 * float(max_snr_db) if handover else 0.0
     network = omega * (big_omega + phi)
     if choice_weight != 1.0:
-        choice = big_omega - _snr_unit_scalar(float(max_snr_db)) + phi
-        network += omega * (choice_weight - 1.0) * choice
+        network += omega * (choice_weight - 1.0) * (big_omega - _snr_unit_scalar(float(max_snr_db)))
     # what RewardTerms(**nav, omega=..., ...) builds, without the frozen dataclass's per-field
     # object.__setattr__ (the env builds one per robot-step)
     nav["omega"] = big_omega

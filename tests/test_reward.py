@@ -105,13 +105,13 @@ def test_the_choice_weight_scales_only_what_the_ap_choice_decides(
     handover: bool, assoc_snr_db: float
 ) -> None:
     """The learned strategy's weight (edge.policy.HandoverRule.choice_weight) on the SNR lost
-    against the strongest AP and on Phi; weight 1 is Eq. 6 as written."""
+    against the strongest AP (Phi keeps Eq. 10's weight); weight 1 is Eq. 6 as written."""
     kw = {**NETWORK_CASE, "assoc_snr_db": assoc_snr_db, "handover": handover}
     plain = reward_terms(**kw)
     assert reward_terms(**kw, choice_weight=1.0) == plain
     heavy = reward_terms(**kw, choice_weight=10.0)
-    choice = (assoc_snr_db - 18.75) / 25.0 + plain.phi
-    assert heavy.network == pytest.approx(plain.network + 2.0 * 9.0 * choice)
-    assert heavy.nav == plain.nav and heavy.total_db == plain.total_db
-    if assoc_snr_db == 18.75 and not handover:  # on the strongest AP without a switch: no change
+    lost = (assoc_snr_db - 18.75) / 25.0
+    assert heavy.network == pytest.approx(plain.network + 2.0 * 9.0 * lost)
+    assert heavy.nav == plain.nav and heavy.phi == plain.phi and heavy.total_db == plain.total_db
+    if assoc_snr_db == 18.75:  # on the strongest AP the weight changes nothing, switch or not
         assert heavy.total == plain.total
