@@ -3,7 +3,7 @@
 Full frames: every tick carries a clock, per robot a truth, an uplink (360 laser rays, 1920
 camera columns, ~9.4 kB), a command and one link state per AP, plus a twin instance and a
 similarity event from the edge: 5 K + 3 frames a tick on S2's two APs. The frames are encoded up
-front; the timed part is `scenarios.rerun_sink.Recorder.handle` (key parse, strict decode,
+front; the timed part is `scenarios.rerun.sink.Recorder.handle` (key parse, strict decode,
 archetype logging into a recording streamed to an .rrd file, and the step reward of Eq. 6 for
 every robot-tick), with the final flush included.
 
@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from machine import print_machine
 
-from proto import keys, viz
+from proto import keys
 from proto.codec import decode_any, encode
 from proto.messages import (
     Clock,
@@ -43,7 +43,11 @@ from proto.messages import (
     float32_bin,
 )
 from proto.stamp import Stamper
-from scenarios.rerun_sink import Recorder, RewardTracker
+from scenarios.rerun.blueprint import default_blueprint
+from scenarios.rerun.logger import VizLogger
+from scenarios.rerun.recording import new_recording
+from scenarios.rerun.scene import SceneInfo
+from scenarios.rerun.sink import Recorder, RewardTracker
 from twin.scenario import Scenario, load_scenario
 
 RUN = "bench"
@@ -166,10 +170,10 @@ def with_ids(sc: Scenario, k_robots: int) -> Scenario:
 
 
 def time_sink(data: list[tuple[str, bytes]], sc: Scenario, out: Path) -> tuple[float, int, int]:
-    scene = viz.SceneInfo.from_scenario(sc)
-    rec = viz.new_recording(f"bench-{out.stem}")
-    rec.save(str(out), default_blueprint=viz.default_blueprint(scene))
-    logger = viz.VizLogger(rec, scene)
+    scene = SceneInfo.from_scenario(sc)
+    rec = new_recording(f"bench-{out.stem}")
+    rec.save(str(out), default_blueprint=default_blueprint(scene))
+    logger = VizLogger(rec, scene)
     rewards = RewardTracker(sc, logger.log_reward)
     recorder = Recorder(logger, logging.getLogger("bench"), rewards)
     t0 = time.perf_counter()

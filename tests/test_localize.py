@@ -234,16 +234,19 @@ def test_a_kidnapped_robot_is_found_again_or_left_out_of_the_twin():
 
 
 def test_rerun_shows_odometry_corrected_pose_truth_and_the_pose_errors(tmp_path):
-    from proto import viz
     from proto.messages import EdgeEvent, RobotTruth, Uplink, float32_bin
     from proto.stamp import Stamper
+    from scenarios.rerun.blueprint import default_blueprint
+    from scenarios.rerun.logger import VizLogger
+    from scenarios.rerun.recording import new_recording, read_rrd
+    from scenarios.rerun.scene import SceneInfo
 
     sc = load_scenario("s2")
-    scene = viz.SceneInfo.from_scenario(sc)
+    scene = SceneInfo.from_scenario(sc)
     path = tmp_path / "loc.rrd"
-    rec = viz.new_recording("loc")
-    rec.save(str(path), default_blueprint=viz.default_blueprint(scene))
-    lg = viz.VizLogger(rec, scene)
+    rec = new_recording("loc")
+    rec.save(str(path), default_blueprint=default_blueprint(scene))
+    lg = VizLogger(rec, scene)
     rs, es = Stamper("loc", "r0", boot=1), Stamper("loc", "edge", boot=1)
     for t in range(1, 4):
         lg.log(RobotTruth(h=rs.header(t, "truth"), robot_id="r0", x_m=0.1 * t, y_m=0.0, yaw_rad=0.0,
@@ -256,7 +259,7 @@ def test_rerun_shows_odometry_corrected_pose_truth_and_the_pose_errors(tmp_path)
     lg.finish()
     rec.flush()
     rec.disconnect()
-    rows = viz.read_rrd(path)
+    rows = read_rrd(path)
     assert rows["world/robots/r0/odom"].at(2, "Points2D:positions") == [pytest.approx([0.3, 0.0])]
     assert rows["world/robots/r0/corrected"].at(2, "Points2D:positions") == [pytest.approx([0.202, 0.0])]
     assert rows["world/robots/r0/pose"].at(2, "Points2D:positions") == [pytest.approx([0.2, 0.0])]

@@ -9,7 +9,6 @@ import math
 import numpy as np
 import pytest
 
-from proto import viz
 from proto.messages import (
     Association,
     Clock,
@@ -22,7 +21,11 @@ from proto.messages import (
     float32_bin,
 )
 from proto.stamp import Stamper
-from scenarios.rerun_sink import render_recording, view_png, vulkan_driver_missing
+from scenarios.rerun.blueprint import default_blueprint
+from scenarios.rerun.logger import VizLogger
+from scenarios.rerun.recording import new_recording, read_rrd
+from scenarios.rerun.render import render_recording, view_png, vulkan_driver_missing
+from scenarios.rerun.scene import AP_RGB, LASER_RGB, ROBOT_PALETTE, TRUTH_RGB, TWIN_RGB, SceneInfo
 from twin.geometry import scene_segments
 from twin.replay import RadioTwin
 from twin.scenario import Box, load_scenario
@@ -37,10 +40,10 @@ def demo_recording(path) -> None:
     camera frames; the APs report the replayed mean SNR; shelf A moves at tick 30, the twin
     follows at tick 32 and the trigger fires."""
     sc = load_scenario("s2")
-    scene = viz.SceneInfo.from_scenario(sc)
-    rec = viz.new_recording(RUN)
-    rec.save(str(path), default_blueprint=viz.default_blueprint(scene))
-    lg = viz.VizLogger(rec, scene)
+    scene = SceneInfo.from_scenario(sc)
+    rec = new_recording(RUN)
+    rec.save(str(path), default_blueprint=default_blueprint(scene))
+    lg = VizLogger(rec, scene)
     radio = RadioTwin(sc)
     lg.log_scene((radio.xs_m, radio.ys_m, radio.mean_map_db), sc.rf.outage_db)
     st = {s: Stamper(RUN, s, boot=1) for s in ("clock", "r0", "ap1", "ap2", "edge", "world")}
@@ -149,11 +152,11 @@ def test_headless_viewer_draws_robot_obstacles_and_plots(tmp_path):
     assert colourful_pixels(full) > 2000
 
     m = np.asarray(Image.open(shots["map"]).convert("RGB"))
-    assert color_pixels(m, viz.ROBOT_PALETTE[0]) > 40, "robot r0 not drawn"
-    assert color_pixels(m, viz.TWIN_RGB) > 40, "twin boxes not drawn"
-    assert color_pixels(m, viz.TRUTH_RGB, tol=20) > 40, "true obstacles not drawn"
-    assert color_pixels(m, viz.LASER_RGB) > 20, "laser hits not drawn"
-    assert color_pixels(m, viz.AP_RGB) > 20, "APs not drawn"
+    assert color_pixels(m, ROBOT_PALETTE[0]) > 40, "robot r0 not drawn"
+    assert color_pixels(m, TWIN_RGB) > 40, "twin boxes not drawn"
+    assert color_pixels(m, TRUTH_RGB, tol=20) > 40, "true obstacles not drawn"
+    assert color_pixels(m, LASER_RGB) > 20, "laser hits not drawn"
+    assert color_pixels(m, AP_RGB) > 20, "APs not drawn"
 
     for name in ("SNR per AP (dB)", "similarity and trigger"):
         plot = np.asarray(Image.open(shots[name]).convert("RGB"))
@@ -174,7 +177,7 @@ def test_demo_run_recording_renders(children, tmp_path):
         "--listen", f"tcp/127.0.0.1:{free_port()}", "--log-dir", str(tmp_path / "logs"), "--run-id", "rdemo",
     )  # fmt: skip
     assert up.wait(timeout=120) == 0, up.stdout.read() + up.stderr.read()
-    rows = viz.read_rrd(rrd)
+    rows = read_rrd(rrd)
     ticks = sorted(t for t in rows["world/robots/r0/pose"].ticks if t is not None)
     assert len(ticks) >= 50 and ticks == sorted(set(ticks)), ticks[:5]
     assert any(p.startswith("world/obstacles/twin/") for p in rows), "no twin boxes recorded"
@@ -187,8 +190,8 @@ def test_demo_run_recording_renders(children, tmp_path):
     assert shots["SNR per AP (dB)"].name == "demo.snr_per_ap_db.png"
     assert all(f"rendered {p}" in printed for p in shots.values()), printed
     m = np.asarray(Image.open(shots["map"]).convert("RGB"))
-    assert color_pixels(m, viz.ROBOT_PALETTE[0]) > 40, "robot r0 not drawn"
-    assert color_pixels(m, viz.TWIN_RGB) > 40, "twin boxes not drawn"
-    assert color_pixels(m, viz.TRUTH_RGB, tol=20) > 40, "true obstacles not drawn"
+    assert color_pixels(m, ROBOT_PALETTE[0]) > 40, "robot r0 not drawn"
+    assert color_pixels(m, TWIN_RGB) > 40, "twin boxes not drawn"
+    assert color_pixels(m, TRUTH_RGB, tol=20) > 40, "true obstacles not drawn"
     plot = np.asarray(Image.open(shots["SNR per AP (dB)"]).convert("RGB"))
     assert colourful_pixels(plot) > 150, "no SNR series drawn"

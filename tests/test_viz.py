@@ -1,4 +1,4 @@
-"""Rerun logging: real proto messages through proto.viz into an .rrd, read back with RrdReader; and
+"""Rerun logging: real proto messages through scenarios.rerun into an .rrd, read back with RrdReader; and
 the sink process over Zenoh with a router, stopped by SIGTERM."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from proto import keys, runtime, viz
+from proto import keys, runtime
 from proto.codec import encode
 from proto.messages import (
     Association,
@@ -28,6 +28,11 @@ from proto.messages import (
     float32_bin,
 )
 from proto.stamp import Stamper
+from scenarios.rerun.blueprint import default_blueprint
+from scenarios.rerun.logger import VizLogger
+from scenarios.rerun.paths import APP_ID, obstacle_path, robot_path
+from scenarios.rerun.recording import RrdRows, new_recording, read_rrd
+from scenarios.rerun.scene import ApInfo, SceneInfo, log_heatmaps, snr_rgb
 from tests.helpers import free_port
 from twin.replay import RadioTwin
 from twin.scenario import load_scenario, with_robot_count
@@ -63,7 +68,7 @@ def twin_event(st: Stamper, tick: int, boxes: list[Obstacle]) -> EdgeEvent:
     return EdgeEvent(h=st.header(tick, "event"), kind="twin_instance", obstacles=boxes)
 
 
-def texts(rows: dict[str, viz.RrdRows], path: str) -> list[str]:
+def texts(rows: dict[str, RrdRows], path: str) -> list[str]:
     return [t for row in rows[path].values["TextLog:text"] if row for t in row]
 
 
@@ -77,10 +82,10 @@ def recording(s2, tmp_path_factory):
     """Five ticks of one robot: moving along x, link outage at tick 3, twin boxes at 2 and 4, a
     collision at 4, target reached at 5; the layout moves obstacle A at tick 4."""
     path = tmp_path_factory.mktemp("viz") / "run.rrd"
-    scene = viz.SceneInfo.from_scenario(s2)
-    rec = viz.new_recording(RUN)
-    rec.save(str(path), default_blueprint=viz.default_blueprint(scene))
-    lg = viz.VizLogger(rec, scene)
+    scene = SceneInfo.from_scenario(s2)
+    rec = new_recording(RUN)
+    rec.save(str(path), default_blueprint=default_blueprint(scene))
+    lg = VizLogger(rec, scene)
     radio = RadioTwin(s2)
     lg.log_scene((radio.xs_m, radio.ys_m, radio.mean_map_db), s2.rf.outage_db)
     st = {s: Stamper(RUN, s, boot=1) for s in ("clock", "r0", "ap1", "ap2", "edge", "world")}
@@ -125,7 +130,7 @@ def recording(s2, tmp_path_factory):
     lg.finish()
     rec.flush()
     rec.disconnect()
-    return viz.read_rrd(path), lg, radio
+    return read_rrd(path), lg, radio
 
 
 def test_pose_at_each_tick_is_the_truth(recording):
@@ -225,7 +230,7 @@ def test_static_scene_and_heat_maps(recording, s2):
         # as bright in outage (Eq. 12); the transform puts pixel centres on the grid in metres.
         mean = radio.mean_map_db[k]
         for ix, iy in ((0, 0), (nx - 1, ny - 1), (3, 5), (8, 1)):
-            want = viz.snr_rgb(mean[ix, iy])
+            want = snr_rgb(mean[ix, iy])
             if mean[ix, iy] < outage_db:
                 want = want // 3
             assert img[iy, ix].tolist() == want.tolist(), (ap, ix, iy)
@@ -239,29 +244,29 @@ def test_static_scene_and_heat_maps(recording, s2):
 
 def test_bad_inputs_raise_errors_naming_the_cause(s2):
     with pytest.raises(ValueError, match="robot part 'lidar'"):
-        viz.robot_path("r0", "lidar")
+        robot_path("r0", "lidar")
     with pytest.raises(ValueError, match="obstacle source"):
-        viz.obstacle_path("guess", "A")
+        obstacle_path("guess", "A")
     with pytest.raises(ValueError, match="bounds_m"):
-        viz.SceneInfo("x", (1.0, 0.0, 0.0, 1.0), (), (), (), ())
+        SceneInfo("x", (1.0, 0.0, 0.0, 1.0), (), (), (), ())
     with pytest.raises(ValueError, match="duplicate AP ids"):
-        viz.SceneInfo("x", (0.0, 1.0, 0.0, 1.0), (), (viz.ApInfo("a", 0, 0), viz.ApInfo("a", 1, 1)), (), ())
-    rec = viz.new_recording("bad")  # buffered, never saved
+        SceneInfo("x", (0.0, 1.0, 0.0, 1.0), (), (ApInfo("a", 0, 0), ApInfo("a", 1, 1)), (), ())
+    rec = new_recording("bad")  # buffered, never saved
     with pytest.raises(ValueError, match="heat map shape"):
-        viz.log_heatmaps(rec, ["ap1", "ap2"], np.arange(3.0), np.arange(2.0), np.zeros((2, 2, 2)))
+        log_heatmaps(rec, ["ap1", "ap2"], np.arange(3.0), np.arange(2.0), np.zeros((2, 2, 2)))
     with pytest.raises(ValueError, match="non-finite"):
-        viz.log_heatmaps(rec, ["ap1"], np.arange(2.0), np.arange(2.0), np.full((1, 2, 2), np.nan))
+        log_heatmaps(rec, ["ap1"], np.arange(2.0), np.arange(2.0), np.full((1, 2, 2), np.nan))
     # Unknown message types are counted, not logged, and do not raise.
-    lg = viz.VizLogger(rec, viz.SceneInfo.from_scenario(s2))
+    lg = VizLogger(rec, SceneInfo.from_scenario(s2))
     lg.log(msgspec.Struct())
     assert lg.counts == {"Struct": 1}
 
 
 def test_blueprint_for_sixteen_robots_names_every_view():
     sc = with_robot_count(load_scenario("warehouse"), 16)
-    scene = viz.SceneInfo.from_scenario(sc)
+    scene = SceneInfo.from_scenario(sc)
     assert len(scene.robots) == 16
-    bp = viz.default_blueprint(scene)
+    bp = default_blueprint(scene)
     names = []
 
     def walk(node):
@@ -272,7 +277,7 @@ def test_blueprint_for_sixteen_robots_names_every_view():
     walk(bp.root_container)
     assert {"map", "SNR per AP (dB)", "edge events and errors"} <= set(names)
     assert {f"SNR {a.id}" for a in sc.aps} <= set(names) and len(sc.aps) == 8
-    assert viz.new_recording("a").get_recording_id() == viz.new_recording("a").get_recording_id()
+    assert new_recording("a").get_recording_id() == new_recording("a").get_recording_id()
 
 
 # -- the sink process ---------------------------------------------------------------------------
@@ -348,7 +353,7 @@ def test_sink_records_frames_over_zenoh_and_flushes_on_sigterm(children, tmp_pat
     print(f"sink stopped {time.monotonic() - t0:.2f} s after SIGTERM")
     stdout = sink.stdout.read()
     assert "sink stopped" in stdout and "malformed 2" in stdout, stdout
-    rows = viz.read_rrd(out)
+    rows = read_rrd(out)
     pose = rows["world/robots/r0/pose"]
     assert sorted(t for t in pose.ticks if t) == [1, 2, 3]
     assert pose.at(2, "Points2D:positions") == [pytest.approx([0.2, 0.25])]
@@ -364,8 +369,8 @@ def test_sink_records_frames_over_zenoh_and_flushes_on_sigterm(children, tmp_pat
 
     reader = RrdReader(out)
     (recording,) = reader.recordings()
-    assert recording.application_id == viz.APP_ID
-    assert recording.recording_id == viz.new_recording(RUN).get_recording_id()
+    assert recording.application_id == APP_ID
+    assert recording.recording_id == new_recording(RUN).get_recording_id()
     assert reader.blueprints(), "no blueprint in the .rrd"
 
 
@@ -438,7 +443,7 @@ def test_sink_refuses_bad_arguments_with_clear_errors(children):
 def test_reward_tracker_scores_each_complete_tick_in_any_order(s2):
     from edge.reward import reward_terms
     from edge.state import pool_laser
-    from scenarios.rerun_sink import RewardTracker
+    from scenarios.rerun.sink import RewardTracker
 
     got: list[tuple[str, int, float]] = []
     tracker = RewardTracker(s2, lambda rid, tick, f: got.append((rid, tick, f)))
@@ -482,10 +487,10 @@ def test_reward_tracker_scores_each_complete_tick_in_any_order(s2):
 def test_recorder_counts_seq_gaps_and_malformed_frames(s2):
     import logging
 
-    from scenarios.rerun_sink import Recorder
+    from scenarios.rerun.sink import Recorder
 
-    rec = viz.new_recording("gaps")  # buffered, never saved
-    recorder = Recorder(viz.VizLogger(rec, viz.SceneInfo.from_scenario(s2)), logging.getLogger("test"))
+    rec = new_recording("gaps")  # buffered, never saved
+    recorder = Recorder(VizLogger(rec, SceneInfo.from_scenario(s2)), logging.getLogger("test"))
     st = Stamper(RUN, "r0", boot=1)
     frames = [truth(st, t, 0.1 * t) for t in range(1, 6)]
     for f in frames[:2] + frames[4:]:  # seq 3 and 4 never arrive

@@ -1,41 +1,28 @@
-"""Rerun helpers: entity paths, static map logging, the default blueprint, message -> archetype logging.
+"""Decoded messages -> Rerun archetypes on one recording, on the sim-tick timeline (`VizLogger`).
 
-The lead's design: processes do not log to Rerun themselves. One sink process
-(`scenarios/rerun_sink.py`) subscribes to every key of a run and logs what crossed the network
-through `VizLogger.log`, so the recording shows exactly the frames the edge could have seen, and a
-robot on another host needs no Rerun connection. Everything here takes a `rr.RecordingStream`
-explicitly (no global recording) so that a test or a benchmark can own its stream.
-
-Timelines: `tick` (sequence, the message header's sim tick) and `sim_time` (duration, tick * dt_s).
-Sim time is authoritative (docs/architecture.md); the wall clock never orders the recording.
-
-Coordinates: every entity is logged in the scenario's metres, x right and y up. Rerun's 2D views
-draw y down, so one static `Transform3D` on `world` flips y for display and the map view uses `/`
-as its origin; the stored positions stay the true ones (a query of the .rrd reads metres).
+The sink (`scenarios/rerun/sink.py`) logs what crossed the network through `VizLogger.log`, so the
+recording shows exactly the frames the edge could have seen. Everything takes a
+`rr.RecordingStream` explicitly (no global recording), so a test or a benchmark can own its stream.
 
 Cost: every SDK call (`rr.log`, `rr.send_columns`) costs ~60-300 µs on the shared test machine,
-so `VizLogger` buffers time series, poses and sensor hits and sends them in columns (FLUSH_TICKS,
+so the logger buffers time series, poses and sensor hits and sends them in columns (FLUSH_TICKS,
 FLUSH_WALL_S), logs constant components static once and skips unchanged boxes
 (benchmarks/bench_viz.py). It also caches the time cursor: log through it, not around it.
 
-`proto/` imports no other package of ours: scenario objects are read by duck typing
-(`SceneInfo.from_scenario`) and the SNR heat map arrives as plain arrays.
+This file is ~500 lines: it is one class, one handler per message type, and splitting the
+handlers from the buffers they fill would only add indirection.
 """
 
 from __future__ import annotations
 
 import math
 import time
-import uuid
-from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
 from proto.messages import (
     Association,
@@ -50,17 +37,33 @@ from proto.messages import (
     WorldLayout,
     WorldOpReply,
 )
+from scenarios.rerun.geometry import camera_points, laser_points
+from scenarios.rerun.paths import (
+    LOG_ERRORS,
+    LOG_EVENTS,
+    LOG_WORLD,
+    SIM_TIME,
+    TICK,
+    edge_path,
+    link_path,
+    obstacle_path,
+    robot_path,
+    stats_path,
+)
+from scenarios.rerun.recording import set_tick
+from scenarios.rerun.scene import (
+    CAMERA_RGB,
+    LASER_RGB,
+    TRUTH_RGB,
+    TWIN_RGB,
+    SceneInfo,
+    log_heatmaps,
+    log_static_scene,
+    packed,
+    robot_rgb,
+)
+from scenarios.rerun.stats import FleetStats, RobotTrack
 
-APP_ID = "darwin-edge"
-TICK = "tick"
-SIM_TIME = "sim_time"
-
-# Sensor caps (twin/sensors.py: LDS-01 and Sec. 5.1). A reading at the cap means "no hit" and is
-# not drawn; they are duplicated here because proto/ may not import twin/.
-LASER_MAX_M = 3.5
-CAMERA_MAX_M = 100.0
-CAMERA_FOV_RAD = 1.3439
-CAMERA_MAX_POINTS = 240  # a 1920-column row is decimated for drawing; the .rrd stays small
 PATH_MAX_POINTS = 1000  # older points are thinned by 2 when full
 PATH_MIN_STEP_M = 0.02  # ~one tick at lv_max (0.22 m/s * 0.1 s): no duplicate points when parked
 # Time series, poses and sensor hits are buffered and sent in columns (rr.send_columns): one SDK
@@ -72,379 +75,6 @@ TRUTH_TICKS_KEPT = 64  # per robot, for the pose error of estimates that arrive 
 FLUSH_WALL_S = 0.1
 PATH_EVERY_TICKS = 5  # the whole strip is re-logged, so not every tick (the .rrd would grow as n^2)
 
-# Colours (RGB). Truth in grey, the twin's boxes in orange, so the two read apart on the map.
-WALL_RGB = (200, 200, 200)
-TRUTH_RGB = (170, 170, 170)
-TWIN_RGB = (255, 140, 0)
-AP_RGB = (80, 160, 255)
-LASER_RGB = (255, 60, 60)
-CAMERA_RGB = (60, 220, 255)
-ROBOT_PALETTE = (
-    (46, 204, 113),
-    (231, 76, 60),
-    (155, 89, 182),
-    (241, 196, 15),
-    (26, 188, 156),
-    (230, 126, 34),
-    (52, 152, 219),
-    (236, 240, 241),
-)
-
-
-# -- entity paths (DESIGN.md "Visualisation"; one place so that tests and blueprint agree) --------
-
-
-def map_path() -> str:
-    return "world/map"
-
-
-def obstacle_path(source: str, obstacle_id: str) -> str:
-    if source not in ("truth", "twin"):
-        raise ValueError(f"obstacle source {source!r}: use 'truth' or 'twin'")
-    return f"world/obstacles/{source}/{obstacle_id}"
-
-
-# pose: the truth's body (Points2D) + heading (Arrows2D); odom: the pose the robot reports (uplink);
-# corrected: the edge's localized pose (twin event values `<rid>.x_m`, `.y_m`, `.yaw_rad`)
-ROBOT_PARTS = ("pose", "laser", "camera", "path", "target", "odom", "corrected")
-
-
-def robot_path(robot_id: str, part: str) -> str:
-    if part not in ROBOT_PARTS:
-        raise ValueError(f"robot part {part!r}: use one of {ROBOT_PARTS}")
-    return f"world/robots/{robot_id}/{part}"
-
-
-def ap_path(ap_id: str) -> str:
-    return f"world/aps/{ap_id}"
-
-
-def heatmap_path(ap_id: str) -> str:
-    return f"world/aps/{ap_id}/snr_map"
-
-
-# cmd: [lv_mps, av_radps] as two series; dropped / delayed: the edge gate's running counts.
-LINK_PARTS = ("assoc", "outage", "handover", "cmd", "dropped", "delayed")
-
-
-def link_path(robot_id: str, part: str, ap_id: str | None = None) -> str:
-    """links/<rid>/snr/<aid> (SNR per AP), or links/<rid>/{assoc,outage,handover}."""
-    if part == "snr":
-        if not ap_id:
-            raise ValueError("links/<rid>/snr needs an AP id")
-        return f"links/{robot_id}/snr/{ap_id}"
-    if part not in LINK_PARTS:
-        raise ValueError(f"link part {part!r}: use snr or one of {LINK_PARTS}")
-    return f"links/{robot_id}/{part}"
-
-
-# pose_error / odom_error: per robot, the distance (m) of the edge's corrected pose / the robot's
-# odometry pose from the truth of the same tick (the sink has the truth; the edge never does)
-EDGE_SERIES = ("similarity", "trigger", "reward", "steps", "pose_error", "odom_error")
-
-
-def edge_path(name: str, robot_id: str | None = None) -> str:
-    if name not in EDGE_SERIES:
-        raise ValueError(f"edge series {name!r}: use one of {EDGE_SERIES}")
-    return f"edge/{name}/{robot_id}" if robot_id else f"edge/{name}"
-
-
-# Fleet statistics, the quantities of the paper's Tables 5 and 6, as running values.
-STATS = ("collisions", "avg_steps", "avg_reward", "outage_ratio", "handovers_per_trial", "trials")
-
-
-def stats_path(name: str, ap_id: str | None = None) -> str:
-    if name == "share":
-        if not ap_id:
-            raise ValueError("stats/share needs an AP id")
-        return f"stats/share/{ap_id}"
-    if name not in STATS:
-        raise ValueError(f"stats series {name!r}: use share or one of {STATS}")
-    return f"stats/{name}"
-
-
-LOG_EVENTS = "log/events"
-LOG_ERRORS = "log/errors"
-LOG_WORLD = "log/world"
-
-
-# -- the static scene ------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ApInfo:
-    id: str
-    x_m: float
-    y_m: float
-
-
-@dataclass(frozen=True)
-class RobotInfo:
-    id: str
-    start_x_m: float
-    start_y_m: float
-    start_yaw_rad: float
-    target_x_m: float
-    target_y_m: float
-
-
-@dataclass(frozen=True)
-class SceneInfo:
-    """What the recording needs to know of a scenario, as plain data (proto/ cannot import twin/)."""
-
-    name: str
-    bounds_m: tuple[float, float, float, float]  # x_min, x_max, y_min, y_max
-    walls_m: tuple[tuple[float, float, float, float], ...]  # interior walls x1, y1, x2, y2
-    aps: tuple[ApInfo, ...]
-    robots: tuple[RobotInfo, ...]
-    obstacles: tuple[Obstacle, ...]  # the scenario's own layout (world keeper's revision 0)
-    dt_s: float = 0.1
-    robot_radius_m: float = 0.105
-    target_radius_m: float = 0.2
-
-    def __post_init__(self) -> None:
-        x0, x1, y0, y1 = self.bounds_m
-        if not (x0 < x1 and y0 < y1) or not all(math.isfinite(v) for v in self.bounds_m):
-            raise ValueError(f"scene {self.name}: bounds_m {self.bounds_m} must be finite with min < max")
-        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
-            raise ValueError(f"scene {self.name}: dt_s {self.dt_s} must be > 0")
-        ap_ids = [a.id for a in self.aps]
-        if len(set(ap_ids)) != len(ap_ids):
-            raise ValueError(f"scene {self.name}: duplicate AP ids {ap_ids}")
-
-    @classmethod
-    def from_scenario(cls, sc: Any) -> SceneInfo:
-        """Read a `twin.scenario.Scenario` by its attributes (no import of twin/ from proto/)."""
-        m = sc.map
-        return cls(
-            name=sc.name,
-            bounds_m=(m.x_min_m, m.x_max_m, m.y_min_m, m.y_max_m),
-            walls_m=tuple((w.x1_m, w.y1_m, w.x2_m, w.y2_m) for w in m.walls),
-            aps=tuple(ApInfo(a.id, a.x_m, a.y_m) for a in sc.aps),
-            robots=tuple(
-                RobotInfo(r.id, r.start.x_m, r.start.y_m, r.start.yaw_rad, r.target.x_m, r.target.y_m)
-                for r in sc.robots
-            ),
-            obstacles=tuple(
-                Obstacle(id=b.id, cx_m=b.cx_m, cy_m=b.cy_m, w_m=b.w_m, h_m=b.h_m, height_m=b.height_m)
-                for b in sc.obstacles
-            ),
-            dt_s=sc.dt_s,
-            robot_radius_m=sc.robot_model.radius_m,
-            target_radius_m=sc.robot_model.target_radius_m,
-        )
-
-    def ap_index(self, ap_id: str) -> int:
-        """1-based position of an AP in the scenario (the association plot's y value); 0 if unknown."""
-        for k, a in enumerate(self.aps):
-            if a.id == ap_id:
-                return k + 1
-        return 0
-
-
-def packed(rgb: Sequence[int], alpha: int = 255) -> np.ndarray:
-    """0xRRGGBBAA as a one-element uint32 array: rerun's fast path (no per-call colour parsing)."""
-    r, g, b = (int(c) for c in rgb[:3])
-    a = int(rgb[3]) if len(rgb) > 3 else alpha
-    return np.array([(r << 24) | (g << 16) | (b << 8) | a], dtype=np.uint32)
-
-
-def robot_rgb(robot_id: str, scene: SceneInfo | None = None) -> tuple[int, int, int]:
-    ids = [r.id for r in scene.robots] if scene is not None else []
-    k = ids.index(robot_id) if robot_id in ids else sum(map(ord, robot_id))
-    return ROBOT_PALETTE[k % len(ROBOT_PALETTE)]
-
-
-# -- recordings ------------------------------------------------------------------------------------
-
-
-def new_recording(run: str, recording_id: str | None = None) -> rr.RecordingStream:
-    """One recording per run: the application id is fixed, the recording id derives from the run id
-    so that every tool that names the run (sink, launcher, a later viewer) finds the same one."""
-    rid = recording_id or str(uuid.uuid5(uuid.NAMESPACE_URL, f"darwin-edge/{run}"))
-    return rr.RecordingStream(APP_ID, recording_id=rid)
-
-
-def set_tick(rec: rr.RecordingStream, tick: int, dt_s: float) -> None:
-    """Both timelines from the sim tick; set_time is per thread, so call it where you log."""
-    rec.set_time(TICK, sequence=int(tick))
-    rec.set_time(SIM_TIME, duration=float(tick) * dt_s)
-
-
-def box_arrays(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray]:
-    centers = np.array([[o.cx_m, o.cy_m] for o in obstacles], dtype=np.float64).reshape(-1, 2)
-    sizes = np.array([[o.w_m, o.h_m] for o in obstacles], dtype=np.float64).reshape(-1, 2)
-    return centers, sizes
-
-
-def log_static_scene(rec: rr.RecordingStream, scene: SceneInfo) -> None:
-    """Floor, walls, APs and the y-up display flip, once, `static=True` (STYLE.md 9)."""
-    rec.log("world", rr.Transform3D(mat3x3=[[1, 0, 0], [0, -1, 0], [0, 0, 1]]), static=True)
-    x0, x1, y0, y1 = scene.bounds_m
-    floor = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
-    strips = [floor] + [[[a, b], [c, d]] for a, b, c, d in scene.walls_m]
-    rec.log(
-        map_path(),
-        rr.LineStrips2D(strips, colors=[WALL_RGB], radii=[0.03], draw_order=10.0),
-        static=True,
-    )
-    for ap in scene.aps:
-        rec.log(
-            ap_path(ap.id),
-            rr.Points2D([[ap.x_m, ap.y_m]], radii=[0.09], colors=[AP_RGB], labels=[ap.id], draw_order=40.0),
-            static=True,
-        )
-
-
-def snr_rgb(snr_db: np.ndarray, lo_db: float = 0.0, hi_db: float = 30.0) -> np.ndarray:
-    """A dark-blue -> green -> yellow ramp over [lo, hi] dB (Table 4 spans about 0-30 dB)."""
-    anchors = np.array([[30, 20, 90], [30, 120, 160], [60, 190, 90], [250, 230, 40]], dtype=np.float64)
-    u = np.clip((np.asarray(snr_db, dtype=np.float64) - lo_db) / (hi_db - lo_db), 0.0, 1.0)
-    pos = u * (len(anchors) - 1)
-    k = np.minimum(pos.astype(np.int64), len(anchors) - 2)
-    frac = (pos - k)[..., None]
-    return (anchors[k] * (1.0 - frac) + anchors[k + 1] * frac).astype(np.uint8)
-
-
-def log_heatmaps(
-    rec: rr.RecordingStream,
-    ap_ids: Sequence[str],
-    xs_m: np.ndarray,
-    ys_m: np.ndarray,
-    mean_db: np.ndarray,
-    outage_db: float | None = None,
-) -> None:
-    """One static SNR heat map per AP (mean of the campaign's samples per grid point, Fig. 7).
-
-    `mean_db` is (n_ap, nx, ny) as `twin.replay.RadioTwin.mean_map_db`. Each AP's map is an RGB
-    image, one pixel per grid cell, scaled into metres by a transform; cells in outage (Eq. 12:
-    mean SNR < lambda) are drawn at a third of their brightness so the dead zones read at a glance.
-    """
-    xs = np.asarray(xs_m, dtype=np.float64)
-    ys = np.asarray(ys_m, dtype=np.float64)
-    grid = np.asarray(mean_db, dtype=np.float64)
-    if grid.shape != (len(ap_ids), xs.size, ys.size):
-        raise ValueError(
-            f"heat map shape {grid.shape} does not match {len(ap_ids)} APs x {xs.size} x {ys.size} grid"
-        )
-    if not np.isfinite(grid).all():
-        raise ValueError("heat map holds non-finite SNR values")
-    if (
-        xs.size > 1
-        and not np.allclose(np.diff(xs), xs[1] - xs[0])
-        or ys.size > 1
-        and not np.allclose(np.diff(ys), ys[1] - ys[0])
-    ):
-        raise ValueError("heat map grid must be evenly spaced in x and in y")
-    dx = float(xs[1] - xs[0]) if xs.size > 1 else 0.5
-    dy = float(ys[1] - ys[0]) if ys.size > 1 else 0.5
-    # One pixel per grid point, placed by a transform: pixel (u, v) covers the cell around
-    # (xs[u], ys[v]), so image row v is the v-th y (the flip on "world" puts high y on top).
-    to_metres = rr.Transform3D(translation=[xs[0] - dx / 2, ys[0] - dy / 2, 0.0], scale=[dx, dy, 1.0])
-    for k, aid in enumerate(ap_ids):
-        snr = grid[k].T  # (ny, nx)
-        rgb = snr_rgb(snr)
-        if outage_db is not None:
-            rgb = np.where((snr < outage_db)[..., None], (rgb // 3).astype(np.uint8), rgb)
-        rec.log(heatmap_path(aid), to_metres, rr.Image(rgb, draw_order=-10.0), static=True)
-
-
-def default_blueprint(scene: SceneInfo, robot_ids: Sequence[str] | None = None) -> rrb.Blueprint:
-    """The one default blueprint (STYLE.md 9): map with heat-map tabs, link plots, edge plots, log."""
-    rids = list(robot_ids) if robot_ids is not None else [r.id for r in scene.robots]
-    x0, x1, y0, y1 = scene.bounds_m
-    pad = 0.3
-    # The map views use "/" as origin so that the y flip on "world" applies; their y range is
-    # therefore the negated one.
-    bounds = rrb.VisualBounds2D(x_range=[x0 - pad, x1 + pad], y_range=[-y1 - pad, -y0 + pad])
-    hide_maps = [f"- {heatmap_path(a.id)}" for a in scene.aps]
-    map_view = rrb.Spatial2DView(
-        origin="/", contents=["+ world/**", *hide_maps], name="map", visual_bounds=bounds
-    )
-    heat_views = [
-        rrb.Spatial2DView(
-            origin="/",
-            contents=[
-                "+ world/**",
-                *[h for h in hide_maps if h != f"- {heatmap_path(a.id)}"],
-                # Entity filters take no wildcard inside a path: name each robot's sensor hits.
-                *[f"- {robot_path(r, part)}" for r in rids for part in ("laser", "camera")],
-            ],
-            name=f"SNR {a.id}",
-            visual_bounds=bounds,
-        )
-        for a in scene.aps
-    ]
-    snr_view = rrb.TimeSeriesView(
-        origin="/", contents=[f"+ links/{r}/snr/**" for r in rids], name="SNR per AP (dB)"
-    )
-    link_view = rrb.TimeSeriesView(
-        origin="/",
-        contents=[f"+ links/{r}/{p}" for r in rids for p in ("assoc", "outage", "handover")],
-        name="association / outage / handover",
-    )
-    gate_view = rrb.TimeSeriesView(
-        origin="/",
-        contents=[f"+ links/{r}/{p}" for r in rids for p in ("dropped", "delayed")],
-        name="frames dropped / delayed by the gate",
-    )
-    edge_view = rrb.TimeSeriesView(
-        origin="/", contents=["+ edge/similarity", "+ edge/trigger"], name="similarity and trigger"
-    )
-    pose_view = rrb.TimeSeriesView(
-        origin="/",
-        contents=["+ edge/pose_error/**", "+ edge/odom_error/**"],
-        name="pose error vs truth (m): corrected / odometry",
-    )
-    reward_view = rrb.TimeSeriesView(
-        origin="/", contents=["+ edge/reward/**", "+ stats/avg_reward"], name="reward"
-    )
-    counts_view = rrb.TimeSeriesView(
-        origin="/",
-        contents=["+ stats/collisions", "+ stats/avg_steps", "+ stats/trials", "+ edge/steps/**"],
-        name="collisions and steps",
-    )
-    ratios_view = rrb.TimeSeriesView(
-        origin="/",
-        contents=["+ stats/share/**", "+ stats/outage_ratio", "+ stats/handovers_per_trial"],
-        name="AP share, outage ratio, handovers per trial",
-    )
-    log_view = rrb.TextLogView(origin="/", contents=["+ log/**"], name="edge events and errors")
-    left = rrb.Vertical(map_view, rrb.Tabs(*heat_views, name="SNR heat maps"), row_shares=[3.0, 2.0])
-    right = rrb.Vertical(
-        rrb.Horizontal(snr_view, link_view),
-        rrb.Horizontal(edge_view, pose_view, reward_view),
-        rrb.Horizontal(counts_view, ratios_view, gate_view),
-        log_view,
-        row_shares=[1.0, 1.0, 1.0, 1.0],
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(left, right, column_shares=[1.2, 1.0]),
-        rrb.TimePanel(timeline=TICK, expanded=False),
-        collapse_panels=True,
-    )
-
-
-# -- message -> archetype ----------------------------------------------------------------------------
-
-
-@dataclass
-class _RobotStats:
-    trial_start_tick: int | None = None
-    last_tick: int = -1
-    collided: bool = False
-    reached: bool = False
-    ap_id: str = ""
-    path: list[tuple[float, float]] = field(default_factory=list)
-    path_dirty: bool = False
-    path_logged_tick: int = -(10**9)
-    reward_sum: float = 0.0
-    dropped: int = 0
-    delayed: int = 0
-    reached_tick: int = -1
-    watchdog: bool = False
-    truths: dict[int, tuple[float, float]] = field(default_factory=dict)  # recent ticks' true x, y
-
 
 @dataclass
 class _Rows:
@@ -454,24 +84,6 @@ class _Rows:
     positions: list[np.ndarray] = field(default_factory=list)
     colors: list[int] = field(default_factory=list)
     vectors: list[np.ndarray] = field(default_factory=list)
-
-
-@dataclass
-class FleetStats:
-    """Running totals behind the stats/* series (Tables 5 and 6 quantities), over all robots."""
-
-    collisions: int = 0
-    trials_done: int = 0
-    steps_done: int = 0
-    reward_done: float = 0.0
-    handovers: int = 0
-    truth_ticks: int = 0
-    ticks_on_ap: dict[str, int] = field(default_factory=dict)
-    assoc_links: int = 0
-    outage_links: int = 0
-
-    def trials(self, robots_running: int) -> int:
-        return self.trials_done + robots_running
 
 
 class VizLogger:
@@ -489,11 +101,10 @@ class VizLogger:
         self.scene = scene
         self.counts: dict[str, int] = {}
         self.stats = FleetStats()
-        self._robots: dict[str, _RobotStats] = {}
+        self._robots: dict[str, RobotTrack] = {}
         self._truth_ids: set[str] = set()
         self._twin_ids: set[str] = set()
         self._layout_revision = -1
-        self._cam_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._boxes_on_screen: dict[str, tuple[float, float, float, float]] = {}
         self._time_tick = -1
         self._stats_tick = -1  # tick of the statistics not yet logged (-1: none pending)
@@ -661,10 +272,10 @@ class VizLogger:
         if msg.stop:
             self.rec.log(LOG_EVENTS, rr.TextLog(f"clock: stop at tick {msg.h.tick}", level="INFO"))
 
-    def _robot(self, rid: str) -> _RobotStats:
+    def _robot(self, rid: str) -> RobotTrack:
         st = self._robots.get(rid)
         if st is None:
-            st = self._robots[rid] = _RobotStats()
+            st = self._robots[rid] = RobotTrack()
         return st
 
     def _truth(self, msg: RobotTruth) -> None:
@@ -722,7 +333,7 @@ class VizLogger:
         self._stats_tick = max(self._stats_tick, tick)
 
     def _extend_path(
-        self, rid: str, st: _RobotStats, x_m: float, y_m: float, tick: int, force: bool = False
+        self, rid: str, st: RobotTrack, x_m: float, y_m: float, tick: int, force: bool = False
     ) -> None:
         moved = not st.path or math.hypot(x_m - st.path[-1][0], y_m - st.path[-1][1]) >= PATH_MIN_STEP_M
         if moved:
@@ -783,37 +394,13 @@ class VizLogger:
         x, y, yaw = msg.odom_x_m, msg.odom_y_m, msg.odom_yaw_rad
         self._estimate(rid, msg.h.tick, "odom", x, y, yaw)
         if msg.laser_n:
-            ranges = np.frombuffer(msg.laser, dtype="<f4").astype(np.float64)
-            angles = yaw + np.arange(msg.laser_n) * (2.0 * math.pi / msg.laser_n)
-            hit = ranges < LASER_MAX_M - 1e-4  # the cap means "nothing within range"
-            r, a = ranges[hit], angles[hit]
-            pts = np.stack([x + r * np.cos(a), y + r * np.sin(a)], axis=1)
             path = robot_path(rid, "laser")
             self._static_once(path, rr.Points2D.from_fields(radii=0.02, draw_order=30.0))
-            self._row(path, pts, _LASER_RGBA)
+            self._row(path, laser_points(x, y, yaw, msg.laser_m()), _LASER_RGBA)
         if msg.camera_n:
-            depth = np.frombuffer(msg.camera, dtype="<f4").astype(np.float64)
-            idx, tans = self._camera_columns(msg.camera_n)
-            z = depth[idx]
-            ok = z < CAMERA_MAX_M - 1e-3
-            z, t = z[ok], tans[ok]
-            # Column ray (1, tan) in the robot frame; its parameter is the z-depth (twin/sensors.py).
-            c, s = math.cos(yaw), math.sin(yaw)
-            pts = np.stack([x + z * (c - t * s), y + z * (s + t * c)], axis=1)
             path = robot_path(rid, "camera")
             self._static_once(path, rr.Points2D.from_fields(radii=0.015, draw_order=29.0))
-            self._row(path, pts, _CAMERA_RGBA)
-
-    def _camera_columns(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Decimated column indices and their ray tangents (pinhole, column 0 on the left)."""
-        cached = self._cam_cache.get(n)
-        if cached is None:
-            stride = max(1, math.ceil(n / CAMERA_MAX_POINTS))
-            idx = np.arange(0, n, stride)
-            focal_px = (n / 2.0) / math.tan(CAMERA_FOV_RAD / 2.0)
-            cached = (idx, (n / 2.0 - (idx + 0.5)) / focal_px)
-            self._cam_cache[n] = cached
-        return cached
+            self._row(path, camera_points(x, y, yaw, msg.camera_m()), _CAMERA_RGBA)
 
     def _command(self, msg: Command) -> None:
         rid = msg.robot_id
@@ -976,52 +563,3 @@ _HANDLERS = {
     WorldOpReply: VizLogger._world_reply,
     EdgeEvent: VizLogger._edge_event,
 }
-
-
-# -- reading a recording back -----------------------------------------------------------------
-
-
-@dataclass
-class RrdRows:
-    """Every row logged on one entity: tick (None when static) and component values by column."""
-
-    ticks: list[int | None] = field(default_factory=list)
-    values: dict[str, list] = field(default_factory=lambda: defaultdict(list))
-
-    def at(self, tick: int, column: str) -> Any:
-        """The value of `column` logged at `tick` (the last one if several); KeyError if none."""
-        col = self.values.get(column, [])
-        hits = [k for k, t in enumerate(self.ticks) if t == tick and k < len(col) and col[k] is not None]
-        if not hits:
-            raise KeyError(f"nothing in {column} at tick {tick}; ticks {self.ticks}")
-        return self.values[column][hits[-1]]
-
-    def series(self, column: str = "Scalars:scalars") -> dict[int, float]:
-        return {
-            t: v[0]
-            for t, v in zip(self.ticks, self.values.get(column, [None] * len(self.ticks)), strict=True)
-            if t is not None and v is not None
-        }
-
-
-def read_rrd(path: str | Path) -> dict[str, RrdRows]:
-    """Every entity of the first recording in an .rrd, by path without the leading "/" (for tests
-    and quick analysis; rerun.dataframe is gone in 0.41, so this reads chunks with RrdReader)."""
-    from rerun.chunk import RrdReader
-
-    out: dict[str, RrdRows] = defaultdict(RrdRows)
-    for chunk in RrdReader(path).stream():
-        batch = chunk.to_record_batch()
-        names = [n for n in batch.schema.names if n not in ("rerun.controls.RowId", "log_time", "sim_time")]
-        cols = {n: batch.column(n).to_pylist() for n in names}
-        rows = out[chunk.entity_path.lstrip("/")]
-        ticks = cols.pop("tick", [None] * batch.num_rows)
-        start = len(rows.ticks)
-        rows.ticks.extend(ticks)
-        for n, v in cols.items():
-            col = rows.values[n]
-            col.extend([None] * (start - len(col)))
-            col.extend(v)
-        for col in rows.values.values():
-            col.extend([None] * (len(rows.ticks) - len(col)))
-    return dict(out)
