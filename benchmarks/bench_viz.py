@@ -4,8 +4,8 @@ Full frames: every tick carries a clock, per robot a truth, an uplink (360 laser
 camera columns, ~9.4 kB), a command and one link state per AP, plus a twin instance and a
 similarity event from the edge: 5 K + 3 frames a tick on S2's two APs. The frames are encoded up
 front; the timed part is `scenarios.rerun.sink.Recorder.handle` (key parse, strict decode,
-archetype logging into a recording streamed to an .rrd file, and the step reward of Eq. 6 for
-every robot-tick), with the final flush included.
+archetype logging into a recording streamed to an .rrd file, and the step reward of Eq. 6 that
+every command after a robot's first carries), with the final flush included.
 
 Baseline, measured in the same run on the same frames: key parse + strict decode alone (what any
 subscriber pays). The ratio says how much the Rerun logging adds. The live run needs 10 ticks/s
@@ -39,6 +39,7 @@ from proto.messages import (
     LinkState,
     Obstacle,
     RobotTruth,
+    StepReward,
     Uplink,
     float32_bin,
 )
@@ -47,10 +48,16 @@ from scenarios.rerun.blueprint import default_blueprint
 from scenarios.rerun.logger import VizLogger
 from scenarios.rerun.recording import new_recording
 from scenarios.rerun.scene import SceneInfo
-from scenarios.rerun.sink import Recorder, RewardTracker
+from scenarios.rerun.sink import Recorder
 from twin.scenario import Scenario, load_scenario
 
 RUN = "bench"
+
+
+def step_reward(tick: int) -> StepReward:
+    """A plausible step reward (the sink logs whatever the edge computed; only its shape matters)."""
+    nav = dict(progress=8.4, arrival=0.0, obstacle=0.0, laser=-3.2, linear=-2.0, angular=0.0)
+    return StepReward(tick=tick, **nav, omega=0.6, phi=0.0, network=0.6, total=sum(nav.values()) + 0.6)
 
 
 def frames(k_robots: int, ticks: int, ap_ids: tuple[str, ...]) -> list[tuple[str, bytes]]:
@@ -135,6 +142,7 @@ def frames(k_robots: int, ticks: int, ap_ids: tuple[str, ...]) -> list[tuple[str
                             av_radps=0.1,
                             ap_id=ap_ids[0],
                             for_tick=t + 1,
+                            reward=step_reward(t) if t > 1 else None,
                         )  # fmt: skip
                     ),
                 )
@@ -174,8 +182,7 @@ def time_sink(data: list[tuple[str, bytes]], sc: Scenario, out: Path) -> tuple[f
     rec = new_recording(f"bench-{out.stem}")
     rec.save(str(out), default_blueprint=default_blueprint(scene))
     logger = VizLogger(rec, scene)
-    rewards = RewardTracker(sc, logger.log_reward)
-    recorder = Recorder(logger, logging.getLogger("bench"), rewards)
+    recorder = Recorder(logger, logging.getLogger("bench"))
     t0 = time.perf_counter()
     for key, payload in data:
         recorder.handle(key, payload)
@@ -184,7 +191,7 @@ def time_sink(data: list[tuple[str, bytes]], sc: Scenario, out: Path) -> tuple[f
     elapsed = time.perf_counter() - t0
     rec.disconnect()
     assert recorder.stats.malformed == 0, recorder.stats.errors[:3]
-    return elapsed, out.stat().st_size, rewards.scored
+    return elapsed, out.stat().st_size, logger.counts.get("Command", 0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -207,8 +214,8 @@ def main(argv: list[str] | None = None) -> int:
             time_decode(data[: min(len(data), 200)])  # warm-up
             dec_s = min(time_decode(data) for _ in range(3))
             runs = [time_sink(data, with_ids(sc, k), Path(tmp) / f"k{k}_{r}.rrd") for r in range(args.repeat)]
-            sink_s, size, scored = min(runs)
-            assert scored == k * (ticks - 1), (scored, k, ticks)  # every robot-tick after the first
+            sink_s, size, commands = min(runs)
+            assert commands == k * ticks, (commands, k, ticks)  # every command was logged
             row = {
                 "robots": k,
                 "frames_per_tick": per_tick,

@@ -47,6 +47,7 @@ from edge import gate as gate_mod
 from edge.gate import FrameEvent, Gate, GateResult
 from edge.policy import Policy, command_from_action, encode_action
 from edge.retrain import SAFETY_BUDGET_STEPS, TRIGGER_BUDGET_STEPS, Retrainer, RetrainJob, RetrainResult
+from edge.reward_report import ScoredFrame, step_reward
 from edge.safety import STOP
 from edge.safety import Command as DriveCommand
 from edge.state import CAMERA_BINS, LASER_RAYS, build_state, state_size, target_error
@@ -212,6 +213,7 @@ class _Robot:
     located: LocalizeResult | None = None  # the newest localization result
     located_tick: int = -1  # the tick of that result
     loc_counts: dict = field(default_factory=dict)  # localization statuses seen, counted
+    scored: ScoredFrame | None = None  # the last frame whose step reward went out (edge.reward_report)
 
 
 @dataclass
@@ -940,10 +942,15 @@ class EdgeCore:
                 continue  # the gate passed the frame (released) but the downlink is not usable
             r.prev_cmd = cmd
             r.ap_id = ap
+            # f (Eq. 6) of the step this frame ended, as the edge sees it: the recording plots it
+            reward, r.scored = step_reward(
+                r.scored, up, laser, ap_id=res.ap_id, snr_db=res.snr_db, target=r.target, scenario=self.scenario
+            )
             pub.append(
                 (
                     keys.cmd(self.run, r.rid),
                     Command(
+                        reward=reward,
                         h=self.stamper.header(tick, f"cmd/{r.rid}"),
                         robot_id=r.rid,
                         lv_mps=cmd.lv_mps,

@@ -13,7 +13,17 @@ from typing import TypeVar
 import msgspec
 import numpy as np
 
-from proto.messages import MESSAGE_TYPES, SCHEMA_VERSION, LinkBatch, Message, TruthBatch, Uplink, _Msg
+from proto.messages import (
+    MESSAGE_TYPES,
+    SCHEMA_VERSION,
+    Command,
+    LinkBatch,
+    Message,
+    StepReward,
+    TruthBatch,
+    Uplink,
+    _Msg,
+)
 
 MAX_FRAME_BYTES = 1 << 20  # an uplink with 8192 columns is ~37 kB; nothing legitimate nears 1 MiB
 
@@ -142,7 +152,20 @@ def _check(name: str, raw: bytes, msg: _Msg, robot_id: str | None, ap_id: str | 
     if isinstance(msg, Uplink):
         _check_array(name, "laser", msg.laser, msg.laser_n)
         _check_array(name, "camera", msg.camera, msg.camera_n)
+    if isinstance(msg, Command) and msg.reward is not None:
+        _check_reward(name, msg.reward, msg.h.tick)
     return msg
+
+
+_NAV_TERMS = ("progress", "arrival", "obstacle", "laser", "linear", "angular")
+
+
+def _check_reward(name: str, r: StepReward, tick: int) -> None:
+    if r.tick > tick:
+        raise ProtoError(name, "reward.tick", f"reward of tick {r.tick} in a message of tick {tick}")
+    total = sum(getattr(r, t) for t in _NAV_TERMS) + r.network
+    if abs(r.total - total) > 1e-6 * max(1.0, abs(total)):
+        raise ProtoError(name, "reward.total", f"{r.total} is not the sum of its terms ({total})")
 
 
 def _check_array(name: str, field: str, blob: bytes, declared_n: int) -> None:

@@ -40,6 +40,8 @@ Accel = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]
 Db = Annotated[float, msgspec.Meta(ge=-200.0, le=200.0)]
 Real = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]
 Seconds = Annotated[float, msgspec.Meta(ge=0.0, le=1e6)]
+# one step's reward or one of its terms: progress is 420 x the distance moved, and odometry may jump
+RewardValue = Annotated[float, msgspec.Meta(ge=-1e8, le=1e8)]
 LaserBin = Annotated[bytes, msgspec.Meta(max_length=4 * MAX_LASER_RAYS)]
 CameraBin = Annotated[bytes, msgspec.Meta(max_length=4 * MAX_CAMERA_COLUMNS)]
 
@@ -126,6 +128,26 @@ class Uplink(_Msg, tag="uplink"):
         return np.frombuffer(self.camera, dtype="<f4").astype(np.float64)
 
 
+class StepReward(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """The step reward f (Eq. 6) of one robot's step that ended at `tick`, term by term, as the edge
+    computed it from the frames it received (`edge.reward_report`): the robot's odometry pose, its
+    laser and velocities, and the APs' link states. The edge never sees the truth, so this is the
+    reward of the edge's view, the one the recording plots. `codec.decode` checks that `total` is
+    the sum of the six navigation terms and `network`."""
+
+    tick: Count  # the uplink's tick (a frame held in a handover is served later: <= the command's)
+    progress: RewardValue  # Table 3: (d' - d) x 420
+    arrival: RewardValue
+    obstacle: RewardValue
+    laser: RewardValue
+    linear: RewardValue
+    angular: RewardValue
+    omega: RewardValue  # Omega, Eq. 9 (normalised SNR of the associated AP)
+    phi: RewardValue  # Phi, Eq. 10 (0 unless the AP changed)
+    network: RewardValue  # omega_w (Omega + Phi), Eq. 6
+    total: RewardValue  # f, Eq. 6
+
+
 class Command(_Msg, tag="cmd"):
     """Downlink: the edge's joint action for one robot (Sec. 4.3.2)."""
 
@@ -135,6 +157,7 @@ class Command(_Msg, tag="cmd"):
     ap_id: Id
     for_tick: Count  # the tick this command is meant to be applied in
     stop: bool = False  # safety stop (Sec. 4.2): lv 0, the turn in av_radps kept; or edge shutdown
+    reward: StepReward | None = None  # the step that the served frame ended (None: not scored)
 
 
 class LinkState(_Msg, tag="link"):

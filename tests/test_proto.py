@@ -28,6 +28,7 @@ from proto.messages import (
     LinkState,
     Obstacle,
     RobotTruth,
+    StepReward,
     TruthBatch,
     Uplink,
     WorldLayout,
@@ -90,6 +91,21 @@ def uplinks(draw):
     )
 
 
+@st.composite
+def step_rewards(draw, max_tick: int):
+    """A StepReward of a tick up to the carrying message's, whose total is the sum of its terms."""
+    nav = {t: draw(floats(-1e3, 1e3)) for t in NAV_TERMS}
+    omega, phi = draw(floats(0, 1.5)), draw(floats(-1.5, 0))
+    network = omega + phi
+    total = sum(nav.values()) + network
+    return StepReward(
+        tick=draw(st.integers(0, max_tick)), **nav, omega=omega, phi=phi, network=network, total=total
+    )
+
+
+NAV_TERMS = ("progress", "arrival", "obstacle", "laser", "linear", "angular")
+
+
 def truths(header_strategy):
     return st.builds(
         RobotTruth,
@@ -135,15 +151,18 @@ STRATEGIES = {
         )
     ),
     Uplink: uplinks(),
-    Command: st.builds(
-        Command,
-        h=headers,
-        robot_id=ids,
-        lv_mps=speed,
-        av_radps=speed,
-        ap_id=ids,
-        for_tick=counts,
-        stop=st.booleans(),
+    Command: headers.flatmap(
+        lambda h: st.builds(
+            Command,
+            h=st.just(h),
+            robot_id=ids,
+            lv_mps=speed,
+            av_radps=speed,
+            ap_id=ids,
+            for_tick=counts,
+            stop=st.booleans(),
+            reward=st.none() | step_rewards(h.tick),
+        )
     ),
     LinkState: st.builds(LinkState, h=headers, ap_id=ids, **LINK_FIELDS),
     LinkBatch: st.builds(
@@ -390,6 +409,34 @@ def test_robot_id_in_payload_must_match_the_key():
     assert decode(Command, encode(msg), robot_id=parsed.robot_id) == msg
     err = pytest.raises(ProtoError, decode, Command, encode(msg), robot_id="r7").value
     assert err.field == "robot_id" and "r7" in err.reason
+
+
+def test_a_command_carries_the_edges_step_reward_and_a_bad_one_names_the_cause():
+    """Command.reward: absent (an older edge, or a robot's first frame) still decodes; a reward of
+    a later tick than its message, a total that is not the sum of its terms, an unbounded or a
+    missing term are refused, each by name."""
+    key, cmd = SAMPLES[3]
+    assert isinstance(cmd, Command) and cmd.reward is None
+    old = plain_of(cmd)
+    old.pop("reward", None)  # what an edge without the field sends
+    assert decode(Command, pack(old)).reward is None
+    nav = dict(progress=42.0, arrival=0.0, obstacle=-80.0, laser=-3.0, linear=-2.0, angular=0.0)
+    good = StepReward(tick=cmd.h.tick, **nav, omega=0.8, phi=-0.4, network=0.4, total=sum(nav.values()) + 0.4)
+    with_reward = msgspec.structs.replace(cmd, reward=good)
+    assert decode(Command, encode(with_reward), robot_id="r0").reward == good
+    doc = plain_of(with_reward)
+    doc["reward"]["tick"] = cmd.h.tick + 1
+    expect_error(Command, pack(doc), "reward.tick", f"reward of tick {cmd.h.tick + 1} in a message of tick")
+    doc = plain_of(with_reward)
+    doc["reward"]["total"] += 1.0
+    expect_error(Command, pack(doc), "reward.total", "is not the sum of its terms")
+    for bad in (math.nan, 1e9, "1.0"):
+        doc = plain_of(with_reward)
+        doc["reward"]["progress"] = bad
+        expect_error(Command, pack(doc), "reward.progress")
+    doc = plain_of(with_reward)
+    del doc["reward"]["laser"]
+    expect_error(Command, pack(doc), "reward", "laser")
 
 
 @settings(max_examples=300, deadline=None)

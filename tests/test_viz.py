@@ -23,6 +23,7 @@ from proto.messages import (
     LinkState,
     Obstacle,
     RobotTruth,
+    StepReward,
     Uplink,
     WorldLayout,
     float32_bin,
@@ -123,7 +124,15 @@ def recording(s2, tmp_path_factory):
     lg.log(WorldLayout(h=st["world"].header(4), revision=1, obstacles=[moved], cause="move A"))
     lg.log(EdgeEvent(h=st["edge"].header(4, "event"), kind="similarity", similarity=0.6))
     lg.log(EdgeEvent(h=st["edge"].header(4, "event"), kind="trigger", similarity=0.6, text="retrain"))
-    lg.log(EdgeEvent(h=st["edge"].header(5, "event"), kind="info", robot_id="r0", values={"reward": -3.5}))
+    # the edge's step reward of tick 5 rides in its command for tick 6 (Command.reward)
+    terms = dict(progress=42.0, arrival=100.0, obstacle=-80.0, laser=-60.0, linear=-2.0, angular=0.0)
+    reward = StepReward(tick=5, **terms, omega=0.5, phi=0.0, network=0.5, total=sum(terms.values()) + 0.5)
+    lg.log(
+        Command(
+            h=st["edge"].header(5, "cmd"), robot_id="r0", lv_mps=0.0, av_radps=0.0, ap_id="ap2", for_tick=6,
+            reward=reward,
+        )
+    )  # fmt: skip
     for t in (3, 3):
         lg.log(EdgeEvent(h=st["edge"].header(t, "event"), kind="frame_dropped", robot_id="r0", text="outage"))
     lg.log_error("malformed frame on darwin/vt/robot/r0/truth: test", tick=5)
@@ -148,8 +157,8 @@ def test_link_outage_flag_and_snr_per_ap(recording):
     assert rows["links/r0/outage"].series() == {1: 0.0, 2: 0.0, 3: 1.0, 4: 0.0, 5: 0.0}
     assert rows["links/r0/snr/ap1"].series() == pytest.approx({t: 20.0 - t for t in range(1, 6)})
     assert rows["links/r0/snr/ap2"].series() == pytest.approx({t: 5.0 + t for t in range(1, 6)})
-    # ap2 is the scenario's second AP: from the command of tick 2 and the Association of tick 3
-    assert rows["links/r0/assoc"].series() == {2: 2.0, 3: 2.0}
+    # ap2 is the scenario's second AP: from the commands of ticks 2 and 5 and the Association of 3
+    assert rows["links/r0/assoc"].series() == {2: 2.0, 3: 2.0, 5: 2.0}
     assert rows["links/r0/cmd"].at(2, "Scalars:scalars") == pytest.approx([0.2, -0.1])
     # The gate's drops are a running count per robot, not 1 text line per frame.
     assert rows["links/r0/dropped"].values["Scalars:scalars"] == [[1.0], [2.0]]
@@ -193,7 +202,18 @@ def test_edge_series_text_log_and_fleet_stats(recording):
     rows, lg, _ = recording
     assert rows["edge/similarity"].series() == {4: pytest.approx(0.6)}
     assert rows["edge/trigger"].series() == {4: 1.0}  # similarity event logs 0, the trigger 1 after
-    assert rows["edge/reward/r0"].series() == {5: -3.5}
+    assert rows["edge/reward/r0"].series() == {5: 0.5}
+    # the terms as one multi-series entity, in paths.REWARD_TERMS order
+    assert rows["edge/reward_terms/r0"].at(5, "Scalars:scalars") == [
+        42.0,
+        100.0,
+        -80.0,
+        -60.0,
+        -2.0,
+        0.0,
+        0.5,
+    ]
+    assert rows["stats/avg_reward"].series()[5] == 0.5  # the arrival step's reward ends the trial
     assert rows["edge/steps/r0"].series() == {5: 5.0}  # truths at ticks 1..5, reached at 5
     assert rows["stats/collisions"].series()[5] == 1.0
     assert rows["stats/avg_steps"].series()[5] == 5.0
@@ -435,53 +455,6 @@ def test_sink_refuses_bad_arguments_with_clear_errors(children):
     for proc, (argv, _, code, needle) in zip(procs, cases, strict=True):
         assert proc.wait(timeout=60) == code, (argv, proc.stderr.read())
         assert needle in proc.stderr.read(), argv
-
-
-# -- the reward the sink computes (Eq. 6-10 through edge.reward) ------------------------------------
-
-
-def test_reward_tracker_scores_each_complete_tick_in_any_order(s2):
-    from edge.reward import reward_terms
-    from edge.state import pool_laser
-    from scenarios.rerun.sink import RewardTracker
-
-    got: list[tuple[str, int, float]] = []
-    tracker = RewardTracker(s2, lambda rid, tick, f: got.append((rid, tick, f)))
-    st = {s: Stamper(RUN, s, boot=1) for s in ("r0", "ap1", "ap2")}
-    ranges = np.full(360, 3.5)
-    ranges[10] = 0.4  # one obstacle 0.4 m away
-    depth = np.full(1920, 100.0)
-    # r0 starts at (0, 0) with target (2, 0): x = 0.1 t moves 0.1 m closer each tick.
-    for t, ap in ((1, "ap1"), (2, "ap1"), (3, "ap2")):
-        frames = [
-            link(st["ap1"], t, 18.0, outage=False),
-            link(st["ap2"], t, 22.0, outage=False, ap_id="ap2"),
-            uplink(st["r0"], t, ranges, depth),
-            truth(st["r0"], t, 0.1 * t, y_m=0.0, ap_id=ap),
-        ]
-        for f in frames[::-1] if t == 2 else frames:  # tick 2 arrives truth first
-            tracker.observe(f)
-    assert [(rid, tick) for rid, tick, _ in got] == [("r0", 2), ("r0", 3)]  # tick 1 has no previous
-    laser_unit = pool_laser(np.asarray(np.float32(ranges), dtype=np.float64)) / 3.5
-    expect2 = reward_terms(
-        prev_dist_m=1.9, dist_m=1.8, arrived=False, min_laser_m=float(np.float32(0.4)), laser_unit=laser_unit,
-        lv_mps=0.2, av_radps=0.0, assoc_snr_db=18.0, max_snr_db=22.0, handover=False,
-        omega=s2.reward.omega, kappa=s2.reward.kappa,
-    )  # fmt: skip
-    assert got[0][2] == pytest.approx(expect2.total, rel=1e-6)
-    # Tick 3: the radio moved to ap2: Omega is ap2's SNR and Phi (Eq. 10) = -kappa/2 * unit(max SNR).
-    expect3 = reward_terms(
-        prev_dist_m=1.8, dist_m=1.7, arrived=False, min_laser_m=float(np.float32(0.4)), laser_unit=laser_unit,
-        lv_mps=0.2, av_radps=0.0, assoc_snr_db=22.0, max_snr_db=22.0, handover=True,
-        omega=s2.reward.omega, kappa=s2.reward.kappa,
-    )  # fmt: skip
-    assert expect3.phi < 0
-    assert got[1][2] == pytest.approx(expect3.total, rel=1e-6)
-    # A tick missing one AP's link state is not scored.
-    tracker.observe(truth(st["r0"], 4, 0.4, y_m=0.0, ap_id="ap2"))
-    tracker.observe(uplink(st["r0"], 4, ranges, depth))
-    tracker.observe(link(st["ap1"], 4, 18.0, outage=False))
-    assert len(got) == 2 and tracker.scored == 2
 
 
 def test_recorder_counts_seq_gaps_and_malformed_frames(s2):

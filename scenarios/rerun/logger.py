@@ -33,6 +33,7 @@ from proto.messages import (
     LinkState,
     Obstacle,
     RobotTruth,
+    StepReward,
     Uplink,
     WorldLayout,
     WorldOpReply,
@@ -42,6 +43,7 @@ from scenarios.rerun.paths import (
     LOG_ERRORS,
     LOG_EVENTS,
     LOG_WORLD,
+    REWARD_TERMS,
     SIM_TIME,
     TICK,
     edge_path,
@@ -413,6 +415,8 @@ class VizLogger:
         self._scalar(link_path(rid, "assoc"), float(self.scene.ap_index(msg.ap_id)))
         if msg.stop:
             self.rec.log(LOG_EVENTS, rr.TextLog(f"{rid}: stop command for tick {msg.for_tick}", level="WARN"))
+        if msg.reward is not None:  # last: it moves the time cursor to the reward's tick
+            self._reward(rid, msg.reward)
 
     def _link(self, msg: LinkState) -> None:
         rid = msg.robot_id
@@ -468,8 +472,6 @@ class VizLogger:
             self._scalar(edge_path("trigger"), 1.0)
         elif msg.kind in ("similarity", "twin_instance") and msg.similarity is not None:
             self._scalar(edge_path("trigger"), 0.0)
-        if "reward" in msg.values and msg.robot_id:
-            self.log_reward(msg.robot_id, msg.h.tick, msg.values["reward"])
         if msg.kind in ("frame_dropped", "frame_delayed") and msg.robot_id:
             st = self._robot(msg.robot_id)
             if msg.kind == "frame_dropped":
@@ -492,20 +494,20 @@ class VizLogger:
             parts.append(msg.text)
         rec.log(LOG_ERRORS if msg.kind == "error" else LOG_EVENTS, rr.TextLog(": ".join(parts), level=level))
 
-    def log_reward(self, robot_id: str, tick: int, reward: float) -> None:
-        """One step's reward f (Eq. 6) for a robot at `tick`; summed per trial for stats/avg_reward.
-        The sink computes it from what crossed the network (scenarios.rerun_sink.RewardTracker)."""
-        if not math.isfinite(reward):
-            self.log_error(f"{robot_id}: non-finite reward {reward} at tick {tick} not plotted", tick)
-            return
-        self._at(tick)
-        self._scalar(edge_path("reward", robot_id), float(reward))
-        st = self._robot(robot_id)
-        if st.reached and tick == st.reached_tick:
-            self.stats.reward_done += float(reward)  # the arrival step belongs to the ended trial
-            self._stats_tick = max(self._stats_tick, tick)
+    def _reward(self, rid: str, r: StepReward) -> None:
+        """The step reward f (Eq. 6) the edge computed for the step that ended at `r.tick`, and its
+        terms; summed per trial for stats/avg_reward. The sink computes no reward of its own."""
+        self._at(r.tick)
+        self._scalar(edge_path("reward", rid), r.total)
+        terms = edge_path("reward_terms", rid)
+        self._static_once(terms, rr.SeriesLines(names=list(REWARD_TERMS)))  # series names, once
+        self._scalar(terms, [getattr(r, t) for t in REWARD_TERMS])
+        st = self._robot(rid)
+        if st.reached and r.tick == st.reached_tick:
+            self.stats.reward_done += r.total  # the arrival step belongs to the ended trial
+            self._stats_tick = max(self._stats_tick, r.tick)
         else:
-            st.reward_sum += float(reward)
+            st.reward_sum += r.total
 
     def _log_boxes(self, source: str, obstacles: Iterable[Obstacle], on_screen: set[str]) -> None:
         """Each box on its own entity (so one can be selected and followed); vanished ones cleared.

@@ -58,7 +58,10 @@ def link_path(robot_id: str, part: str, ap_id: str | None = None) -> str:
 
 # pose_error / odom_error: per robot, the distance (m) of the edge's corrected pose / the robot's
 # odometry pose from the truth of the same tick (the sink has the truth; the edge never does)
-EDGE_SERIES = ("similarity", "trigger", "reward", "steps", "pose_error", "odom_error")
+# reward: the step reward f (Eq. 6) the edge publishes in `Command.reward`; reward_terms: its terms
+EDGE_SERIES = ("similarity", "trigger", "reward", "reward_terms", "steps", "pose_error", "odom_error")
+# the series of edge/reward_terms/<rid>, fields of proto.messages.StepReward (Table 3, Eq. 6-10)
+REWARD_TERMS = ("progress", "arrival", "obstacle", "laser", "linear", "angular", "network")
 
 
 def edge_path(name: str, robot_id: str | None = None) -> str:

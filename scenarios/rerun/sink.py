@@ -19,14 +19,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import zenoh
 
-from edge.reward import reward_terms
-from edge.state import pool_laser
 from proto import keys, runtime
 from proto.codec import ProtoError, decode_any
-from proto.messages import Clock, LinkBatch, LinkState, RobotTruth, Uplink, WorldLayout
+from proto.messages import Clock, LinkBatch, WorldLayout
 from proto.stamp import LayoutRevisions, clock_tick_window, tick_window
 from scenarios.rerun.blueprint import default_blueprint
 from scenarios.rerun.logger import VizLogger
@@ -86,90 +83,14 @@ def scene_and_heatmap(cfg: SinkConfig, log) -> tuple[Scenario, SceneInfo, tuple 
     return sc, scene, heat
 
 
-class RewardTracker:
-    """The step reward f of Eq. 6 (Table 3 navigation terms + omega * (Omega + Phi), Eq. 7-10) for
-    each robot and tick, from the frames that crossed the network, with `edge.reward.reward_terms`
-    (the function the training environment uses). A tick is scored once the robot's truth, its
-    uplink (laser) and a link state from every AP have arrived, in any order.
-
-    Inputs as in edge/env.py: distance to target from the true pose, executed velocities from the
-    truth, min laser and the 16 pooled sectors from the uplink, the associated AP's SNR and the
-    best SNR from the link states, and handover = the radio's AP changed since the last tick."""
-
-    KEEP_TICKS = 50  # a tick still incomplete this far behind the newest is given up
-
-    def __init__(self, sc: Scenario, on_reward):
-        self.sc = sc
-        self.ap_ids = tuple(a.id for a in sc.aps)
-        self.on_reward = on_reward
-        self.targets = {r.id: (r.target.x_m, r.target.y_m) for r in sc.robots}
-        self._pending: dict[tuple[str, int], dict] = {}
-        self._prev: dict[str, tuple[int, float, str]] = {}  # rid -> (tick, dist_m, ap_id)
-        self.scored = 0
-        self.given_up = 0
-
-    def observe(self, msg) -> None:
-        if isinstance(msg, RobotTruth):
-            part, rid, value = "truth", msg.robot_id, msg
-        elif isinstance(msg, Uplink):
-            part, rid, value = "uplink", msg.robot_id, msg
-        elif isinstance(msg, LinkState):
-            part, rid, value = f"link/{msg.ap_id}", msg.robot_id, msg.snr_db
-        else:
-            return
-        if rid not in self.targets:
-            return
-        key = (rid, msg.h.tick)
-        entry = self._pending.setdefault(key, {})
-        entry[part] = value
-        if "truth" in entry and "uplink" in entry and all(f"link/{a}" in entry for a in self.ap_ids):
-            del self._pending[key]
-            self._score(rid, msg.h.tick, entry)
-        if len(self._pending) > 64 * max(1, len(self.targets)):
-            newest = max(t for _, t in self._pending)
-            for k in [k for k in self._pending if k[1] < newest - self.KEEP_TICKS]:
-                del self._pending[k]
-                self.given_up += 1
-
-    def _score(self, rid: str, tick: int, entry: dict) -> None:
-        truth, up = entry["truth"], entry["uplink"]
-        tx, ty = self.targets[rid]
-        dist_m = float(np.hypot(truth.x_m - tx, truth.y_m - ty))
-        prev = self._prev.get(rid)
-        self._prev[rid] = (tick, dist_m, truth.ap_id)
-        if prev is None or prev[0] >= tick:
-            return  # the first tick of a robot has no previous distance: no progress term yet
-        laser = up.laser_m()
-        if laser.size != 360:
-            return  # the state and reward are defined on the LDS-01's 360 rays
-        snr = {a: entry[f"link/{a}"] for a in self.ap_ids}
-        terms = reward_terms(
-            prev_dist_m=prev[1],
-            dist_m=dist_m,
-            arrived=truth.reached,
-            min_laser_m=float(laser.min()),
-            laser_unit=pool_laser(laser) / 3.5,
-            lv_mps=truth.lv_mps,
-            av_radps=truth.av_radps,
-            assoc_snr_db=float(snr.get(truth.ap_id, 0.0)),
-            max_snr_db=float(max(snr.values())),
-            handover=bool(prev[2] and truth.ap_id and prev[2] != truth.ap_id),
-            omega=self.sc.reward.omega,
-            kappa=self.sc.reward.kappa,
-        )
-        self.scored += 1
-        self.on_reward(rid, tick, terms.total)
-
-
 class Recorder:
     """Key + payload -> strict decode -> VizLogger; malformed frames counted and logged, never raised.
 
     Kept apart from the subscriptions so that benchmarks and tests can feed it frames directly."""
 
-    def __init__(self, logger: VizLogger, log, rewards: RewardTracker | None = None):
+    def __init__(self, logger: VizLogger, log):
         self.viz = logger
         self.log = log
-        self.rewards = rewards
         self.stats = SinkStats()
         self._last_seq: dict[str, tuple[int, int]] = {}
         self.rejects = runtime.Rejects()  # by (key kind, reason), reported at exit
@@ -215,8 +136,6 @@ class Recorder:
             # an AP's batch is logged as the link states it carries, one by one
             for item in msg.states() if isinstance(msg, LinkBatch) else (msg,):
                 self.viz.log(item)
-                if self.rewards is not None:
-                    self.rewards.observe(item)
         except Exception as exc:  # noqa: BLE001 - a logging failure is reported, not fatal
             self._malformed(key, f"could not log {type(msg).__name__}: {type(exc).__name__}: {exc}")
 
@@ -318,7 +237,7 @@ def main_config(cfg: SinkConfig, stop: threading.Event, log) -> int:
         logger = VizLogger(rec, scene)
         logger.log_scene(heat, sc.rf.outage_db)
         with runtime.open_session(cfg.zenoh) as session:
-            recorder = Recorder(logger, log, RewardTracker(sc, logger.log_reward))
+            recorder = Recorder(logger, log)
             sink = Sink(session, cfg.run, recorder)
             token = runtime.declare_alive(session, cfg.run, "sink", "rerun")
             try:
