@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from scenarios.rerun import geometry, paths, recording, render, stats, viewer
+from scenarios.rerun import columns, geometry, paths, recording, render, stats, viewer
 from twin.scenario import load_scenario, with_robot_count
 
 
@@ -60,6 +60,25 @@ def test_recording_sinks_and_one_recording_id_per_run(tmp_path):
     assert recording.build_sinks(None) == []
     a, b = recording.new_recording("runA"), recording.new_recording("runA")
     assert a.get_recording_id() == b.get_recording_id() != recording.new_recording("runB").get_recording_id()
+
+
+def test_column_buffer_sends_each_entity_in_one_batch(tmp_path):
+    buf = columns.ColumnBuffer(dt_s=0.1)
+    assert not buf.due(100)  # nothing buffered
+    for t in (3, 4, 5):
+        buf.scalar("edge/similarity", t, 0.9 - 0.1 * t)
+        buf.row("world/robots/r0/pose", t, np.array([[0.1 * t, 0.0]]), np.array([0xFF0000FF], np.uint32))
+    assert buf.due(3 + columns.FLUSH_TICKS)  # a batch is full after FLUSH_TICKS ticks
+    out = tmp_path / "cols.rrd"
+    rec = recording.new_recording("cols")
+    rec.save(str(out))
+    buf.flush(rec)
+    assert not buf.due(100)  # emptied
+    rec.flush()
+    rec.disconnect()
+    rows = recording.read_rrd(out)
+    assert rows["edge/similarity"].series() == pytest.approx({3: 0.6, 4: 0.5, 5: 0.4})
+    assert rows["world/robots/r0/pose"].at(5, "Points2D:positions") == [pytest.approx([0.5, 0.0])]
 
 
 def test_fleet_trials_count_the_finished_and_the_running():

@@ -5,20 +5,15 @@ recording shows exactly the frames the edge could have seen. Everything takes a
 `rr.RecordingStream` explicitly (no global recording), so a test or a benchmark can own its stream.
 
 Cost: every SDK call (`rr.log`, `rr.send_columns`) costs ~60-300 µs on the shared test machine,
-so the logger buffers time series, poses and sensor hits and sends them in columns (FLUSH_TICKS,
-FLUSH_WALL_S), logs constant components static once and skips unchanged boxes
+so the logger buffers time series, poses and sensor hits and sends them in columns
+(`columns.ColumnBuffer`), logs constant components static once and skips unchanged boxes
 (benchmarks/bench_viz.py). It also caches the time cursor: log through it, not around it.
-
-This file is ~500 lines: it is one class, one handler per message type, and splitting the
-handlers from the buffers they fill would only add indirection.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Iterable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -38,14 +33,13 @@ from proto.messages import (
     WorldLayout,
     WorldOpReply,
 )
+from scenarios.rerun.columns import ColumnBuffer
 from scenarios.rerun.geometry import camera_points, laser_points
 from scenarios.rerun.paths import (
     LOG_ERRORS,
     LOG_EVENTS,
     LOG_WORLD,
     REWARD_TERMS,
-    SIM_TIME,
-    TICK,
     edge_path,
     link_path,
     obstacle_path,
@@ -68,24 +62,8 @@ from scenarios.rerun.stats import FleetStats, RobotTrack
 
 PATH_MAX_POINTS = 1000  # older points are thinned by 2 when full
 PATH_MIN_STEP_M = 0.02  # ~one tick at lv_max (0.22 m/s * 0.1 s): no duplicate points when parked
-# Time series, poses and sensor hits are buffered and sent in columns (rr.send_columns): one SDK
-# call per entity per batch instead of one per message. A batch goes out after 10 ticks (1 s of
-# sim time) or 0.1 s of wall time, whichever comes first: a lockstep run batches 10 ticks, a live
-# run at 10 Hz is drawn within ~0.1 s.
-FLUSH_TICKS = 10
 TRUTH_TICKS_KEPT = 64  # per robot, for the pose error of estimates that arrive a few ticks late
-FLUSH_WALL_S = 0.1
 PATH_EVERY_TICKS = 5  # the whole strip is re-logged, so not every tick (the .rrd would grow as n^2)
-
-
-@dataclass
-class _Rows:
-    """Buffered rows of one Points2D (+ Arrows2D) entity: per tick, its points and one colour."""
-
-    ticks: list[int] = field(default_factory=list)
-    positions: list[np.ndarray] = field(default_factory=list)
-    colors: list[int] = field(default_factory=list)
-    vectors: list[np.ndarray] = field(default_factory=list)
 
 
 class VizLogger:
@@ -94,7 +72,7 @@ class VizLogger:
     One instance per recording, used from one thread (rerun's time cursor is per thread). It keeps
     the small state that a picture needs: each robot's path, the last odometry pose for the laser,
     which twin boxes and true boxes are on screen (so removed ones are cleared), and the running
-    statistics. Rows are buffered (FLUSH_TICKS): call `finish()` before flushing or closing the
+    statistics. Rows are buffered (`columns.ColumnBuffer`): call `finish()` before flushing or closing the
     recording, or the last batch is lost.
     """
 
@@ -111,10 +89,7 @@ class VizLogger:
         self._time_tick = -1
         self._stats_tick = -1  # tick of the statistics not yet logged (-1: none pending)
         self._cmd_named: set[str] = set()
-        self._series: dict[str, tuple[list[int], list]] = {}
-        self._rows: dict[str, _Rows] = {}
-        self._buf_first_tick: int | None = None
-        self._buf_first_wall = 0.0
+        self._columns = ColumnBuffer(scene.dt_s)
         self._static_done: set[str] = set()
         self._colors = {rid: packed(robot_rgb(rid, scene)) for rid in (r.id for r in scene.robots)}
 
@@ -157,10 +132,7 @@ class VizLogger:
         tick = msg.h.tick
         if 0 <= self._stats_tick < tick:
             self.flush_stats()  # the statistics of a tick, once, when the next tick begins
-        if self._buf_first_tick is not None and (
-            tick - self._buf_first_tick >= FLUSH_TICKS
-            or time.monotonic() - self._buf_first_wall >= FLUSH_WALL_S
-        ):
+        if self._columns.due(tick):
             self.flush_buffers()
         self._at(tick)
         handler(self, msg)
@@ -178,32 +150,15 @@ class VizLogger:
                 self.rec.log(path, rr.LineStrips2D([st.path], colors=self._color(rid), radii=0.01))
                 st.path_dirty, st.path_logged_tick = False, st.last_tick
 
-    def _buffered(self) -> None:
-        if self._buf_first_tick is None:
-            self._buf_first_tick = self._time_tick
-            self._buf_first_wall = time.monotonic()
-
     def _scalar(self, path: str, value: float | list[float]) -> None:
-        """A time-series point at the current tick (buffered, see FLUSH_TICKS)."""
-        ticks, values = self._series.setdefault(path, ([], []))
-        ticks.append(self._time_tick)
-        values.append(value)
-        self._buffered()
+        """A time-series point at the current tick (buffered, see columns.FLUSH_TICKS)."""
+        self._columns.scalar(path, self._time_tick, value)
 
     def _row(
         self, path: str, positions: np.ndarray, color: np.ndarray, vectors: np.ndarray | None = None
     ) -> None:
-        """One tick's points (and heading arrows) of an entity (buffered, see FLUSH_TICKS); an
-        empty `positions` clears what the entity showed."""
-        rows = self._rows.get(path)
-        if rows is None:
-            rows = self._rows[path] = _Rows()
-        rows.ticks.append(self._time_tick)
-        rows.positions.append(positions)
-        rows.colors.append(int(color[0]))
-        if vectors is not None:
-            rows.vectors.append(vectors)
-        self._buffered()
+        """One tick's points (and heading arrows) of an entity at the current tick (buffered)."""
+        self._columns.row(path, self._time_tick, positions, color, vectors)
 
     def _static_once(self, path: str, *archetypes: Any) -> None:
         """Components that never change (radius, label, draw order), logged static the first time."""
@@ -213,42 +168,12 @@ class VizLogger:
 
     def flush_due(self) -> None:
         """Flush the buffers if their wall-clock deadline passed (the sink calls it when idle)."""
-        if self._buf_first_tick is not None and time.monotonic() - self._buf_first_wall >= FLUSH_WALL_S:
+        if self._columns.due():
             self.flush_buffers()
 
     def flush_buffers(self) -> None:
         """Send every buffered time-series point, pose and sensor row as columns."""
-        dt_s = self.scene.dt_s
-        for path, (ticks, values) in self._series.items():
-            t = np.asarray(ticks, dtype=np.int64)
-            v = np.asarray(values, dtype=np.float64)
-            if v.ndim == 1:
-                cols = rr.Scalars.columns(scalars=v)
-            else:
-                cols = rr.Scalars.columns(scalars=v.ravel()).partition([v.shape[1]] * v.shape[0])
-            index = [rr.TimeColumn(TICK, sequence=t), rr.TimeColumn(SIM_TIME, duration=t * dt_s)]
-            self.rec.send_columns(path, indexes=index, columns=cols)
-        for path, rows in self._rows.items():
-            t = np.asarray(rows.ticks, dtype=np.int64)
-            lengths = [len(p) for p in rows.positions]
-            pos = np.concatenate(rows.positions) if sum(lengths) else np.zeros((0, 2))
-            colors = np.asarray(rows.colors, dtype=np.uint32)
-            cols = [
-                *rr.Points2D.columns(positions=pos).partition(lengths),
-                *rr.Points2D.columns(colors=colors),
-            ]
-            if rows.vectors:
-                cols += [
-                    *rr.Arrows2D.columns(origins=pos, vectors=np.concatenate(rows.vectors)).partition(
-                        lengths
-                    ),
-                    *rr.Arrows2D.columns(colors=colors),
-                ]
-            index = [rr.TimeColumn(TICK, sequence=t), rr.TimeColumn(SIM_TIME, duration=t * dt_s)]
-            self.rec.send_columns(path, indexes=index, columns=cols)
-        self._series.clear()
-        self._rows.clear()
-        self._buf_first_tick = None
+        self._columns.flush(self.rec)
 
     def _at(self, tick: int) -> None:
         if tick != self._time_tick:
