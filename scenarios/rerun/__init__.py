@@ -8,6 +8,7 @@ recording on the sim-tick timeline (docs/rerun.md). No other process talks to Re
 - `geometry`: sensor frames -> world points (pure)
 - `blueprint`: the one default blueprint
 - `stats`: per-robot and fleet running totals (Tables 5 and 6 quantities)
+- `columns`: rows buffered per entity and sent in columns
 - `logger`: decoded messages -> archetypes (`VizLogger`)
 - `recording`: the run's recording stream, its sinks, reading an .rrd back
 - `viewer`: starting and stopping a Rerun viewer on 127.0.0.1
