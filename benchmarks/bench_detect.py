@@ -11,7 +11,16 @@ The machine is shared, so two figures are printed for the fused frame: the best 
 all frames (CPU time), and the mean over frames of each frame's fastest of 30 runs (wall time),
 which stays close to the idle figure under load. The load average is printed beside them.
 
-    .venv/bin/python benchmarks/bench_detect.py [--frames N] [--json OUT]
+`--part paths` times the two implementations that twin.detect keeps of one step side by side, on
+every call that the golden record's 309 frozen frames (S1-S4 and the warehouse, 0-3 cm noise, as
+the edge calls Module 1) make: the box merge (`twin.detect.merge`: a Python sweep and a numpy
+version, switching at 48 pieces) and the improved box's face finding (`twin.detect.boxes_improved`:
+plain floats and numpy, switching above 80 points). Per bin of pieces (points): each call's
+fastest of 5, both implementations, and what one implementation alone would cost per frame; then
+the fused frame along fig9 (as above) with each switch as shipped or moved to one side. Both
+implementations give identical results on every call (checked), so the choice is speed alone.
+
+    .venv/bin/python benchmarks/bench_detect.py [--part timings|paths|all] [--frames N] [--json OUT]
 """
 
 from __future__ import annotations
@@ -33,9 +42,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from scenarios.experiments.fig9 import fig9_trajectory  # noqa: E402
 from twin.detect import (  # noqa: E402
     StaticMap,
+    boxes_improved,
     detect_camera,
     detect_frame,
     detect_laser,
+    grouping,
+    merge,
     params_for,
     walls_array,
 )
@@ -46,7 +58,7 @@ from twin.similarity import Trigger, similarity  # noqa: E402
 from twin.twin_instance import RobotFrame, TwinInstance, observe, update  # noqa: E402
 
 PAPER_MS = 1.0  # Sec. 5.3: ~1 ms per frame
-TARGET_MS = 0.2  # issue 5
+TARGET_MS = 0.2  # our goal for laser + camera, 5x under the paper's ~1 ms
 
 
 def python_paper_laser(x: float, y: float, yaw: float, ranges: list[float], walls: list[tuple], tol: float):
@@ -118,32 +130,217 @@ def per_frame_min_ms(fn: Callable[[int], object], n: int, repeat: int = 30) -> f
     return 1000.0 * sum(best) / n
 
 
+def fig9_frames(n_frames: int):
+    """S2's scene, Module 1's inputs as the edge has them, and n_frames noisy frames along fig9.
+
+    Returns (scene segments, params_for(S2), walls (N, 4), StaticMap, poses, (laser, camera) frames).
+    """
+    sc = load_scenario("s2")
+    params = params_for(sc)  # as the edge calls Module 1
+    walls_np = walls_array(sc.map.all_walls())
+    segs = PreparedSegments(scene_segments(sc.map.all_walls(), sc.obstacles))
+    rig = SensorRig(1920)
+    rng = np.random.default_rng(0)
+    traj = fig9_trajectory(0.05)
+    poses = [traj[int(i * (len(traj) - 1) / max(n_frames - 1, 1))] for i in range(n_frames)]
+    frames = [scan(*p, segs, None, rig, laser_noise_m=0.01, camera_noise_m=0.01, rng=rng) for p in poses]
+    return segs, params, walls_np, StaticMap(walls_np), poses, frames
+
+
+def call_min_us(fn: Callable[..., object], args: tuple, repeat: int = 5) -> float:
+    """The fastest of `repeat` calls fn(*args), microseconds of wall time."""
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn(*args)
+        best = min(best, time.perf_counter() - t0)
+    return 1e6 * best
+
+
+def _record_golden_calls() -> tuple[int, float, list[tuple], list[tuple]]:
+    """Run detect_frame on the golden record's frames; the arguments of every merge and face call.
+
+    Returns (frames, mean fused frame us (each frame's fastest of 5), merge calls, face calls).
+    """
+    from tests.test_detect_golden import frozen_cases
+
+    cases = frozen_cases()
+    maps = {}
+    for c in cases:
+        if c.scenario not in maps:
+            sc = load_scenario(c.scenario)
+            maps[c.scenario] = (StaticMap(walls_array(sc.map.all_walls())), params_for(sc))
+
+    def frame(c) -> object:
+        walls, params = maps[c.scenario]
+        kw = {"params": params, "exclude_circles": c.circles, "angles_rad": c.angles_rad}
+        return detect_frame(c.x_m, c.y_m, c.yaw_rad, c.laser_m, c.camera_m, walls, **kw)
+
+    frame_us = sum(call_min_us(frame, (c,)) for c in cases) / len(cases)
+    merges: list[tuple] = []
+    faces: list[tuple] = []
+    merge_fn, few_fn, many_fn = grouping._merge_boxes, boxes_improved._faces_few, boxes_improved._faces_many
+
+    def rec(calls: list[tuple], fn: Callable[..., object]) -> Callable[..., object]:
+        def wrapped(*a: object) -> object:
+            calls.append(a)
+            return fn(*a)
+
+        return wrapped
+
+    grouping._merge_boxes = rec(merges, merge_fn)
+    boxes_improved._faces_few = rec(faces, few_fn)
+    boxes_improved._faces_many = rec(faces, many_fn)
+    try:
+        for c in cases:
+            frame(c)
+    finally:
+        grouping._merge_boxes, boxes_improved._faces_few, boxes_improved._faces_many = (
+            merge_fn,
+            few_fn,
+            many_fn,
+        )
+    return len(cases), frame_us, merges, faces
+
+
+def _side_by_side(
+    title: str,
+    calls: list[tuple],
+    size_of: Callable[[tuple], int],
+    bins: list[tuple[int, int]],
+    impls: dict[str, Callable[..., object]],
+    shipped: Callable[[int], str],
+    n_frames: int,
+    frame_us: float,
+) -> dict[str, object]:
+    """Time every implementation on every call, per bin of sizes; print one row per bin."""
+    names = list(impls)
+    for a in calls:  # identical results, so keeping one could not change an output
+        first = impls[names[0]](*a)
+        for nm in names[1:]:
+            other = impls[nm](*a)
+            assert repr(other) == repr(first), (title, nm, size_of(a))
+    us = {nm: [call_min_us(fn, a) for a in calls] for nm, fn in impls.items()}
+    print(f"{title}: {len(calls)} calls on {n_frames} frames; us per call, each call's fastest of 5")
+    print(f"  {'size':>9} {'calls':>6} " + " ".join(f"{nm:>10}" for nm in names) + "   faster")
+    rows = []
+    for lo, hi in bins:
+        sel = [i for i, a in enumerate(calls) if lo <= size_of(a) <= hi]
+        if not sel:
+            continue
+        mean = {nm: sum(us[nm][i] for i in sel) / len(sel) for nm in names}
+        best = min(names, key=lambda nm: mean[nm])
+        worst = max(names, key=lambda nm: mean[nm])
+        ratio = mean[worst] / mean[best]
+        label = f"{lo}-{hi}" if hi != lo else f"{lo}"
+        print(
+            f"  {label:>9} {len(sel):>6} "
+            + " ".join(f"{mean[nm]:10.1f}" for nm in names)
+            + f"   {best} {ratio:.1f}x"
+        )
+        rows.append({"size": label, "calls": len(sel), **{f"{nm}_us": round(mean[nm], 2) for nm in names}})
+    total = {nm: sum(v) / n_frames for nm, v in us.items()}
+    total["shipped"] = sum(us[shipped(size_of(a))][i] for i, a in enumerate(calls)) / n_frames
+    print(
+        f"  per frame (mean fused frame {frame_us:.0f} us): "
+        + ", ".join(f"{nm} alone {total[nm]:.0f} us" for nm in names)
+        + f", shipped switch {total['shipped']:.0f} us"
+    )
+    return {"rows": rows, "per_frame_us": {k: round(v, 1) for k, v in total.items()}}
+
+
+def _fused_with_each_switch(n_frames: int) -> dict[str, float]:
+    """The fused frame along fig9 (as `timings`), with each step's switch as shipped or moved to one side.
+
+    Each frame's fastest of 30 runs per variant, the variants interleaved run by run, so that load
+    falls on all of them alike. Moving a switch changes no output, only which implementation runs.
+    """
+    _, params, _, walls, poses, frames = fig9_frames(n_frames)
+    variants = {  # (merge: numpy from this many pieces, faces: plain floats up to this many points)
+        "shipped": (merge._MERGE_NUMPY_MIN, boxes_improved._FACES_FEW_MAX),
+        "merge numpy from 3": (3, boxes_improved._FACES_FEW_MAX),
+        "merge sweep only": (10**9, boxes_improved._FACES_FEW_MAX),
+        "faces numpy only": (merge._MERGE_NUMPY_MIN, 0),
+        "faces python only": (merge._MERGE_NUMPY_MIN, 10**9),
+    }
+    best = {v: [math.inf] * n_frames for v in variants}
+    shipped = variants["shipped"]
+    try:
+        for _ in range(30):
+            for v, (merge_min, faces_max) in variants.items():
+                merge._MERGE_NUMPY_MIN, boxes_improved._FACES_FEW_MAX = merge_min, faces_max
+                for i in range(n_frames):
+                    t0 = time.perf_counter()
+                    detect_frame(*poses[i], frames[i][0], frames[i][1], walls, params=params)
+                    best[v][i] = min(best[v][i], time.perf_counter() - t0)
+    finally:
+        merge._MERGE_NUMPY_MIN, boxes_improved._FACES_FEW_MAX = shipped
+    out = {v: 1e6 * sum(b) / n_frames for v, b in best.items()}
+    print(f"fused frame along fig9 ({n_frames} frames, 1 cm noise), us, each frame's fastest of 30:")
+    print("  " + ", ".join(f"{v} {us:.0f}" for v, us in out.items()))
+    return {v: round(us, 1) for v, us in out.items()}
+
+
+def paths(n_frames: int) -> dict[str, object]:
+    """The two implementations of the merge and of the face finding, side by side (module docstring)."""
+    n_frames_golden, frame_us, merges, faces = _record_golden_calls()
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"Two implementations per step, on the golden record's frames; load average {load}")
+    out: dict[str, object] = {"frames": n_frames_golden, "frame_fused_us": round(frame_us, 1)}
+    out["merge"] = _side_by_side(
+        "box merge (twin.detect.merge), size = pieces",
+        merges,
+        lambda a: len(a[0]),
+        [(2, 2), (3, 4), (5, 8), (9, 16), (17, 32), (33, 47), (48, 99), (100, 199), (200, 399), (400, 10**9)],
+        {"sweep": merge._merge_boxes_sweep, "numpy": merge._merge_boxes_numpy},
+        lambda n: "numpy" if n >= merge._MERGE_NUMPY_MIN else "sweep",
+        n_frames_golden,
+        frame_us,
+    )
+    out["faces"] = _side_by_side(
+        "face finding (twin.detect.boxes_improved), size = points",
+        faces,
+        lambda a: int(a[0].shape[0]),
+        [(1, 10), (11, 40), (41, 80), (81, 200), (201, 500), (501, 10**9)],
+        {"python": boxes_improved._faces_few, "numpy": boxes_improved._faces_many},
+        lambda n: "python" if n <= boxes_improved._FACES_FEW_MAX else "numpy",
+        n_frames_golden,
+        frame_us,
+    )
+    out["fused_fig9_us"] = _fused_with_each_switch(n_frames)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     print_machine()  # CPU, kernels and matmul paths first: the figures compare on one kind of CPU
     ap = argparse.ArgumentParser(description="Module 1/2 timings per frame")
+    ap.add_argument("--part", choices=("timings", "paths", "all"), default="all")
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     if args.frames < 1:
         print("bench_detect: --frames must be >= 1", file=sys.stderr)
         return 2
-    sc = load_scenario("s2")
-    params = params_for(sc)  # as the edge calls Module 1
-    walls_np = walls_array(sc.map.all_walls())
-    walls = StaticMap(walls_np)
-    segs = PreparedSegments(scene_segments(sc.map.all_walls(), sc.obstacles))
-    rig = SensorRig(1920)
-    rng = np.random.default_rng(0)
-    traj = fig9_trajectory(0.05)
-    poses = [traj[int(i * (len(traj) - 1) / max(args.frames - 1, 1))] for i in range(args.frames)]
-    frames = [scan(*p, segs, None, rig, laser_noise_m=0.01, camera_noise_m=0.01, rng=rng) for p in poses]
+    result: dict[str, object] = {}
+    if args.part in ("timings", "all"):
+        result.update(timings(args.frames))
+    if args.part in ("paths", "all"):
+        result["paths"] = paths(args.frames)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1), encoding="utf-8")
+    return 0
+
+
+def timings(n_frames: int) -> dict[str, float]:
+    """Module 1/2 per frame along the fig9 trajectory (module docstring)."""
+    segs, params, walls_np, walls, poses, frames = fig9_frames(n_frames)
     laser_lists = [f[0].tolist() for f in frames]
     wall_rows = [tuple(map(float, w)) for w in walls_np]
 
     # The plain version finds the same objects: every box it returns lies inside one of the
     # vectorised paper method's boxes (it splits a grazing face where the adaptive gap does not).
     for p in poses[:: max(1, len(poses) // 20)]:
-        clean = scan(*p, segs, None, rig)[0]
+        clean = scan(*p, segs, None, SensorRig(1920))[0]
         vec = detect_laser(*p, clean, walls, method="paper")
         for cx, cy, w, h in python_paper_laser(*p, clean.tolist(), wall_rows, 0.05):
             assert any(
@@ -209,11 +406,7 @@ def main(argv: list[str] | None = None) -> int:
         f"the paper's ~{PAPER_MS} ms; target <= {TARGET_MS} ms: "
         + ("met" if fused_ms <= TARGET_MS else "NOT met")
     )
-    if args.json:
-        Path(args.json).write_text(
-            json.dumps({**res, "speedup_vs_python": ratio}, indent=1), encoding="utf-8"
-        )
-    return 0
+    return {**res, "speedup_vs_python": ratio}
 
 
 if __name__ == "__main__":

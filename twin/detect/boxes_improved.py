@@ -68,45 +68,11 @@ def _box_improved(
     x0, x1, y0, y1 = bounds
     x_side = -1 if rx < x0 - tol else (1 if rx > x1 + tol else 0)  # -1: the west face faces the robot
     y_side = -1 if ry < y0 - tol else (1 if ry > y1 + tol else 0)
-    if xs.shape[0] <= _PY_FACES_MAX:
-        # Few points (the laser's objects): plain floats beat numpy's per-call cost; same arithmetic.
-        xl, yl = xs.tolist(), ys.tolist()
-        if x_side < 0:
-            fx_i = [i for i, v in enumerate(xl) if v - x0 <= tol2]
-        elif x_side:
-            fx_i = [i for i, v in enumerate(xl) if x1 - v <= tol2]
-        else:
-            fx_i = []
-        if y_side < 0:
-            fy_i = [i for i, v in enumerate(yl) if v - y0 <= tol2]
-        elif y_side:
-            fy_i = [i for i, v in enumerate(yl) if y1 - v <= tol2]
-        else:
-            fy_i = []
-        xf = _median_list([xl[i] for i in fx_i])
-        yf = _median_list([yl[i] for i in fy_i])
-        # A face is real when it has points beyond the corner it shares with the other face.
-        has_x = bool(x_side) and _two_off(fx_i, yl, yf, tol2)
-        has_y = bool(y_side) and _two_off(fy_i, xl, xf, tol2)
-        first, last = (xl[0], yl[0]), (xl[-1], yl[-1])
-    else:
-        if x_side < 0:
-            on_x = np.subtract(xs, x0) <= tol2
-        elif x_side:
-            on_x = np.subtract(x1, xs) <= tol2
-        if y_side < 0:
-            on_y = np.subtract(ys, y0) <= tol2
-        elif y_side:
-            on_y = np.subtract(y1, ys) <= tol2
-        # The face's line: the median of its points (robust to the other face's points near the corner).
-        xf = _median(xs[on_x]) if x_side else math.nan
-        yf = _median(ys[on_y]) if y_side else math.nan
-        # Points off the other face's line; with no other face (NaN line) every face point is.
-        has_x = bool(x_side) and _count_off(ys[on_x], yf, tol2) >= 2
-        has_y = bool(y_side) and _count_off(xs[on_y], xf, tol2) >= 2
-        first, last = (float(xs[0]), float(ys[0])), (float(xs[-1]), float(ys[-1]))
+    faces = _faces_few if xs.shape[0] <= _FACES_FEW_MAX else _faces_many
+    xf, yf, has_x, has_y = faces(xs, ys, bounds, x_side, y_side, tol2)
     if not has_x and not has_y:
         return (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, False  # box_minmax
+    first, last = (float(xs[0]), float(ys[0])), (float(xs[-1]), float(ys[-1]))
     inf = math.inf
     # side[axis][end] = (lowest, estimate, highest) of that side's coordinate (axis 0: x, 1: y);
     # face[axis][end]: pinned by a face.
@@ -210,7 +176,69 @@ def _box_improved(
     return (bx0 + bx1) / 2, (by0 + by1) / 2, bx1 - bx0, by1 - by0, complete
 
 
-_PY_FACES_MAX = 80  # up to this many points, _box_improved finds the faces in plain Python
+_FACES_FEW_MAX = 80  # up to this many points the faces are found in plain Python (figures above)
+
+
+def _faces_few(
+    xs: np.ndarray,
+    ys: np.ndarray,
+    bounds: tuple[float, float, float, float],
+    x_side: int,
+    y_side: int,
+    tol2: float,
+) -> tuple[float, float, bool, bool]:
+    """`_faces_many` in plain floats (the laser's objects): numpy's per-call cost outweighs a few dozen points."""
+    x0, x1, y0, y1 = bounds
+    xl, yl = xs.tolist(), ys.tolist()
+    if x_side < 0:
+        fx_i = [i for i, v in enumerate(xl) if v - x0 <= tol2]
+    elif x_side:
+        fx_i = [i for i, v in enumerate(xl) if x1 - v <= tol2]
+    else:
+        fx_i = []
+    if y_side < 0:
+        fy_i = [i for i, v in enumerate(yl) if v - y0 <= tol2]
+    elif y_side:
+        fy_i = [i for i, v in enumerate(yl) if y1 - v <= tol2]
+    else:
+        fy_i = []
+    xf = _median_list([xl[i] for i in fx_i])
+    yf = _median_list([yl[i] for i in fy_i])
+    # A face is real when it has points beyond the corner it shares with the other face.
+    has_x = bool(x_side) and _two_off(fx_i, yl, yf, tol2)
+    has_y = bool(y_side) and _two_off(fy_i, xl, xf, tol2)
+    return xf, yf, has_x, has_y
+
+
+def _faces_many(
+    xs: np.ndarray,
+    ys: np.ndarray,
+    bounds: tuple[float, float, float, float],
+    x_side: int,
+    y_side: int,
+    tol2: float,
+) -> tuple[float, float, bool, bool]:
+    """The faces the robot sees: each face's line (x = xf, y = yf; NaN: none) and whether it is real.
+
+    x_side / y_side: -1 when the low face (west / south) faces the robot, 1 the high one, 0 none.
+    A face point lies within tol2 of the extreme coordinate on that side.
+    """
+    x0, x1, y0, y1 = bounds
+    if x_side < 0:
+        on_x = np.subtract(xs, x0) <= tol2
+    elif x_side:
+        on_x = np.subtract(x1, xs) <= tol2
+    if y_side < 0:
+        on_y = np.subtract(ys, y0) <= tol2
+    elif y_side:
+        on_y = np.subtract(y1, ys) <= tol2
+    # The face's line: the median of its points (robust to the other face's points near the corner).
+    xf = _median(xs[on_x]) if x_side else math.nan
+    yf = _median(ys[on_y]) if y_side else math.nan
+    # Points off the other face's line; with no other face (NaN line) every face point is.
+    has_x = bool(x_side) and _count_off(ys[on_x], yf, tol2) >= 2
+    has_y = bool(y_side) and _count_off(xs[on_y], xf, tol2) >= 2
+    return xf, yf, has_x, has_y
 
 
 def _median_list(v: list[float]) -> float:

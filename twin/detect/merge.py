@@ -19,20 +19,39 @@ def _continues(a: list[float], b: list[float], k: int, tol_m: float, gap_m: floa
     return False
 
 
-_MERGE_NUMPY_MIN = 48  # from this many pieces (noisy rows) _merge_boxes tests the pairs in numpy
+_MERGE_NUMPY_MIN = 48  # from this many pieces (noisy rows) the pairs are tested in numpy (figures above)
 
 
-def _merge_boxes_many(
+def _merge_boxes(
+    boxes: list[list[float]], merge_m: float, line_tol_m: float = 0.0, line_gap_m: float = 0.0
+) -> list[list[int]]:
+    """Groups of box indices whose boxes [x0, x1, y0, y1] are closer than merge_m (transitively).
+
+    Also joined: two pieces of one face line (both thinner than line_tol_m across the same line)
+    less than line_gap_m apart along it. A face seen at grazing incidence splits where the gap rule
+    cuts between widely spaced rays; its pieces are one object, not several with false silhouettes.
+    The groups are the connected components, listed by smallest index, members ascending, whatever
+    the order of the unions; both implementations below give exactly these.
+    """
+    n = len(boxes)
+    if n >= _MERGE_NUMPY_MIN:
+        return _merge_boxes_numpy(boxes, merge_m, line_tol_m, line_gap_m)
+    if n == 2:  # the common case (an object and one more run): one test
+        return [[0, 1]] if _joins(boxes[0], boxes[1], merge_m, line_tol_m, line_gap_m) else [[0], [1]]
+    return _merge_boxes_sweep(boxes, merge_m, line_tol_m, line_gap_m)
+
+
+def _merge_boxes_numpy(
     boxes: list[tuple[float, float, float, float]], merge_m: float, line_tol_m: float, line_gap_m: float
 ) -> list[list[int]]:
-    """`_merge_boxes` with the pair tests vectorised: the same rules in the same float operations.
+    """`_merge_boxes` with the pair tests vectorised: the rules of `_joins` in the same float operations.
 
     Candidate pairs are those within `reach` along the axis the boxes spread most on (sorted
     starts; a superset of the Python sweep's window), then within `reach` on the other axis too
-    (every rule needs both gaps below it); numpy gives each pair's gaps and `_continues` exactly, and `gx, gy < merge_m` picks
-    the pairs whose math.hypot (numpy's may differ in the last bit) is then taken in Python. The
-    components come from hooking roots to the smaller label and pointer jumping, so each label ends
-    as its component's smallest index.
+    (every rule needs both gaps below it); numpy gives each pair's gaps and `_continues` exactly,
+    and `gx, gy < merge_m` picks the pairs whose math.hypot (numpy's may differ in the last bit) is
+    then taken in Python. The components come from hooking roots to the smaller label and pointer
+    jumping, so each label ends as its component's smallest index.
     """
     n = len(boxes)
     b = np.array(boxes, dtype=np.float64).reshape(n, 4)
@@ -99,25 +118,15 @@ def _joins(a, b, merge_m: float, line_tol_m: float, line_gap_m: float) -> bool:
     )
 
 
-def _merge_boxes(
-    boxes: list[list[float]], merge_m: float, line_tol_m: float = 0.0, line_gap_m: float = 0.0
+def _merge_boxes_sweep(
+    boxes: list[list[float]], merge_m: float, line_tol_m: float, line_gap_m: float
 ) -> list[list[int]]:
-    """Groups of box indices whose boxes [x0, x1, y0, y1] are closer than merge_m (transitively).
+    """`_merge_boxes` in plain Python: a sweep over the boxes in order of x0, `_joins` per pair.
 
-    Also joined: two pieces of one face line (both thinner than line_tol_m across the same line)
-    less than line_gap_m apart along it. A face seen at grazing incidence splits where the gap rule
-    cuts between widely spaced rays; its pieces are one object, not several with false silhouettes.
-
-    Pairs are visited in order of x0: once a box starts `reach` beyond box i's x1, so do all later
-    ones, and neither rule can join them (each needs the x gap below merge_m, line_gap_m or about
-    line_tol_m), so a noisy row of hundreds of pieces costs about n log n, not n^2. The groups are
-    the connected components, listed by smallest index, whatever the order of the unions.
+    Once a box starts `reach` beyond box i's x1, so do all later ones, and neither rule can join
+    them (each needs the x gap below merge_m, line_gap_m or about line_tol_m).
     """
     n = len(boxes)
-    if n >= _MERGE_NUMPY_MIN:
-        return _merge_boxes_many(boxes, merge_m, line_tol_m, line_gap_m)
-    if n == 2:  # the common case (an object and one more run): one test
-        return [[0, 1]] if _joins(boxes[0], boxes[1], merge_m, line_tol_m, line_gap_m) else [[0], [1]]
     parent = list(range(n))
 
     def find(i: int) -> int:
