@@ -11,14 +11,14 @@ The machine is shared, so two figures are printed for the fused frame: the best 
 all frames (CPU time), and the mean over frames of each frame's fastest of 30 runs (wall time),
 which stays close to the idle figure under load. The load average is printed beside them.
 
-`--part paths` times the two implementations that twin.detect keeps of one step side by side, on
-every call that the golden record's 309 frozen frames (S1-S4 and the warehouse, 0-3 cm noise, as
-the edge calls Module 1) make: the box merge (`twin.detect.merge`: a Python sweep and a numpy
-version, switching at 48 pieces) and the improved box's face finding (`twin.detect.boxes_improved`:
-plain floats and numpy, switching above 80 points). Per bin of pieces (points): each call's
-fastest of 5, both implementations, and what one implementation alone would cost per frame; then
-the fused frame along fig9 (as above) with each switch as shipped or moved to one side. Both
-implementations give identical results on every call (checked), so the choice is speed alone.
+`--part paths` times the two implementations of the box merge (`twin.detect.merge`: a Python
+sweep and a numpy version, switching at 48 pieces) side by side, on every call that the golden
+record's 309 frozen frames (S1-S4 and the warehouse, 0-3 cm noise, as the edge calls Module 1)
+make. Per bin of pieces: each call's fastest of 5 with both, and what one alone would cost per
+frame; then the fused frame along fig9 (as above) with the switch as shipped or moved to one
+side. Both give identical results on every call (checked), so the choice is speed alone. (At
+commit e818bd3 it timed the improved box's two face finders too; twin/detect/boxes_improved.py
+gives those figures and why one was kept.)
 
     .venv/bin/python benchmarks/bench_detect.py [--part timings|paths|all] [--frames N] [--json OUT]
 """
@@ -42,7 +42,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from scenarios.experiments.fig9 import fig9_trajectory  # noqa: E402
 from twin.detect import (  # noqa: E402
     StaticMap,
-    boxes_improved,
     detect_camera,
     detect_frame,
     detect_laser,
@@ -157,10 +156,10 @@ def call_min_us(fn: Callable[..., object], args: tuple, repeat: int = 5) -> floa
     return 1e6 * best
 
 
-def _record_golden_calls() -> tuple[int, float, list[tuple], list[tuple]]:
-    """Run detect_frame on the golden record's frames; the arguments of every merge and face call.
+def _record_golden_calls() -> tuple[int, float, list[tuple]]:
+    """Run detect_frame on the golden record's frames; the arguments of every merge call.
 
-    Returns (frames, mean fused frame us (each frame's fastest of 5), merge calls, face calls).
+    Returns (frames, mean fused frame us (each frame's fastest of 5), merge calls).
     """
     from tests.test_detect_golden import frozen_cases
 
@@ -178,29 +177,19 @@ def _record_golden_calls() -> tuple[int, float, list[tuple], list[tuple]]:
 
     frame_us = sum(call_min_us(frame, (c,)) for c in cases) / len(cases)
     merges: list[tuple] = []
-    faces: list[tuple] = []
-    merge_fn, few_fn, many_fn = grouping._merge_boxes, boxes_improved._faces_few, boxes_improved._faces_many
+    merge_fn = grouping._merge_boxes
 
-    def rec(calls: list[tuple], fn: Callable[..., object]) -> Callable[..., object]:
-        def wrapped(*a: object) -> object:
-            calls.append(a)
-            return fn(*a)
+    def recorded(*a: object) -> object:
+        merges.append(a)
+        return merge_fn(*a)
 
-        return wrapped
-
-    grouping._merge_boxes = rec(merges, merge_fn)
-    boxes_improved._faces_few = rec(faces, few_fn)
-    boxes_improved._faces_many = rec(faces, many_fn)
+    grouping._merge_boxes = recorded
     try:
         for c in cases:
             frame(c)
     finally:
-        grouping._merge_boxes, boxes_improved._faces_few, boxes_improved._faces_many = (
-            merge_fn,
-            few_fn,
-            many_fn,
-        )
-    return len(cases), frame_us, merges, faces
+        grouping._merge_boxes = merge_fn
+    return len(cases), frame_us, merges
 
 
 def _side_by_side(
@@ -250,31 +239,26 @@ def _side_by_side(
 
 
 def _fused_with_each_switch(n_frames: int) -> dict[str, float]:
-    """The fused frame along fig9 (as `timings`), with each step's switch as shipped or moved to one side.
+    """The fused frame along fig9 (as `timings`), with the merge's switch as shipped or moved to one side.
 
     Each frame's fastest of 30 runs per variant, the variants interleaved run by run, so that load
     falls on all of them alike. Moving a switch changes no output, only which implementation runs.
     """
     _, params, _, walls, poses, frames = fig9_frames(n_frames)
-    variants = {  # (merge: numpy from this many pieces, faces: plain floats up to this many points)
-        "shipped": (merge._MERGE_NUMPY_MIN, boxes_improved._FACES_FEW_MAX),
-        "merge numpy from 3": (3, boxes_improved._FACES_FEW_MAX),
-        "merge sweep only": (10**9, boxes_improved._FACES_FEW_MAX),
-        "faces numpy only": (merge._MERGE_NUMPY_MIN, 0),
-        "faces python only": (merge._MERGE_NUMPY_MIN, 10**9),
-    }
+    # numpy from this many pieces (2 pieces are always one direct test)
+    variants = {"shipped": merge._MERGE_NUMPY_MIN, "merge numpy from 3": 3, "merge sweep only": 10**9}
     best = {v: [math.inf] * n_frames for v in variants}
     shipped = variants["shipped"]
     try:
         for _ in range(30):
-            for v, (merge_min, faces_max) in variants.items():
-                merge._MERGE_NUMPY_MIN, boxes_improved._FACES_FEW_MAX = merge_min, faces_max
+            for v, merge_min in variants.items():
+                merge._MERGE_NUMPY_MIN = merge_min
                 for i in range(n_frames):
                     t0 = time.perf_counter()
                     detect_frame(*poses[i], frames[i][0], frames[i][1], walls, params=params)
                     best[v][i] = min(best[v][i], time.perf_counter() - t0)
     finally:
-        merge._MERGE_NUMPY_MIN, boxes_improved._FACES_FEW_MAX = shipped
+        merge._MERGE_NUMPY_MIN = shipped
     out = {v: 1e6 * sum(b) / n_frames for v, b in best.items()}
     print(f"fused frame along fig9 ({n_frames} frames, 1 cm noise), us, each frame's fastest of 30:")
     print("  " + ", ".join(f"{v} {us:.0f}" for v, us in out.items()))
@@ -282,10 +266,10 @@ def _fused_with_each_switch(n_frames: int) -> dict[str, float]:
 
 
 def paths(n_frames: int) -> dict[str, object]:
-    """The two implementations of the merge and of the face finding, side by side (module docstring)."""
-    n_frames_golden, frame_us, merges, faces = _record_golden_calls()
+    """The two implementations of the merge, side by side (module docstring)."""
+    n_frames_golden, frame_us, merges = _record_golden_calls()
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    print(f"Two implementations per step, on the golden record's frames; load average {load}")
+    print(f"The merge's two implementations, on the golden record's frames; load average {load}")
     out: dict[str, object] = {"frames": n_frames_golden, "frame_fused_us": round(frame_us, 1)}
     out["merge"] = _side_by_side(
         "box merge (twin.detect.merge), size = pieces",
@@ -294,16 +278,6 @@ def paths(n_frames: int) -> dict[str, object]:
         [(2, 2), (3, 4), (5, 8), (9, 16), (17, 32), (33, 47), (48, 99), (100, 199), (200, 399), (400, 10**9)],
         {"sweep": merge._merge_boxes_sweep, "numpy": merge._merge_boxes_numpy},
         lambda n: "numpy" if n >= merge._MERGE_NUMPY_MIN else "sweep",
-        n_frames_golden,
-        frame_us,
-    )
-    out["faces"] = _side_by_side(
-        "face finding (twin.detect.boxes_improved), size = points",
-        faces,
-        lambda a: int(a[0].shape[0]),
-        [(1, 10), (11, 40), (41, 80), (81, 200), (201, 500), (501, 10**9)],
-        {"python": boxes_improved._faces_few, "numpy": boxes_improved._faces_many},
-        lambda n: "python" if n <= boxes_improved._FACES_FEW_MAX else "numpy",
         n_frames_golden,
         frame_us,
     )

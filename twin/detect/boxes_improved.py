@@ -68,8 +68,7 @@ def _box_improved(
     x0, x1, y0, y1 = bounds
     x_side = -1 if rx < x0 - tol else (1 if rx > x1 + tol else 0)  # -1: the west face faces the robot
     y_side = -1 if ry < y0 - tol else (1 if ry > y1 + tol else 0)
-    faces = _faces_few if xs.shape[0] <= _FACES_FEW_MAX else _faces_many
-    xf, yf, has_x, has_y = faces(xs, ys, bounds, x_side, y_side, tol2)
+    xf, yf, has_x, has_y = _faces(xs, ys, bounds, x_side, y_side, tol2)
     if not has_x and not has_y:
         return (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, False  # box_minmax
     first, last = (float(xs[0]), float(ys[0])), (float(xs[-1]), float(ys[-1]))
@@ -176,41 +175,7 @@ def _box_improved(
     return (bx0 + bx1) / 2, (by0 + by1) / 2, bx1 - bx0, by1 - by0, complete
 
 
-_FACES_FEW_MAX = 80  # up to this many points the faces are found in plain Python (figures above)
-
-
-def _faces_few(
-    xs: np.ndarray,
-    ys: np.ndarray,
-    bounds: tuple[float, float, float, float],
-    x_side: int,
-    y_side: int,
-    tol2: float,
-) -> tuple[float, float, bool, bool]:
-    """`_faces_many` in plain floats (the laser's objects): numpy's per-call cost outweighs a few dozen points."""
-    x0, x1, y0, y1 = bounds
-    xl, yl = xs.tolist(), ys.tolist()
-    if x_side < 0:
-        fx_i = [i for i, v in enumerate(xl) if v - x0 <= tol2]
-    elif x_side:
-        fx_i = [i for i, v in enumerate(xl) if x1 - v <= tol2]
-    else:
-        fx_i = []
-    if y_side < 0:
-        fy_i = [i for i, v in enumerate(yl) if v - y0 <= tol2]
-    elif y_side:
-        fy_i = [i for i, v in enumerate(yl) if y1 - v <= tol2]
-    else:
-        fy_i = []
-    xf = _median_list([xl[i] for i in fx_i])
-    yf = _median_list([yl[i] for i in fy_i])
-    # A face is real when it has points beyond the corner it shares with the other face.
-    has_x = bool(x_side) and _two_off(fx_i, yl, yf, tol2)
-    has_y = bool(y_side) and _two_off(fy_i, xl, xf, tol2)
-    return xf, yf, has_x, has_y
-
-
-def _faces_many(
+def _faces(
     xs: np.ndarray,
     ys: np.ndarray,
     bounds: tuple[float, float, float, float],
@@ -241,17 +206,6 @@ def _faces_many(
     return xf, yf, has_x, has_y
 
 
-def _median_list(v: list[float]) -> float:
-    """`_median` of a list of floats (the same value: the middle element, or the mean of the two)."""
-    n = len(v)
-    if n == 0:
-        return math.nan
-    s = sorted(v)
-    if n % 2:
-        return s[n // 2]
-    return 0.5 * (s[n // 2] + s[n // 2 - 1])
-
-
 def _median(v: np.ndarray) -> float:
     """np.median without its dispatch overhead (10x on the few dozen points of a face); NaN if empty.
 
@@ -274,17 +228,6 @@ def _count_off(vals: np.ndarray, line: float, tol2: float) -> int:
         return vals.shape[0]
     d = np.subtract(vals, line)
     return int(np.count_nonzero(np.abs(d, out=d) > tol2))
-
-
-def _two_off(sel: list[int], vals: list[float], line: float, tol2: float) -> bool:
-    """At least two of vals[i], i in sel, lie farther than tol2 from line (NaN: all do)."""
-    n = 0
-    for i in sel:
-        if not abs(vals[i] - line) <= tol2:
-            n += 1
-            if n == 2:
-                return True
-    return False
 
 
 def _prior_fit(
