@@ -1,6 +1,6 @@
 """Module 1's outputs on a few hundred frozen frames: a portable golden record of twin.detect.
 
-Speed work on twin/detect.py must not move its outputs: the trigger's tolerance was
+Speed work on twin/detect/ must not move its outputs: the trigger's tolerance was
 calibrated on them. The frames were built once with twin.sensors in S1-S4 and the warehouse (noisy
 and clean, float32 as the wire carries them and float64, other robots in view, one-face views,
 empty, zero-reading and camera-less frames, a narrow camera, explicit column angles) and are frozen
