@@ -23,12 +23,12 @@ The package is laid out by stage; each sensor runs steps 1-4, vectorised over ra
    (measured, docs/detection.md); `detect_frame` runs all of it on one frame.
 `params` holds the tuning (`DetectParams`, `params_for`) and the result type (`Detection`).
 
-API (stable; the edge calls it on every frame; import it from `twin.detect`, not from the stage
-modules): `StaticMap(walls_array(map.all_walls()))` once, then `detect_frame(x, y, yaw,
-laser (360,), camera (W,) or None, static_map, method=..., params=..., exclude_circles=other robots
-(K, 3)) -> list[Detection]`. `detect_laser` / `detect_camera` run one sensor. Bad frames raise
-ValueError naming the cause. `twin.twin_instance.observe` wraps all of it for several robots and
-the tracker.
+API (stable; the edge calls it on every frame): import it from `twin.detect`, not from the stage
+modules, whose names with a leading underscore are shared inside the package only.
+`StaticMap(walls_array(map.all_walls()))` once, then `detect_frame(x, y, yaw, laser (360,),
+camera (W,) or None, static_map, method=..., params=..., exclude_circles=other robots (K, 3))
+-> list[Detection]`. `detect_laser` / `detect_camera` run one sensor. Bad frames raise ValueError
+naming the cause. `twin.twin_instance.observe` wraps all of it for several robots and the tracker.
 """
 
 from __future__ import annotations
