@@ -13,12 +13,13 @@ Step 3 of the lockstep tick (docs/architecture.md): for every robot's `RobotTrut
    and SNR < lambda), in_handover and until_tick (associated and inside the handover delay), and
    keeps it for the tick's `LinkBatch`.
 
-Once the links of every expected robot of tick t are in (or `ack_timeout_s` after the first truth
-of t), `due` returns tick t's `LinkBatch` (one message for all robots, issue 7) and, unless the
-clock said `acks="edge"`, its `Ack`; a robot whose liveliness token went away is no longer waited
-for. A truth for a tick already published (a late robot) goes out at once in a batch of its own.
-Stale or duplicate frames (proto.stamp.Freshness on (boot, seq)) and ticks that do not advance a
-robot are dropped and counted, so a replayed burst never advances a stream.
+Once the links of every expected robot of tick t are in (or `ack_timeout_s` after the first truth of
+t), `due` returns tick t's `LinkBatch` (one message for all robots: a put costs about the same
+whatever its size) and, unless the clock said `acks="edge"`, its `Ack`; a robot whose liveliness
+token went away is no longer waited for. A truth for a tick already published (a late robot) goes
+out at once in a batch of its own. Stale or duplicate frames (proto.stamp.Freshness on (boot, seq))
+and ticks that do not advance a robot are dropped and counted, so a replayed burst never advances a
+stream.
 
 World updates (`WorldLayout` revisions) move the shadows: `RadioTwin.set_obstacles` recomputes only
 the shelves that moved. For a measured campaign the rule is "measured + model difference": the

@@ -46,7 +46,7 @@ from twin.similarity import Trigger, similarity  # noqa: E402
 from twin.twin_instance import RobotFrame, TwinInstance, observe, update  # noqa: E402
 
 PAPER_MS = 1.0  # Sec. 5.3: ~1 ms per frame
-TARGET_MS = 0.2  # issue 5
+TARGET_MS = 0.2  # our goal: a fifth of the paper's figure, so K robots fit one tick
 
 
 def python_paper_laser(x: float, y: float, yaw: float, ranges: list[float], walls: list[tuple], tol: float):

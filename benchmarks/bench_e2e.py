@@ -1,4 +1,4 @@
-"""End-to-end throughput and latency of the live system (issue 7's benchmarks). Prints, never asserts.
+"""End-to-end throughput and latency of the live system. Prints, never asserts.
 
 1. Lockstep ticks per second of `darwin up` (world keeper, APs, K robot processes, the edge; no
    Rerun sink) for K = 1, 4 and 16 robots (S2; K = 16 does not fit on S2's 5 m x 3 m floor and
@@ -23,7 +23,7 @@ runs.
     .venv/bin/python benchmarks/bench_e2e.py [--steps 300] [--ks 1,4,16] [--rt-ticks 100]
         [--rt-variants now,plain,robots5,express,settle] [--rt-repeats N] [--no-rt-sink]
 
-`--rt-variants` compares run-time settings in one run, alternating (issue 7): `now` is the
+`--rt-variants` compares run-time settings in one run, alternating: `now` is the
 defaults (the world keeper's and the sink's priorities lowered), `plain` lowers none,
 `robots5` lowers the robots too (nice 5), `express` adds express puts, `settle` starts the clock
 2 s after every child is ready (and prints the CPU they spent meanwhile). See docs/running.md, "Process priorities".
@@ -464,7 +464,7 @@ class LatencyProbe:
         return arr[:, 0], arr[:, 1]
 
 
-# Variants of the run-time settings (issue 7), as environment variables every process reads:
+# Variants of the run-time settings, as environment variables every process reads:
 # the children's priorities by role (scenarios.launcher, DARWIN_NICE) and express puts
 # (proto.runtime, DARWIN_ZENOH_EXPRESS). "now" is the defaults as shipped (world keeper and sink
 # lowered, no express puts).

@@ -14,10 +14,11 @@ static and Module 2 never fires: these are steady-state figures, without retrain
 Baselines measured in the same run: the control period (dt = 0.1 s, the budget of one tick at
 10 Hz), and decoding the K uplink frames (`proto.codec.decode`, work the edge cannot avoid).
 
-Second table (issue 7): the edge's D_t slice alone, `twin.twin_instance.update` then Module 2
+Second table: the edge's D_t slice alone, `twin.twin_instance.update` then Module 2
 (`Trigger.step` on the confirmed tracks), on K robots walking from their starts toward their
 targets (noisy float32 frames, detections made once beforehand), the code as it is against
-`update` as it was before the issue-7 change (loaded from git at BEFORE_COMMIT), run alternately
+`update` as it was before free-space evidence was limited to undetected tracks within view range
+(loaded from git at BEFORE_COMMIT), run alternately
 tick by tick in the same process; both D_t sequences are compared float for float. During this slice a frame
 that arrives waits (docs/architecture.md, step 4).
 Prints figures; asserts nothing.
@@ -115,7 +116,7 @@ def bench(
 
 
 # ---------------------------------------------------------------------------------------------
-# The D_t update before issue 7, to measure against: a slab test of every track against every
+# The D_t update before that change, to measure against: a slab test of every track against every
 # laser view, however far, and one small IoU call per pair of new detections. It is the module
 # as committed at BEFORE_COMMIT, loaded from git (the exact old code, not a copy to keep in step).
 

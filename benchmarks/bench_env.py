@@ -1,5 +1,5 @@
-"""Env throughput without learning: robot-steps per second on one core (target >= 5,000; issue 6
-asks for a margin: >= 5,500 on an idle machine).
+"""Env throughput without learning: robot-steps per second on one core (target >= 5,000, with a
+margin: >= 5,500 on an idle machine).
 
     .venv/bin/python benchmarks/bench_env.py [--scenario s2] [--steps 5000] [--robots 1] [--repeats 3]
 

@@ -11,7 +11,7 @@ submit to a result in `poll()` (time to swap: the edge swaps between the next tw
 phases (env setup, prediction, candidate scoring, RL), env steps, updates, env steps per second,
 and the guard's verdict (arrivals of the new and the serving actor from the job's anchors).
 The budget in env steps fixes what a job does; its wall time is what differs between machines
-(and with the other engineers' load, printed with each row). No timing is asserted anywhere.
+(and with the machine's load, whose average is printed with each row). No timing is asserted anywhere.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""RF twin figures (issue 3): map computation, SNR lookups and link states, with same-run baselines.
+"""RF twin figures: map computation, SNR lookups and link states, with same-run baselines.
 
 - Map: the paper floor (77 points x 2 APs) and the 50 m x 30 m warehouse (6,161 points x 8 APs,
   40 shelves). Baseline: the same model without the exact skip of pairs whose ray clears a shelf

@@ -2,7 +2,7 @@
 
 Prints, all measured in this run on one core:
 1. laser (360 rays) + camera (W columns) by `twin.sensors` vs a per-ray `segment_query_first` loop
-   over the same geometry in pymunk (the baseline), and the ratio (target >= 20x, issue 4);
+   over the same geometry in pymunk (the baseline), and the ratio (target >= 20x);
 2. laser alone, camera alone and `World.step` per robot step;
 3. robot-steps per second in-process (step + laser + camera + odometry) for 1, 8 and 32 robots on
    the paper floor (s2) and the 50 m x 30 m warehouse with 40 shelves (target >= 5,000 on s2).

@@ -9,7 +9,7 @@ every robot-tick), with the final flush included.
 
 Baseline, measured in the same run on the same frames: key parse + strict decode alone (what any
 subscriber pays). The ratio says how much the Rerun logging adds. The live run needs 10 ticks/s
-(dt = 0.1 s) in real time and, for lockstep, keeps up with the issue's target of 200 ticks/s at
+(dt = 0.1 s) in real time and, for lockstep, keeps up with the project's target of 200 ticks/s at
 K = 4 only if the sink is not the bottleneck (it is off the lockstep path: it never acks).
 
     nice .venv/bin/python benchmarks/bench_viz.py [--ticks N] [--json OUT]

@@ -15,8 +15,9 @@
 | darwin/<run>/alive/<role>/<id>      | liveliness token             | all          |
 | darwin/<run>/ack/<role>/<id>        | lockstep: tick done          | all / edge   |
 
-Issue 7: an AP publishes one `LinkBatch` per tick on `ap/<aid>/links` (every robot's link state of
-the tick) instead of one `LinkState` per robot on `ap/<aid>/link/<rid>`; `link()` and the "link"
+An AP publishes one `LinkBatch` per tick on `ap/<aid>/links` (every robot's link state of
+the tick) instead of one `LinkState` per robot on `ap/<aid>/link/<rid>` (a put costs about the same
+whatever its size, so fewer messages make a cheaper tick); `link()` and the "link"
 kind stay readable for tools that still publish single link states. In lockstep with an edge only
 the edge acks (`Clock(acks="edge")`), and the clock relays every robot's truth of a tick in one
 `TruthBatch` on `truths` for the processes started with `--truth-relay`.
@@ -73,7 +74,7 @@ def links(run: str, ap_id: str) -> str:
 
 
 def link(run: str, ap_id: str, robot_id: str) -> str:
-    """A single robot's link state (before issue 7; no process of ours publishes it now)."""
+    """A single robot's link state (readable for tools; no process of ours publishes it)."""
     return f"{run_prefix(run)}/ap/{check_id('AP id', ap_id)}/link/{check_id('robot id', robot_id)}"
 
 

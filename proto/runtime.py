@@ -2,7 +2,7 @@
 
 This is the only I/O module under `proto/`; the message, codec and key modules stay pure and never
 import it. It lives here (not in a new top-level package) because every process shell needs it and
-the design card fixes the top-level layout.
+the top-level packages mirror the processes (proto, twin, the process shells, scenarios).
 
 Topology: hub and spoke on loopback by default. One router-mode session (the launcher, or
 `darwin router`) listens on `tcp/127.0.0.1:7447`; every other process is a client that connects to
@@ -37,9 +37,10 @@ MODES = ("peer", "client", "router")
 # The size bound at the transport: Zenoh drops a bigger put, query, reply or delete before any
 # Python code sees it (a 10 MB frame left every child ~50 MB larger). Our codec refuses anything
 # above MAX_FRAME_BYTES anyway; the headroom is Zenoh's own framing. Two Zenoh settings carry it:
-# `low_pass_filter` (ingress, every key) is what drops the message: measured here, it delivered
-# nothing above the bound, while `transport/link/rx/max_message_size` alone (1 GiB by default)
-# still let 1.2-8 MB puts through with a 97 KiB bound; we set both.
+# `low_pass_filter` (ingress, every key) is what drops the message: it delivers nothing above
+# the bound, while `transport/link/rx/max_message_size` alone (1 GiB by default)
+# still let 1.2-8 MB puts through with a 97 KiB bound
+# (docs/notes/2026-12-22-roles-headers-soak.md); we set both.
 MAX_MESSAGE_BYTES = MAX_FRAME_BYTES + (64 << 10)
 
 log = logging.getLogger("darwin.runtime")
@@ -268,12 +269,12 @@ def declare_alive(session: zenoh.Session, run: str, role: str, ident: str) -> ze
     return session.liveliness().declare_token(keys.alive(run, role, ident))
 
 
-# Express puts (issue 7), off by default: a put would leave at once instead of riding in the
+# Express puts, off by default: a put would leave at once instead of riding in the
 # link's current batch (zenoh batches while a link is busy, at most
-# `transport/link/tx/queue/batching/time_limit`, 1 ms by default). Measured A/B on the 2 loaded
-# cores (docs/running.md, "Process priorities"): no gain in the round trip, the K = 4 lockstep rate
+# `transport/link/tx/queue/batching/time_limit`, 1 ms by default). Measured against batching
+# (docs/running.md, "Process priorities"): no gain in the round trip, the K = 4 lockstep rate
 # or the K = 16 real-time latency, and more CPU per message in the router and the APs (one write
-# per sample instead of one per batch), so the default keeps batching. "1" turns it on for A/B.
+# per sample instead of one per batch), so the default keeps batching. "1" turns it on, to compare.
 EXPRESS_ENV = "DARWIN_ZENOH_EXPRESS"
 
 
@@ -360,16 +361,17 @@ def _handler(ch: InboxChannel) -> zenoh.handlers.Callback:
 
 
 class Inbox:
-    """Event-driven input for one service loop (issue 7).
+    """Event-driven input for one service loop.
 
     Every subscription is a zenoh callback subscriber whose callback only appends the sample to
     its channel's deque and sets one `threading.Event`. The loop blocks in `wait(timeout_s)`
     (GIL released, woken at once by an arrival) and then drains each channel with `try_recv()`,
-    in the order it chooses, exactly as it drained zenoh channels before. Polling zenoh channels
-    with try_recv and sleeping 0.3-1 ms between polls cost every process ~1,000 wake-ups per
-    second (most of the CPU of a K = 16 run) and made each hop wait half a poll interval.
+    in the order it chooses, as it would drain zenoh channels. The loop does not poll: polling
+    zenoh channels with try_recv and sleeping 0.3-1 ms between polls costs every process ~1,000
+    wake-ups per second (most of the CPU of a K = 16 run) and makes each hop wait half a poll
+    interval.
 
-    DESIGN.md's trap ("a busy Python main thread starves zenoh callbacks") is about callbacks
+    The known zenoh-python trap ("a busy Python main thread starves zenoh callbacks") is about callbacks
     that do work while the main thread computes. These do none: the main thread waits on the
     event whenever it is idle (GIL released), so a callback waits for the GIL only while the
     main thread is busy with work that comes before the new input anyway. A process that is busy

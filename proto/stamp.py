@@ -1,7 +1,8 @@
 """Headers out, freshness in: the sender side stamps (boot, seq); the receiver side drops replays.
 
 A restarted sender gets a new boot epoch, so its seq restarting from 1 is not mistaken for a replay;
-an old boot epoch after a newer one has been seen is stale (Sec. DESIGN "stale bursts" trap).
+an old boot epoch after a newer one has been seen is stale, so a burst a restarted sender left
+queued is not applied after its newer frames.
 
 Header sanity (docs/architecture.md, "Header rules"): no single frame may lock out a real sender,
 whatever the values in its header. So a value that would raise the bar for every later frame is

@@ -4,7 +4,7 @@
 lockstep tick"); the zenoh shell in `robot_agent/service.py` only feeds it decoded messages and
 publishes what it returns. Keeping it pure lets tests drive it tick by tick in-process.
 
-Command rules (Sec. 4.3.5 and issue 4):
+Command rules (Sec. 4.3.5, and what a safe robot refuses):
 - a command is accepted only if it is for this robot and this run and newer, by the edge's
   (boot, seq), than every command seen before (`proto.stamp.Freshness`): a replayed or reordered
   frame is dropped and counted;

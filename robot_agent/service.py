@@ -9,9 +9,9 @@ when the clock says `acks="edge"`: the edge's ack, which waits for this uplink, 
 
 Every subscription is a `proto.runtime.Inbox` channel: zenoh's callback only appends the sample,
 the loop blocks on the inbox until something arrives and drains it with try_recv (no work in
-callbacks, shared/DESIGN.md; no polling either: issue 7). Every frame is decoded strictly; a
-malformed or foreign one is counted, logged (the first few and then every 100th per reason) and
-ignored.
+callbacks, so a busy main thread cannot starve them; no polling either, so no idle wake-ups).
+Every frame is decoded strictly; a malformed or foreign one is counted, logged (the first few and
+then every 100th per reason) and ignored.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class AgentConfig:
     world_timeout_s: float = DEFAULT_WORLD_TIMEOUT_S
     max_ticks: int | None = None  # with --rtf: stop after this many ticks (None: until signalled)
     # Read the other robots' truth from the lockstep clock's relay (one TruthBatch a tick on
-    # darwin/<run>/truths) instead of from each robot (issue 7: K - 1 deliveries become one)
+    # darwin/<run>/truths) instead of from each robot (K - 1 deliveries become one)
     truth_relay: bool = False
 
     def __post_init__(self) -> None:

@@ -6,8 +6,8 @@ a party that did not ack in time has tick `t` counted as lost (logged, and in th
 the clock moves on so that one stuck process cannot freeze the run. In lockstep the clock also
 relays every robot's truth of `t` in one `TruthBatch` on darwin/<run>/truths (`TruthRelay`):
 robots, APs and the world keeper started with `--truth-relay` read that one message instead of
-every robot's own (issue 7). With `edge_acks` (issue 7;
-`darwin up` turns it on when it starts the edge itself) the clock publishes `Clock(acks="edge")`
+every robot's own (fewer deliveries a tick). With `edge_acks`
+(`darwin up` turns it on when it starts the edge itself) the clock publishes `Clock(acks="edge")`
 and waits for the edge's ack alone: the edge closes `t` only once every live robot's uplink and
 every live AP's link states of `t` are in, so its ack implies theirs, and it names the robots and
 APs it closed `t` without (its timeout), whose tick is then counted as lost as before. Robots and

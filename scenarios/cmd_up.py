@@ -51,8 +51,9 @@ from twin.scenario import Scenario, ScenarioError, load_scenario, resolve_scenar
 
 DEFAULT_PORT = 7447
 # The truth relay saves K x (K + M) - (2K + M) deliveries a tick but adds a hop through the
-# launcher's Python to every robot's peer wait. A/B on 2 shared cores (load 9-21): K = 4 -5..0 %
-# ticks/s, K = 8 +10 %, K = 16 (warehouse) +28..37 %. So it starts at 8 robots.
+# launcher's Python to every robot's peer wait: against no relay, K = 4 -5..0 % ticks/s, K = 8
+# +10 %, K = 16 (warehouse) +28..37 % (docs/notes/2026-12-22-live-tick.md). So it starts at
+# 8 robots.
 RELAY_MIN_ROBOTS = 8
 REPO = Path(__file__).resolve().parent.parent
 
@@ -85,7 +86,7 @@ class UpConfig:
     # off with injected stand-ins (`specs` or `parties` given to run_up).
     edge_acks: bool | None = None
     # Lockstep: the clock relays each tick's truths in one TruthBatch and the world keeper, APs and
-    # robots it starts read that (`--truth-relay`) instead of every robot's own (issue 7).
+    # robots it starts read that (`--truth-relay`) instead of every robot's own (fewer deliveries).
     # None: from RELAY_MIN_ROBOTS robots on (`relays_truth`)
     truth_relay: bool | None = None
     # Roles on the wire (proto.acl, docs/architecture.md "Roles on the wire"): the router admits

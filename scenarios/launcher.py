@@ -1,4 +1,4 @@
-"""One launcher owns the run's child processes (STYLE.md 11, in the manner of honcho's manager).
+"""One launcher owns the run's child processes (in the manner of honcho's manager).
 
 `Launcher` starts every child through an injected process factory, waits for each one's "ready"
 line, turns child output and exits into events on one queue, reports a child that dies with its
@@ -8,10 +8,10 @@ the world keeper, an AP or the edge dying stops the run; a robot dying only lose
 Rerun sink dying loses the recording but not the run.
 
 `PopenFactory` is the real factory: `subprocess.Popen` (never a bare fork after a zenoh session
-is open, DESIGN.md), each child in its own session so that a Ctrl-C in the terminal reaches only
-the launcher, which then stops the children in order. Child stdout and stderr are copied to one log
-file per child, and the last lines are kept for the death report. Tests inject a fake factory and
-a fake clock, so the launcher's logic runs without processes.
+is open: the child hangs), each child in its own session so that a Ctrl-C in the terminal reaches
+only the launcher, which then stops the children in order. Child stdout and stderr are copied to
+one log file per child, and the last lines are kept for the death report. Tests inject a fake
+factory and a fake clock, so the launcher's logic runs without processes.
 """
 
 from __future__ import annotations
@@ -38,13 +38,13 @@ CRITICAL_ROLES = ("world", "ap", "edge")  # without these the run means nothing:
 TAIL_LINES = 20
 log = logging.getLogger("darwin.launcher")
 
-# Scheduling priority by role (issue 7, docs/running.md "Process priorities"): how much nicer than
+# Scheduling priority by role (docs/running.md "Process priorities"): how much nicer than
 # the launcher each child runs. The latency path is the router (inside the launcher), the edge and
 # the APs (the edge gates each uplink on their link states); the robots' sensing is part of the
 # real sensing-to-command delay. The world keeper (it only answers obstacle edits) and the Rerun
 # sink (it records and drains on a 20 ms period, ~35 ms of CPU per K = 16 tick) are off the path:
-# they yield the CPU to it. Lowering the robots as well (robot=5) showed no gain on the shared,
-# loaded test machine, where the CPU they give up goes mostly to other jobs. Only lowering is done:
+# they yield the CPU to it. Lowering the robots as well (robot=5) showed no gain on a shared,
+# loaded machine, where the CPU they give up goes mostly to other jobs. Only lowering is done:
 # raising a priority needs privileges.
 DEFAULT_NICE = {"world": 10, "sink": 10}
 NICE_ENV = "DARWIN_NICE"  # e.g. "robot=5,sink=15" replaces the defaults; "off" lowers nothing
@@ -285,7 +285,7 @@ class PopenFactory:
 
     `nice`: how much lower than the launcher each role runs (None: `DARWIN_NICE` from `env`, else
     `DEFAULT_NICE`). It is set from here right after the child starts, not in a `preexec_fn`
-    (Python code between fork and exec in a process whose zenoh threads hold locks, DESIGN.md):
+    (Python code between fork and exec in a process whose zenoh threads hold locks can hang):
     `subprocess.Popen` returns once the child has exec'd, while its interpreter is still one
     thread, so every thread it starts later (zenoh's, torch's) inherits the priority. A refusal
     is logged and the child runs at the launcher's priority."""

@@ -104,7 +104,7 @@ def serve(
     """`truth_relay`: read the robots' poses from the lockstep clock's TruthBatch (one a tick)."""
     world_key = keys.world(run)
     publisher = runtime.reliable_publisher(session, world_key)
-    # zenoh callbacks only append to the inbox; the loop blocks on it (issue 7: no polling)
+    # zenoh callbacks only append to the inbox; the loop blocks on it (no polling)
     inbox = runtime.Inbox()
     layout_q = inbox.queryable(session, world_key, 256)
     op_q = inbox.queryable(session, keys.world_op(run), 256)

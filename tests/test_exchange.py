@@ -58,7 +58,7 @@ def test_client_without_router_fails_with_a_clear_error():
 
 
 def test_inbox_wakes_on_arrival_keeps_order_and_drops_the_oldest_on_overflow():
-    """proto.runtime.Inbox (issue 7): callbacks only append; wait() returns at once on an arrival,
+    """proto.runtime.Inbox: callbacks only append; wait() returns at once on an arrival,
     each channel keeps arrival order, a full channel drops its oldest and counts it."""
     with loopback_pair() as (rs, cs):
         inbox = runtime.Inbox()

@@ -450,7 +450,8 @@ def test_a_remote_robot_that_never_joins_is_named(tmp_path, stand_in):
         scenario="s1", robots=2, steps=8, sink=False, listen=endpoint, run_id=run_id, remote_robots=("r1",),
         log_dir=tmp_path / "logs", ready_timeout_s=6.0, grace_s=3.0,
     )  # fmt: skip
-    # 6 s, not 1.5: the local children must be ready within it too (at load 10 the world keeper was not)
+    # 6 s, not 1.5: the local children must be ready within it too (on a loaded machine the world keeper
+    # may take seconds)
     specs = [s for s in _stand_in_specs(cfg, stand_in, endpoint, run_id) if s.name != "robot r1"]
     lines: list[str] = []
     result = run_up(
@@ -498,7 +499,7 @@ def test_a_dead_sink_loses_the_recording_not_the_run(tmp_path, stand_in):
     assert summary["clock"]["ticks"] == 10 and summary["deaths"][0]["role"] == "sink"
 
 
-# -- process priorities by role (issue 7) ------------------------------------------------------
+# -- process priorities by role ------------------------------------------------------
 
 PRINT_NICE = (
     "import os, time; time.sleep(0.2); "  # the launcher sets the priority right after Popen

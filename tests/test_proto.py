@@ -478,7 +478,7 @@ def test_a_link_batch_is_its_link_states_and_a_bad_one_names_the_cause():
 
 
 def test_reliable_publishers_block_and_express_is_a_switch(monkeypatch):
-    """proto.runtime (issue 7): reliable publishers block rather than drop and batch by default;
+    """proto.runtime: reliable publishers block rather than drop and batch by default;
     DARWIN_ZENOH_EXPRESS=1 makes their puts express (sent at once). A burst across two keys
     arrives complete and in order per key either way."""
     import time

@@ -1,4 +1,4 @@
-"""Client-side roaming (issue 7): the run summary counts the radio's own switches; the env and the
+"""Client-side roaming: the run summary counts the radio's own switches; the env and the
 live robot follow one rule (twin.link.RoamRule) and give the same association sequence."""
 
 from __future__ import annotations

@@ -156,7 +156,8 @@ def _parked_scenario(roam_after_s: float | None = None):
 def test_core_parked_in_an_outage_roams_to_the_strongest_ap():
     """The edge moves the robot onto ap2 (in outage there) and nothing reaches it any more: after
     roam_after_s = 1 s (10 ticks of outage: ticks 1..10) its radio re-associates with ap1 on tick 11
-    by itself. With roam_after_s = 0 it stays on ap2 for good (today's behaviour, issue 7)."""
+    by itself. With roam_after_s = 0 it stays on ap2 for good (the paper's literal
+    Sec. 4.3.5)."""
     edge = Stamper(RUN, "edge", boot=1)
     core = RobotCore(_parked_scenario(), "r0", RUN)
     assert core.roam.roam_after_ticks == 10

@@ -36,7 +36,7 @@ def test_shipped_scenarios_pass_check(capsys):
 
 
 def test_paper_testbed_geometry():
-    """Sec. 5.1 facts the issue pins: floor, APs, obstacle sizes and the one-face view of D."""
+    """Sec. 5.1 facts the scenarios must keep: floor, APs, obstacle sizes and the one-face view of D."""
     s2 = load_scenario("s2")
     assert (s2.map.x_min_m, s2.map.x_max_m, s2.map.y_min_m, s2.map.y_max_m) == (-2.5, 2.5, -1.5, 1.5)
     assert [a.height_m for a in s2.aps] == [2.2, 2.5]

@@ -268,12 +268,13 @@ def test_floor_rejects_a_malformed_rectangle_by_name(floor):
 
 
 def _turn_in_front_of_moved_d(ticks: int, *, floor: bool, second_move_at: int | None = None) -> list:
-    """Issue #7 note (Module 2 fired 6 times for one move): S2, shelf D moved across r0's path at
-    tick 5 (the e2e (c) CLI move), r0 then stands at (0.5, 0) in front of it turning slowly (as the
-    untrained actor parks it), sensed by the world with noise. The twin gets the pose as odometry
-    reports it: heading off the truth by the gyro bias (`odom_yaw_drift_radps` per second, the
-    scenario's 0.0005 rad/s), which turns the far walls off the map. With `second_move_at`, shelf A
-    is moved too at that tick. Returns the trigger events (the first two ticks only build the twin)."""
+    """The case where Module 2 fired 6 times for one move before the floor rule: S2, shelf D moved across
+    r0's path at tick 5 (the e2e (c) CLI move), r0 then stands at (0.5, 0) in front of it turning
+    slowly (as the untrained actor parks it), sensed by the world with noise. The twin gets the pose
+    as odometry reports it: heading off the truth by the gyro bias (`odom_yaw_drift_radps` per
+    second, the scenario's 0.0005 rad/s), which turns the far walls off the map. With
+    `second_move_at`, shelf A is moved too at that tick. Returns the trigger events (the first two
+    ticks only build the twin)."""
     from twin.detect import StaticMap, params_for, walls_array
     from twin.scenario import Pose2D, load_scenario
     from twin.twin_instance import RobotFrame, TwinInstance, observe

@@ -151,7 +151,7 @@ def roam_ticks(roam_after_s: float, dt_s: float) -> int:
 
 
 class RoamRule:
-    """Client-side roaming of one robot's radio (issue 7), the same rule in the robot and the env.
+    """Client-side roaming of one robot's radio, the same rule in the robot and the env.
 
     An 802.11 station re-associates by itself after a few beacon intervals with a bad link; without
     this a robot whose AP is in outage (Eq. 12) can never be moved off it (the edge's command, which

@@ -1,4 +1,4 @@
-"""Wheel odometry and IMU of one robot: the pose estimate the uplink carries (issue 4, item 5).
+"""Wheel odometry and IMU of one robot: the pose estimate the uplink carries.
 
 The edge never sees the true pose (that travels only on the truth channel, to the APs); it sees
 what a TurtleBot3 reports: a pose integrated from wheel encoders and the gyro, which drifts.

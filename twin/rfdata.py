@@ -155,8 +155,8 @@ PAPER_TABLE4: Mapping[str, Mapping[str, ApStats]] = MappingProxyType(
         ),
     }
 )
-# The acceptance band of the shipped campaigns (issue 3): |mean| <= 0.5, |min| <= 1.5, |max| <= 2 dB
-# off Table 4, and a temporal std within [0.03, 0.08] dB.
+# The acceptance band of the shipped campaigns, close enough to Table 4 to replay its statistics:
+# |mean| <= 0.5, |min| <= 1.5, |max| <= 2 dB off Table 4, and a temporal std within [0.03, 0.08] dB.
 TABLE4_TOLERANCE_DB = MappingProxyType({"mean": 0.5, "min": 1.5, "max": 2.0})
 TABLE4_STD_RANGE_DB = (0.03, 0.08)
 

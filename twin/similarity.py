@@ -234,7 +234,7 @@ class Trigger:
 
     `floor` = (x_min_m, x_max_m, y_min_m, y_max_m), the map's outer rectangle (known in advance,
     Sec. 4.1): Module 2 then compares only the obstacles whose centre lies inside it, and the
-    reference holds only those. Rule and reason (issue #7, Module 2 re-firing for one move): every
+    reference holds only those. Rule and reason (without it Module 2 re-fired for one move): every
     obstacle of a layout lies wholly inside the floor (`twin.layout` refuses anything else) and no
     sensor sees through the outer walls, so a track centred outside the floor is never a layout
     change. It is a piece of outer wall that Module 1 registered off the wall because the robot's

@@ -3,7 +3,7 @@
 Pure and seeded (no I/O, no clock): the robot agent process and the training environment
 (`edge/env.py`) drive the same class, so a policy is trained on exactly the world it meets live.
 
-Drive model (TurtleBot3 Burger, issue 4): a differential-drive robot is a circle of
+Drive model (TurtleBot3 Burger): a differential-drive robot is a circle of
 `robot_model.radius_m`; a command (lv, av) is clipped to lv in [0, lv_max] and av in
 [-av_max, av_max] and held for dt_s, so the centre moves along an exact circular arc (unicycle
 model). The arc is cut into substeps no longer than a quarter of the radius; at the end of each

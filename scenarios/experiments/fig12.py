@@ -41,7 +41,7 @@ import numpy as np
 from scenarios.experiments.common import ArgError, check_range, fail, text_table, write_json
 
 LAMBDAS_DB = (5.0, 10.0, 15.0)  # Table 6 / Fig. 12
-PAPER_STATE_VALUES = 81  # Sec. 4.3.1 (issue 7): the paper's state vector
+PAPER_STATE_VALUES = 81  # Sec. 4.3.1: the paper's state vector (ours has 82, docs/module3.md)
 PAPER_ACTION_VALUES = 3  # Sec. 4.3.2: lv, av, AP
 
 # 802.11n HT20, 1 spatial stream, 800 ns GI: data bits per OFDM symbol (4 us) for MCS 0-7.

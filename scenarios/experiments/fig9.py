@@ -40,8 +40,9 @@ from twin.similarity import DEFAULT_PER_OBSTACLE_IOU, DEFAULT_TOLERANCE, Trigger
 from twin.twin_instance import RobotFrame, TwinInstance, observe
 
 PAPER_MAX_IOU = {"laser": 0.9693, "camera": 0.6127}  # Sec. 5.3, Fig. 9
-GOALS = {"laser_within_1_5_m": 0.97, "camera_far_improved": 0.80}  # issue 5
-DETECT_WITHIN_TICKS = 5  # issue 5: a real move is caught within 5 ticks
+# our median IoU goals (the paper reaches <= 0.969 with the laser, <= 0.613 with the camera far)
+GOALS = {"laser_within_1_5_m": 0.97, "camera_far_improved": 0.80}
+DETECT_WITHIN_TICKS = 5  # our goal: a real move is caught within 5 ticks (0.5 s at dt = 0.1 s)
 SPEED_MPS = 0.22  # TurtleBot3 Burger max linear speed (scenario [robot] lv_max_mps)
 
 
