@@ -19,8 +19,8 @@ route, recording `runs/demo.rrd` and writing `runs/demo.json`, and prints the st
 Why it does not depend on the machine's speed: the retraining takes a fixed number of env steps,
 but its wall time varies 3x between machines of this kind (AMX Xeon vs AVX2 EPYC) and with the
 load. In real time the robot would drive on the old policy meanwhile, so on a fast machine the
-swap lands before D and on a slow one r0 reaches its target (or D's safety stop) first: the demo
-printed "0 retrain(s), 0 swap(s)" on a fresh machine. So the demo runs the edge with
+swap lands before D and on a slow one r0 reaches its target (or D's safety stop) first, with
+"0 retrain(s), 0 swap(s)". So the demo runs the edge with
 `--hold-while-retraining`: from the trigger until the swap the edge holds every robot (lv = av =
 0), then r0 resumes on the policy the guard picked. Every step happens, in this order, on any machine; only the
 number of ticks r0 waits differs (printed). A longer route alone would not do it (a 2-core machine
