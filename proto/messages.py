@@ -16,7 +16,7 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 
-# 2 (issue 7): LinkBatch per AP and tick instead of LinkState per robot, TruthBatch, Clock.acks and
+# 2: LinkBatch per AP and tick instead of LinkState per robot, TruthBatch, Clock.acks and
 # the edge's Ack naming the parties it closed a tick without. A process of an older build is
 # rejected by name ("unknown schema version 1") instead of waiting on keys nobody publishes.
 SCHEMA_VERSION = 2
@@ -95,8 +95,8 @@ class RobotTruth(_Msg, tag="truth"):
 
 
 class TruthBatch(_Msg, tag="truths"):
-    """Every robot's `RobotTruth` of tick `h.tick`, relayed in one message by the lockstep clock
-    (issue 7): robots, APs and the world keeper started with `--truth-relay` read this one message
+    """Every robot's `RobotTruth` of tick `h.tick`, relayed in one message by the lockstep
+    clock: robots, APs and the world keeper started with `--truth-relay` read this one message
     instead of K truths each (K x (K - 1 + M + 1) deliveries a tick become K + M + 1). Each truth
     keeps its robot's own header, so receivers check (boot, seq) per robot as before. A truth
     that reaches the clock after its tick's batch went out is relayed in a batch of its own."""
@@ -187,7 +187,7 @@ class LinkEntry(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
 
 class LinkBatch(_Msg, tag="links"):
-    """One AP's link states of tick `h.tick`, one entry per robot, in one message (issue 7).
+    """One AP's link states of tick `h.tick`, one entry per robot, in one message.
 
     An AP publishes one batch per tick once it has every live robot's truth of the tick (or at its
     ack timeout, with the robots it has; a truth that comes later goes out in a batch of its own).
