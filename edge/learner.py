@@ -14,7 +14,7 @@ file the edge serves.
 
 - `LearnerConfig` (frozen): algo ddpg | td3 | sac, net_arch, lr, batch_size, buffer_size,
   learning_starts, train_max_steps (the trial cap while training: 400, not Sec. 5.2's 2,000, see
-  docs/module3.md "Why the old learner did not learn"), noise (Gaussian sigma in action units; 0 =
+  docs/notes/2026-12-22-learner.md), noise (Gaussian sigma in action units; 0 =
   none, TD3's default in stable-baselines3), gamma, tau, reward_scale, device auto | cpu | cuda,
   seed. `LearnerConfig.paper_ddpg()` is Sec. 5.2's DDPG: 3 x 500 ReLU, Adam 1e-4.
 - `Learner.learn(steps, ...)` runs `steps` more env steps (robot-steps), evaluates every
