@@ -159,3 +159,22 @@ def test_the_plots_are_written(tmp_path):
     table6.plot(res, str(tmp_path / "t6.png"))
     fig11.plot(res, str(tmp_path / "f11.png"))
     assert (tmp_path / "t6.png").stat().st_size > 1000 and (tmp_path / "f11.png").stat().st_size > 1000
+
+
+def test_oracle_runs_from_its_cli_and_drives_close_to_its_bound(tmp_path):
+    # The bound is (path length - arrival radius) / (lv_max x dt) on the A* path of a 0.05 m grid;
+    # the driven robot starts and stops off the grid's cell centres, so it may beat the bound by the
+    # snapping (two cells: 0.1 m / 0.022 m per step = 5 steps), never by more. Pure pursuit at top
+    # speed on a path without detours stays within 20 % of it.
+    from scenarios.experiments import oracle
+
+    out = tmp_path / "oracle.json"
+    assert oracle.main(["--quick", "--json", str(out)]) == 0
+    results = json.loads(out.read_text())["results"]
+    assert [r["scenario"] for r in results] == ["S1", "S2"]
+    for r in results:
+        for label in ("plain", "rf_aware"):
+            run = r[label]["scenario_run"]
+            steps, bound = run["executed"]["steps"], run["bound_steps"]
+            assert run["executed"]["arrived"], (r["scenario"], label)
+            assert bound - 5 <= steps <= 1.2 * bound, (r["scenario"], label, run)

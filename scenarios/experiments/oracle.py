@@ -6,7 +6,8 @@ a per-metre cost of 1 + beta x [best mean SNR < lambda] + alpha x (1 - SNR_unit(
 longer path for staying out of outage and in strong coverage. Two numbers per scenario:
 
 - `bound_steps`: (path length - arrival radius) / (lv_max x dt), the fewest steps any controller
-  can take on it;
+  can take on it, up to the grid's snapping (a robot that starts and stops off the cell centres
+  may beat it by a few steps);
 - `executed`: the path driven through the training environment (same link rule, safety stop and
   best-SNR AP allocation) by a pure-pursuit controller: steps, outage ratio and reward.
 
@@ -106,7 +107,7 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     names = ["s1", "s2"] if args.quick else ["s1", "s2", "s3", "s4"]
     n_spread = min(args.eval_trials, 3) if args.quick else args.eval_trials
-    results = [run_scenario(n, args.seed, n_spread) for n in names]
+    results = [run_scenario(n, args.seeds[0], n_spread) for n in names]  # seeds[0] drives the env resets
     rows = []
     for r in results:
         for label in ("plain", "rf_aware"):
