@@ -2,7 +2,7 @@
 (min..max) over seeds, one column per scenario; plus a JSON and a text table.
 
     python docs/results/learning_curves.py --runs runs --algo td3 --scenarios s1,s2,s3,s4 \
-        --seeds 0,1,2 --out docs/results/learning_curves
+        --seeds 0,1,2 --out docs/results/learning_curves --oracle docs/results/oracle20.json
 
 Reads `<runs>/<scenario>-<algo>-seed<S>.ckpt.evals.jsonl` (one JSON line per evaluation, written by
 `darwin train`) and, where present, `<runs>/<scenario>-<algo>-seed<S>.eval.json` (`darwin eval
@@ -25,6 +25,12 @@ def main() -> None:
     p.add_argument("--scenarios", default="s1,s2,s3,s4")
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--out", default="docs/results/learning_curves")
+    p.add_argument(
+        "--oracle",
+        default=None,
+        help="`darwin experiment oracle --eval-trials 20 --json` output: adds the geometric bound of "
+        "the same 20 trials (plain A*) and steps / bound",
+    )
     args = p.parse_args()
     runs = Path(args.runs)
     scen = args.scenarios.split(",")
@@ -43,6 +49,11 @@ def main() -> None:
             e = Path(str(stem) + ".eval.json")
             if e.is_file():
                 evals.setdefault(s, {})[seed] = json.loads(e.read_text())["summary"]
+
+    bounds: dict[str, float] = {}
+    if args.oracle:
+        for r in json.loads(Path(args.oracle).read_text())["results"]:
+            bounds[r["scenario"].lower()] = r["plain"]["spread"]["bound_steps"]
 
     import matplotlib
 
@@ -103,17 +114,20 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out.with_suffix(".png"), dpi=110)
     Path(str(out) + ".json").write_text(
-        json.dumps({"algo": args.algo, "runs": summary, "missing": missing}, indent=1)
+        json.dumps({"algo": args.algo, "runs": summary, "oracle_bound_steps": bounds, "missing": missing}, indent=1)
     )
     lines = [
-        f"{'scenario':<8} {'seed':>4} {'95% at':>7} {'steps':>6} {'wall s':>7} {'eval ok':>7} {'coll':>4} {'avg steps':>9}"
+        f"{'scenario':<8} {'seed':>4} {'95% at':>7} {'steps':>6} {'wall s':>7} {'eval ok':>7} {'coll':>4} "
+        f"{'avg steps':>9} {'bound':>6} {'/ bound':>7}"
     ]
     for s, by_seed in summary.items():
         for seed, r in by_seed.items():
             e = r["eval"] or {}
             lines.append(
                 f"{s:<8} {seed:>4} {r['first_95_env_steps'] or '-':>7} {r['env_steps']:>6} {r['wall_s']:>7.0f} "
-                f"{e.get('success_rate', float('nan')):>7.2f} {e.get('collisions', '-'):>4} {e.get('avg_steps', float('nan')):>9.1f}"
+                f"{e.get('success_rate', float('nan')):>7.2f} {e.get('collisions', '-'):>4} "
+                f"{e.get('avg_steps', float('nan')):>9.1f} {bounds.get(s, float('nan')):>6.1f} "
+                f"{e.get('avg_steps', float('nan')) / bounds.get(s, float('nan')):>7.2f}"
             )
     if missing:
         lines.append("missing: " + ", ".join(missing))
