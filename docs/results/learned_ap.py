@@ -4,9 +4,9 @@
         s2:learned=runs/lap/s2-learned-seed0.pt s4:best=... s4:learned=... \
         --json docs/results/learned_ap.json --text docs/results/learned_ap.txt --plot docs/results/learned_ap.png
 
-Each policy was trained by `darwin train --scenario sN --strategy best|learned --seed 0 --steps
-10000` (TD3). Every row is what `darwin eval --trials 20` (seed 1000: the scenario's start, targets
-spread over the floor, deterministic actor) gives for:
+Each policy was trained by `darwin train --scenario sN --strategy best|learned --seed S --steps
+10000` (TD3); `sN@S` names the policies of seed S. Every row is what `darwin eval --trials 20`
+(seed 1000: the scenario's start, targets spread over the floor, deterministic actor) gives for:
 
 - best:     the best-trained policy under --strategy best (Eq. 8)
 - closest:  the same policy under --strategy closest (its AP outputs are ignored by both)
@@ -159,7 +159,12 @@ def plot(results: dict[str, dict[str, dict[str, Any]]], path: str) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser()
-    p.add_argument("--policies", nargs="+", required=True, help="sN:best=PATH sN:learned=PATH ...")
+    p.add_argument(
+        "--policies",
+        nargs="+",
+        required=True,
+        help="sN:best=PATH sN:learned=PATH ... (sN@SEED: a second set)",
+    )
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--json", default=None)
@@ -179,7 +184,10 @@ def main() -> None:
         results[sc] = {}
         for label, kind, strategy, variant in ROWS:
             if kind in pp:
-                results[sc][label] = evaluate_row(pp[kind], sc, strategy, variant, args.trials, args.seed)
+                scenario = sc.split("@")[0]  # "s2@1": S2, the seed-1 policies
+                results[sc][label] = evaluate_row(
+                    pp[kind], scenario, strategy, variant, args.trials, args.seed
+                )
                 print(
                     sc,
                     label,
