@@ -484,8 +484,8 @@ def planner_warm_start(
     """The A* planner on the detected layout drives pure pursuit from the anchors (and jittered
     copies) to the target; every transition goes into the learner's replay buffer (a warm start:
     the critic sees a way around the change; the actor is still trained only by RL)."""
+    from edge.planner import pursuit_command
     from edge.policy import encode_action
-    from edge.training import pursuit_command
 
     planner = LayoutPlanner(core, settings)
     rb = learner.model.replay_buffer
@@ -610,7 +610,7 @@ class LayoutPlanner:
     where the robot's likely AP is in outage (module docstring, step 2)."""
 
     def __init__(self, core: Any, settings: RetrainSettings):
-        from edge.training import GRID_CELL_M, occupancy
+        from edge.planner import GRID_CELL_M, occupancy
 
         m = settings.planner_inflate_m
         grown = tuple(
@@ -629,7 +629,7 @@ class LayoutPlanner:
 
     def plan(self, start: Pose2D, target: Point2D) -> np.ndarray | None:
         """Waypoints (N, 2) from `start` to `target`, or None when the grid has no path."""
-        from edge.training import astar, nearest_free
+        from edge.planner import astar, nearest_free
 
         try:
             s = nearest_free(self.free, self.xs, self.ys, start.x_m, start.y_m)

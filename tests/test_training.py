@@ -267,7 +267,7 @@ def test_eval_refuses_a_missing_policy(tmp_path: Path, capsys: pytest.CaptureFix
 
 
 def test_planner_goes_around_a_shelf_and_pursuit_follows_it() -> None:
-    from edge.training import Planner, pursuit_command
+    from edge.planner import Planner, pursuit_command
     from twin.scenario import Point2D
 
     env = DarwinEnv(load_scenario("s2"))

@@ -29,8 +29,8 @@ _PLANNERS: dict[tuple[int, float, float], Any] = {}
 
 
 def plan(env: Any, start: Any, target: Any, alpha: float, beta: float) -> tuple[np.ndarray, float]:
-    """Waypoints (N, 2) from start to target and the path length in metres (edge.training.Planner)."""
-    from edge.training import Planner
+    """Waypoints (N, 2) from start to target and the path length in metres (edge.planner.Planner)."""
+    from edge.planner import Planner
 
     key = (id(env.core), alpha, beta)
     if key not in _PLANNERS:
@@ -42,8 +42,9 @@ def drive(
     env: Any, start: Any, target: Any, path: np.ndarray, seed: int, lookahead_m: float = 0.25
 ) -> dict[str, Any]:
     """Pure pursuit along `path` through the environment (best-SNR AP)."""
+    from edge.planner import pursuit_command
     from edge.policy import encode_action
-    from edge.training import TrialStats, pursuit_command
+    from edge.training import TrialStats
 
     core = env.core
     env.reset(seed=seed, options={"start": start, "target": target})
