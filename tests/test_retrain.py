@@ -531,11 +531,11 @@ def test_hold_while_retraining_holds_the_robot_from_the_trigger_to_the_swap(s2, 
     assert core.held_ticks == len(held) and core.summary()["held_ticks"] == len(held)
     assert all((lv, av) != (0.0, 0.0) for t, lv, av in log if t >= swap_tick)
     # a re-trigger soon after the release does not hold the robot again (hold_cooldown_ticks)
-    assert core._released_tick == swap_tick - 1 and not core.holding_for_retrain
+    assert core.retraining.released_tick == swap_tick - 1 and not core.holding_for_retrain
     core.retrainer = type("Started", (), {"submit": lambda self, job: "started"})()
-    core._submit(swap_tick + 10, "trigger", BUDGET, None)
+    core.retraining.submit(swap_tick + 10, "trigger", BUDGET, None)
     assert not core.holding_for_retrain
-    core._submit(swap_tick - 1 + settings.hold_cooldown_ticks, "trigger", BUDGET, None)
+    core.retraining.submit(swap_tick - 1 + settings.hold_cooldown_ticks, "trigger", BUDGET, None)
     assert core.holding_for_retrain  # a later change holds it again
 
 

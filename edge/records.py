@@ -1,0 +1,139 @@
+"""The edge's settings and the records its jobs share (edge.core ties the jobs together).
+
+`EdgeSettings` is what `python -m edge` builds from its flags; `RobotRecord` is the edge's view of
+one robot, read and written by the tick book (liveness), Module 3 serving (pose, last command, AP),
+the twin pipeline (localization) and retrain control (the safety-stop cooldown).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from edge.retrain import SAFETY_BUDGET_STEPS, TRIGGER_BUDGET_STEPS
+from edge.safety import STOP
+from edge.safety import Command as DriveCommand
+from proto.messages import _Msg
+from twin.localize import LocalizeParams, Localizer, LocalizeResult
+from twin.scenario import Point2D, Pose2D, Scenario
+from twin.similarity import DEFAULT_TOLERANCE
+
+DEFAULT_TICK_TIMEOUT_S = 1.0  # below the clock's 2 s ack timeout, so the edge acks before it gives up
+
+Published = list[tuple[str, _Msg]]  # (key expression, message) pairs for the shell to put
+
+
+class EdgeConfigError(ValueError):
+    """The edge cannot start as asked (policy, strategy or scenario do not fit)."""
+
+
+@dataclass(frozen=True)
+class EdgeSettings:
+    run: str
+    scenario: Scenario
+    strategy: str  # closest | best | learned (edge.strategies)
+    policy_path: Path | None = None  # None: the deterministic go-to-target controller (tests)
+    seed: int = 0
+    retrain: bool = True
+    tick_timeout_s: float = DEFAULT_TICK_TIMEOUT_S
+    detect_method: str = "improved"  # twin.detect: "paper" or "improved"
+    trigger_tolerance: float = DEFAULT_TOLERANCE  # Module 2 tolerance (twin.similarity)
+    trigger_cooldown_ticks: int = 10  # one change spread over a few ticks raises one trigger
+    # ... and the reference follows the twin during the cooldown, so the rest of that change,
+    # folded in by the tracker after the firing, does not fire again (twin.similarity.Trigger)
+    trigger_follow_in_cooldown: bool = True
+    # The first ticks the edge serves build the twin from nothing: every shelf "appears". Firings
+    # then rebase the trigger's reference without retraining (the policy was trained on this floor).
+    trigger_warmup_ticks: int = 5
+    # RL fine-tuning budgets in env steps (edge.retrain): Sec. 4.2's "one trial" after a trigger
+    # and "a few trials" after a safety stop
+    trigger_budget_steps: int = TRIGGER_BUDGET_STEPS
+    safety_budget_steps: int = SAFETY_BUDGET_STEPS
+    safety_retrain_cooldown_ticks: int = 50
+    retrain_max_steps: int | None = None  # per retraining trial; None: the scenario's max_steps
+    twin_event_every: int = 1  # publish the twin instance every N ticks (similarity: every tick)
+    # Either way each robot is served as soon as its frame and link states are in, and every robot
+    # that is ready at that moment is served in the same call, before any twin work. False
+    # (default): one (1, N) actor pass per robot, bit-identical to single-robot inference (lockstep
+    # reproduces the env). True: one batched pass for the robots ready together (16 robots of the
+    # 3 x 500 actor: ~0.3 ms instead of ~3 ms; bits differ ~1e-9 with the batch's size). `darwin up
+    # --rtf` turns it on: in real time the robots' frames come in a burst and nothing is replayed.
+    batch_inference: bool = False
+    # None (default): retraining runs in wall-clock time beside the run and swaps when it is done.
+    # N: it is modelled as taking N ticks: a job started between ticks t and t + 1 swaps in right
+    # before tick t + 1 + N, which waits for it (lockstep runs with retraining stay reproducible;
+    # give the clock an ack timeout above the retraining time).
+    retrain_hold_ticks: int | None = None
+    # True: from the moment a retraining job is asked for until it is swapped in (or fails), every
+    # robot is held (lv = av = 0) and resumes on the retrained policy. `darwin demo` turns it on so
+    # that its story (move, detection, retraining, swap, the route finished on the new policy) does
+    # not depend on how fast the machine trains; default off (Sec. 4.2: the old policy keeps serving).
+    hold_while_retraining: bool = False
+    # ...but not again within this many ticks of a release: a held robot's twin keeps changing a
+    # little (odometry heading drift at rest moves the boxes it registers) and re-triggers, and each
+    # new hold would stop it again (measured in the demo: a trigger every 40-70 s while held)
+    hold_cooldown_ticks: int = 600
+    # Localization before Module 1 (twin.localize): each robot's pose from its odometry and laser
+    # against the walls and the twin's static obstacles. Module 1, the masks of the other robots
+    # and the retraining start use the corrected pose; Module 3's state keeps the odometry pose
+    # the policy was trained on (docs/detection.md, "Localization"). False: the odometry pose, as
+    # before.
+    localize: bool = True
+    localize_params: LocalizeParams = LocalizeParams()
+    # The twin's static obstacles in the localization map (confirmed at full confidence, seen
+    # `localize_min_hits` times, refreshed every `localize_map_every_ticks`). Off by default,
+    # measured: on the warehouse (4 robots, 300 ticks) the corrected pose's p99 error was 7.6 cm
+    # with them and 0.8 cm with the walls alone (a rack's box comes from the poses that built it
+    # and its ends from the size prior, so it drifts with them and pulls along the aisle); on S2
+    # the walls are always in view.
+    localize_twin_boxes: bool = False
+    localize_min_hits: int = 10
+    localize_map_every_ticks: int = 10
+    # Module 1 masks a robot whose newest frame is n ticks old with its radius grown by
+    # n * dt * lv_max (capped at 0.5 m): it may have driven that far (an outage drops its frames,
+    # not its motion). False: the radius alone, as before.
+    mask_grow_stale: bool = True
+
+
+@dataclass
+class RobotRecord:
+    """One robot as the edge knows it (from its frames and its liveliness token)."""
+
+    rid: str
+    target: Point2D
+    prev_cmd: DriveCommand = STOP
+    pose: Pose2D | None = None  # newest odometry pose
+    pose_tick: int = -1  # the tick of the frame that brought it
+    ap_id: str = ""  # the AP the edge last commanded
+    assoc_sent: str = ""  # the AP of the last Association published (sent on a change only)
+    dead: bool = False
+    alive_seen: bool = False
+    missed: int = 0  # consecutive lockstep deadlines missed
+    last_safety_retrain_tick: int = -(10**9)
+    localizer: Localizer | None = None  # created at the robot's first frame in Module 1
+    located: LocalizeResult | None = None  # the newest localization result
+    located_tick: int = -1  # the tick of that result
+    loc_counts: Counter = field(default_factory=Counter)  # localization statuses seen, counted
+
+
+@dataclass
+class StageTimes:
+    """Wall seconds spent per stage over the run (benchmarks/bench_edge.py, fig12)."""
+
+    gate_s: float = 0.0
+    m1_s: float = 0.0
+    m2_s: float = 0.0
+    m3_s: float = 0.0
+    loc_s: float = 0.0  # localization (before Module 1), also counted in m1_s
+    loc_frames: int = 0
+    ticks: int = 0
+    frames: int = 0
+    inferences: int = 0
+
+
+@dataclass
+class TickOutput:
+    tick: int
+    publish: list[tuple[str, _Msg]] = field(default_factory=list)
+    served: list[str] = field(default_factory=list)  # robots a command was sent to
