@@ -1,4 +1,4 @@
-"""End-to-end throughput and latency of the live system (issue 7's benchmarks). Prints, never asserts.
+"""End-to-end throughput and latency of the live system. Prints, never asserts.
 
 1. Lockstep ticks per second of `darwin up` (world keeper, APs, K robot processes, the edge; no
    Rerun sink) for K = 1, 4 and 16 robots (S2; K = 16 does not fit on S2's 5 m x 3 m floor and
@@ -11,6 +11,11 @@
    both seen by one extra client session on the launcher's router (callback subscribers that
    only stamp arrival times). p50 and p99. Floor: one Zenoh round trip between Python processes,
    about 0.2 ms p50 here (measured below on the same router). Target: p99 <= 10 ms.
+3. Real-time capacity: the largest K that holds 10 Hz (`--rtf 1`) for 300 ticks with zero lost
+   ticks (no Rerun sink), over K = 1, 2, 4, 8, 16 (S2 up to 8, the warehouse beyond). Lost
+   ticks are counted per K over every party (robots, APs, edge), in all and after the first 5
+   ticks (tick 0 pays every process's first-call costs), with the robots' share of them; a
+   second capacity is printed on the ticks after those 5.
 
 "launcher floor" is the same launcher, router, clock and number of processes, where every party
 only acks (and robots send truth): the tick rate the launcher allows before any physics,
@@ -22,8 +27,9 @@ runs.
 
     .venv/bin/python benchmarks/bench_e2e.py [--steps 300] [--ks 1,4,16] [--rt-ticks 100]
         [--rt-variants now,plain,robots5,express,settle] [--rt-repeats N] [--no-rt-sink]
+        [--capacity-ks 1,2,4,8,16] [--capacity-ticks 300]
 
-`--rt-variants` compares run-time settings in one run, alternating (issue 7): `now` is the
+`--rt-variants` compares run-time settings in one run, alternating: `now` is the
 defaults (the world keeper's and the sink's priorities lowered), `plain` lowers none,
 `robots5` lowers the robots too (nice 5), `express` adds express puts, `settle` starts the clock
 2 s after every child is ready (and prints the CPU they spent meanwhile). See docs/running.md, "Process priorities".
@@ -211,6 +217,8 @@ def live_run(
     if result.exit_code != 0 or result.clock is None:
         raise RuntimeError(f"K={k}: darwin up failed: {result.error} (logs in {cfg.log_dir})")
     lost = sum(len(t) for t in result.clock.lost.values())
+    lost_warm = sum(1 for t in result.clock.lost.values() for tick in t if tick >= WARM_UP_TICKS)
+    lost_robot = sum(len(t) for party, t in result.clock.lost.items() if party.startswith("robot"))
     # CPU per tick by role while the clock ran (the clock starts right after on_ready)
     end = cpu.at(marks["t0"]["s"] + result.clock.wall_s) if "t0" in marks else cpu.cpu_s
     by_role = cpu.by_role(marks.get("start", {}), end)
@@ -221,6 +229,8 @@ def live_run(
         "ticks_per_s": result.clock.ticks_per_s,
         "ticks": result.clock.ticks,
         "lost": lost,
+        "lost_after_warm_up": lost_warm,
+        "lost_robot_ticks": lost_robot,
         "cpu_ms_per_tick": cpu_ms,
         "nice": dict(sorted(cpu.nice.items())),
         "settle_cpu_ms": {role: 1e3 * t for role, t in sorted(marks.get("settle", {}).items())},
@@ -464,7 +474,7 @@ class LatencyProbe:
         return arr[:, 0], arr[:, 1]
 
 
-# Variants of the run-time settings (issue 7), as environment variables every process reads:
+# Variants of the run-time settings, as environment variables every process reads:
 # the children's priorities by role (scenarios.launcher, DARWIN_NICE) and express puts
 # (proto.runtime, DARWIN_ZENOH_EXPRESS). "now" is the defaults as shipped (world keeper and sink
 # lowered, no express puts).
@@ -575,6 +585,35 @@ def real_time_latency(args: argparse.Namespace, tmp: Path, sink: bool, variant: 
     }
 
 
+def real_time_capacity(ks: list[int], ticks: int, tmp: Path) -> int:
+    """Part 3: the largest K of `ks` that runs `ticks` ticks at 10 Hz with zero lost ticks (0 if
+    none does). Every K runs (each costs its ticks / 10 s of wall time): on a shared machine a
+    small K can lose a tick to a neighbour's burst while a larger one does not."""
+    print(f"\n== real-time capacity: 10 Hz (--rtf 1), {ticks} ticks per K, no Rerun sink, zero lost ticks")
+    print(
+        f"  {'K':>3} {'scenario':>10} {'lost':>5} {'lost after 5':>12} {'robot-ticks lost':>16}"
+        f" {'edge CPU ms/tick':>17} {'all CPU ms/tick':>16} {'load':>5}"
+    )
+    best = best_warm = 0
+    for k in sorted(ks):
+        sc = scenario_for(k)
+        live = live_run(sc, k, ticks, tiny_policy(sc, tmp), tmp, rtf=1.0)
+        cpu = live["cpu_ms_per_tick"]
+        print(
+            f"  {k:>3} {sc:>10} {live['lost']:>5} {live['lost_after_warm_up']:>12}"
+            f" {live['lost_robot_ticks']:>7} of {k * live['ticks']:<6}"
+            f" {cpu.get('edge', 0.0):>17.1f} {sum(cpu.values()):>16.1f} {os.getloadavg()[0]:>5.2f}"
+        )
+        whole = live["ticks"] >= ticks
+        if whole and live["lost"] == 0:
+            best = max(best, k)
+        if whole and live["lost_after_warm_up"] == 0:
+            best_warm = max(best_warm, k)
+    print(f"  real-time capacity: K = {best} holds 10 Hz for {ticks} ticks with zero lost ticks")
+    print(f"  (K = {best_warm} with zero lost ticks after the first {WARM_UP_TICKS})")
+    return best
+
+
 def print_variant_table(rows: list[dict]) -> None:
     """The real-time runs side by side, in the order they ran (variants alternate)."""
     print("\n== real-time variants, in run order (p50/p99 ms; 'warm' = after the first 5 ticks)")
@@ -620,6 +659,11 @@ def main(argv: list[str] | None = None) -> int:
         help=f"comma-separated run-time settings to compare, alternating ({', '.join(VARIANTS)}; now = as shipped)",
     )  # fmt: skip
     p.add_argument("--rt-repeats", type=int, default=1, help="rounds over the variants (real time)")
+    p.add_argument(
+        "--capacity-ks", default="1,2,4,8,16",
+        help="robot counts searched for the real-time capacity, ascending ('' skips it)",
+    )  # fmt: skip
+    p.add_argument("--capacity-ticks", type=int, default=300, help="ticks at 10 Hz per capacity run")
     args = p.parse_args(argv)
     os.environ.setdefault("CI", "true")
     # lost ticks are counted in the table; the clock's per-tick warnings would bury it
@@ -672,6 +716,9 @@ def main(argv: list[str] | None = None) -> int:
                     rows.append(row)
         if len(rows) > 1:
             print_variant_table(rows)
+        capacity_ks = [int(x) for x in args.capacity_ks.split(",") if x.strip()]
+        if capacity_ks:
+            real_time_capacity(capacity_ks, args.capacity_ticks, tmp)
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     return 0
 
