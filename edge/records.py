@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from edge.retrain import SAFETY_BUDGET_STEPS, TRIGGER_BUDGET_STEPS
+from edge.reward_report import ScoredFrame
 from edge.safety import STOP
 from edge.safety import Command as DriveCommand
 from proto.messages import _Msg
@@ -115,6 +116,7 @@ class RobotRecord:
     located: LocalizeResult | None = None  # the newest localization result
     located_tick: int = -1  # the tick of that result
     loc_counts: Counter = field(default_factory=Counter)  # localization statuses seen, counted
+    scored: ScoredFrame | None = None  # the last frame whose step reward went out (edge.reward_report)
 
 
 @dataclass

@@ -23,11 +23,12 @@ from edge.events import EdgeEvents
 from edge.gate import GateResult
 from edge.policy import Policy, command_from_action, encode_action
 from edge.records import EdgeConfigError, EdgeSettings, Published, RobotRecord, StageTimes
+from edge.reward_report import step_reward
 from edge.safety import Command as DriveCommand
 from edge.state import CAMERA_BINS, LASER_RAYS, build_state, state_size, target_error
 from edge.strategies import STRATEGIES, ap_distances_m
 from proto import keys
-from proto.messages import Association, Command
+from proto.messages import Association, Command, StepReward
 from proto.stamp import Stamper
 from twin.scenario import Point2D, Pose2D
 from twin.sensors import CAMERA_MAX_M
@@ -86,6 +87,7 @@ class Module3:
     ) -> None:
         sc = settings.scenario
         self.settings = settings
+        self.scenario = sc
         self.robots = robots
         self.events = events
         self.stamper = stamper
@@ -221,7 +223,17 @@ class Module3:
                 continue  # the gate passed the frame (released) but the downlink is not usable
             r.prev_cmd = cmd
             r.ap_id = ap
-            pub.append(self._command(tick, r, cmd, ap, stopped))
+            # f (Eq. 6) of the step this frame ended, as the edge sees it: the recording plots it
+            reward, r.scored = step_reward(
+                r.scored,
+                up,
+                laser,
+                ap_id=res.ap_id,
+                snr_db=res.snr_db,
+                target=r.target,
+                scenario=self.scenario,
+            )
+            pub.append(self._command(tick, r, cmd, ap, stopped, reward))
             if ap != r.assoc_sent:
                 # the chosen AP travels in every command; its own record only when it changes
                 r.assoc_sent = ap
@@ -237,11 +249,12 @@ class Module3:
         return pub, held
 
     def _command(
-        self, tick: int, r: RobotRecord, cmd: DriveCommand, ap: str, stopped: bool
+        self, tick: int, r: RobotRecord, cmd: DriveCommand, ap: str, stopped: bool, reward: StepReward | None
     ) -> tuple[str, Command]:
         return (
             keys.cmd(self.run, r.rid),
             Command(
+                reward=reward,
                 h=self.stamper.header(tick, f"cmd/{r.rid}"),
                 robot_id=r.rid,
                 lv_mps=cmd.lv_mps,

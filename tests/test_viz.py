@@ -1,4 +1,4 @@
-"""Rerun logging: real proto messages through proto.viz into an .rrd, read back with RrdReader; and
+"""Rerun logging: real proto messages through scenarios.rerun into an .rrd, read back with RrdReader; and
 the sink process over Zenoh with a router, stopped by SIGTERM."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from proto import keys, runtime, viz
+from proto import keys, runtime
 from proto.codec import encode
 from proto.messages import (
     Association,
@@ -23,11 +23,17 @@ from proto.messages import (
     LinkState,
     Obstacle,
     RobotTruth,
+    StepReward,
     Uplink,
     WorldLayout,
     float32_bin,
 )
 from proto.stamp import Stamper
+from scenarios.rerun.blueprint import default_blueprint
+from scenarios.rerun.logger import VizLogger
+from scenarios.rerun.paths import APP_ID, obstacle_path, robot_path
+from scenarios.rerun.recording import RrdRows, new_recording, read_rrd
+from scenarios.rerun.scene import ApInfo, SceneInfo, log_heatmaps, snr_rgb
 from tests.helpers import free_port
 from twin.replay import RadioTwin
 from twin.scenario import load_scenario, with_robot_count
@@ -63,7 +69,7 @@ def twin_event(st: Stamper, tick: int, boxes: list[Obstacle]) -> EdgeEvent:
     return EdgeEvent(h=st.header(tick, "event"), kind="twin_instance", obstacles=boxes)
 
 
-def texts(rows: dict[str, viz.RrdRows], path: str) -> list[str]:
+def texts(rows: dict[str, RrdRows], path: str) -> list[str]:
     return [t for row in rows[path].values["TextLog:text"] if row for t in row]
 
 
@@ -77,10 +83,10 @@ def recording(s2, tmp_path_factory):
     """Five ticks of one robot: moving along x, link outage at tick 3, twin boxes at 2 and 4, a
     collision at 4, target reached at 5; the layout moves obstacle A at tick 4."""
     path = tmp_path_factory.mktemp("viz") / "run.rrd"
-    scene = viz.SceneInfo.from_scenario(s2)
-    rec = viz.new_recording(RUN)
-    rec.save(str(path), default_blueprint=viz.default_blueprint(scene))
-    lg = viz.VizLogger(rec, scene)
+    scene = SceneInfo.from_scenario(s2)
+    rec = new_recording(RUN)
+    rec.save(str(path), default_blueprint=default_blueprint(scene))
+    lg = VizLogger(rec, scene)
     radio = RadioTwin(s2)
     lg.log_scene((radio.xs_m, radio.ys_m, radio.mean_map_db), s2.rf.outage_db)
     st = {s: Stamper(RUN, s, boot=1) for s in ("clock", "r0", "ap1", "ap2", "edge", "world")}
@@ -118,14 +124,22 @@ def recording(s2, tmp_path_factory):
     lg.log(WorldLayout(h=st["world"].header(4), revision=1, obstacles=[moved], cause="move A"))
     lg.log(EdgeEvent(h=st["edge"].header(4, "event"), kind="similarity", similarity=0.6))
     lg.log(EdgeEvent(h=st["edge"].header(4, "event"), kind="trigger", similarity=0.6, text="retrain"))
-    lg.log(EdgeEvent(h=st["edge"].header(5, "event"), kind="info", robot_id="r0", values={"reward": -3.5}))
+    # the edge's step reward of tick 5 rides in its command for tick 6 (Command.reward)
+    terms = dict(progress=42.0, arrival=100.0, obstacle=-80.0, laser=-60.0, linear=-2.0, angular=0.0)
+    reward = StepReward(tick=5, **terms, omega=0.5, phi=0.0, network=0.5, total=sum(terms.values()) + 0.5)
+    lg.log(
+        Command(
+            h=st["edge"].header(5, "cmd"), robot_id="r0", lv_mps=0.0, av_radps=0.0, ap_id="ap2", for_tick=6,
+            reward=reward,
+        )
+    )  # fmt: skip
     for t in (3, 3):
         lg.log(EdgeEvent(h=st["edge"].header(t, "event"), kind="frame_dropped", robot_id="r0", text="outage"))
     lg.log_error("malformed frame on darwin/vt/robot/r0/truth: test", tick=5)
     lg.finish()
     rec.flush()
     rec.disconnect()
-    return viz.read_rrd(path), lg, radio
+    return read_rrd(path), lg, radio
 
 
 def test_pose_at_each_tick_is_the_truth(recording):
@@ -143,8 +157,8 @@ def test_link_outage_flag_and_snr_per_ap(recording):
     assert rows["links/r0/outage"].series() == {1: 0.0, 2: 0.0, 3: 1.0, 4: 0.0, 5: 0.0}
     assert rows["links/r0/snr/ap1"].series() == pytest.approx({t: 20.0 - t for t in range(1, 6)})
     assert rows["links/r0/snr/ap2"].series() == pytest.approx({t: 5.0 + t for t in range(1, 6)})
-    # ap2 is the scenario's second AP: from the command of tick 2 and the Association of tick 3
-    assert rows["links/r0/assoc"].series() == {2: 2.0, 3: 2.0}
+    # ap2 is the scenario's second AP: from the commands of ticks 2 and 5 and the Association of 3
+    assert rows["links/r0/assoc"].series() == {2: 2.0, 3: 2.0, 5: 2.0}
     assert rows["links/r0/cmd"].at(2, "Scalars:scalars") == pytest.approx([0.2, -0.1])
     # The gate's drops are a running count per robot, not 1 text line per frame.
     assert rows["links/r0/dropped"].values["Scalars:scalars"] == [[1.0], [2.0]]
@@ -188,7 +202,18 @@ def test_edge_series_text_log_and_fleet_stats(recording):
     rows, lg, _ = recording
     assert rows["edge/similarity"].series() == {4: pytest.approx(0.6)}
     assert rows["edge/trigger"].series() == {4: 1.0}  # similarity event logs 0, the trigger 1 after
-    assert rows["edge/reward/r0"].series() == {5: -3.5}
+    assert rows["edge/reward/r0"].series() == {5: 0.5}
+    # the terms as one multi-series entity, in paths.REWARD_TERMS order
+    assert rows["edge/reward_terms/r0"].at(5, "Scalars:scalars") == [
+        42.0,
+        100.0,
+        -80.0,
+        -60.0,
+        -2.0,
+        0.0,
+        0.5,
+    ]
+    assert rows["stats/avg_reward"].series()[5] == 0.5  # the arrival step's reward ends the trial
     assert rows["edge/steps/r0"].series() == {5: 5.0}  # truths at ticks 1..5, reached at 5
     assert rows["stats/collisions"].series()[5] == 1.0
     assert rows["stats/avg_steps"].series()[5] == 5.0
@@ -225,7 +250,7 @@ def test_static_scene_and_heat_maps(recording, s2):
         # as bright in outage (Eq. 12); the transform puts pixel centres on the grid in metres.
         mean = radio.mean_map_db[k]
         for ix, iy in ((0, 0), (nx - 1, ny - 1), (3, 5), (8, 1)):
-            want = viz.snr_rgb(mean[ix, iy])
+            want = snr_rgb(mean[ix, iy])
             if mean[ix, iy] < outage_db:
                 want = want // 3
             assert img[iy, ix].tolist() == want.tolist(), (ap, ix, iy)
@@ -239,29 +264,29 @@ def test_static_scene_and_heat_maps(recording, s2):
 
 def test_bad_inputs_raise_errors_naming_the_cause(s2):
     with pytest.raises(ValueError, match="robot part 'lidar'"):
-        viz.robot_path("r0", "lidar")
+        robot_path("r0", "lidar")
     with pytest.raises(ValueError, match="obstacle source"):
-        viz.obstacle_path("guess", "A")
+        obstacle_path("guess", "A")
     with pytest.raises(ValueError, match="bounds_m"):
-        viz.SceneInfo("x", (1.0, 0.0, 0.0, 1.0), (), (), (), ())
+        SceneInfo("x", (1.0, 0.0, 0.0, 1.0), (), (), (), ())
     with pytest.raises(ValueError, match="duplicate AP ids"):
-        viz.SceneInfo("x", (0.0, 1.0, 0.0, 1.0), (), (viz.ApInfo("a", 0, 0), viz.ApInfo("a", 1, 1)), (), ())
-    rec = viz.new_recording("bad")  # buffered, never saved
+        SceneInfo("x", (0.0, 1.0, 0.0, 1.0), (), (ApInfo("a", 0, 0), ApInfo("a", 1, 1)), (), ())
+    rec = new_recording("bad")  # buffered, never saved
     with pytest.raises(ValueError, match="heat map shape"):
-        viz.log_heatmaps(rec, ["ap1", "ap2"], np.arange(3.0), np.arange(2.0), np.zeros((2, 2, 2)))
+        log_heatmaps(rec, ["ap1", "ap2"], np.arange(3.0), np.arange(2.0), np.zeros((2, 2, 2)))
     with pytest.raises(ValueError, match="non-finite"):
-        viz.log_heatmaps(rec, ["ap1"], np.arange(2.0), np.arange(2.0), np.full((1, 2, 2), np.nan))
+        log_heatmaps(rec, ["ap1"], np.arange(2.0), np.arange(2.0), np.full((1, 2, 2), np.nan))
     # Unknown message types are counted, not logged, and do not raise.
-    lg = viz.VizLogger(rec, viz.SceneInfo.from_scenario(s2))
+    lg = VizLogger(rec, SceneInfo.from_scenario(s2))
     lg.log(msgspec.Struct())
     assert lg.counts == {"Struct": 1}
 
 
 def test_blueprint_for_sixteen_robots_names_every_view():
     sc = with_robot_count(load_scenario("warehouse"), 16)
-    scene = viz.SceneInfo.from_scenario(sc)
+    scene = SceneInfo.from_scenario(sc)
     assert len(scene.robots) == 16
-    bp = viz.default_blueprint(scene)
+    bp = default_blueprint(scene)
     names = []
 
     def walk(node):
@@ -272,7 +297,7 @@ def test_blueprint_for_sixteen_robots_names_every_view():
     walk(bp.root_container)
     assert {"map", "SNR per AP (dB)", "edge events and errors"} <= set(names)
     assert {f"SNR {a.id}" for a in sc.aps} <= set(names) and len(sc.aps) == 8
-    assert viz.new_recording("a").get_recording_id() == viz.new_recording("a").get_recording_id()
+    assert new_recording("a").get_recording_id() == new_recording("a").get_recording_id()
 
 
 # -- the sink process ---------------------------------------------------------------------------
@@ -348,7 +373,7 @@ def test_sink_records_frames_over_zenoh_and_flushes_on_sigterm(children, tmp_pat
     print(f"sink stopped {time.monotonic() - t0:.2f} s after SIGTERM")
     stdout = sink.stdout.read()
     assert "sink stopped" in stdout and "malformed 2" in stdout, stdout
-    rows = viz.read_rrd(out)
+    rows = read_rrd(out)
     pose = rows["world/robots/r0/pose"]
     assert sorted(t for t in pose.ticks if t) == [1, 2, 3]
     assert pose.at(2, "Points2D:positions") == [pytest.approx([0.2, 0.25])]
@@ -364,8 +389,8 @@ def test_sink_records_frames_over_zenoh_and_flushes_on_sigterm(children, tmp_pat
 
     reader = RrdReader(out)
     (recording,) = reader.recordings()
-    assert recording.application_id == viz.APP_ID
-    assert recording.recording_id == viz.new_recording(RUN).get_recording_id()
+    assert recording.application_id == APP_ID
+    assert recording.recording_id == new_recording(RUN).get_recording_id()
     assert reader.blueprints(), "no blueprint in the .rrd"
 
 
@@ -432,60 +457,13 @@ def test_sink_refuses_bad_arguments_with_clear_errors(children):
         assert needle in proc.stderr.read(), argv
 
 
-# -- the reward the sink computes (Eq. 6-10 through edge.reward) ------------------------------------
-
-
-def test_reward_tracker_scores_each_complete_tick_in_any_order(s2):
-    from edge.reward import reward_terms
-    from edge.state import pool_laser
-    from scenarios.rerun_sink import RewardTracker
-
-    got: list[tuple[str, int, float]] = []
-    tracker = RewardTracker(s2, lambda rid, tick, f: got.append((rid, tick, f)))
-    st = {s: Stamper(RUN, s, boot=1) for s in ("r0", "ap1", "ap2")}
-    ranges = np.full(360, 3.5)
-    ranges[10] = 0.4  # one obstacle 0.4 m away
-    depth = np.full(1920, 100.0)
-    # r0 starts at (0, 0) with target (2, 0): x = 0.1 t moves 0.1 m closer each tick.
-    for t, ap in ((1, "ap1"), (2, "ap1"), (3, "ap2")):
-        frames = [
-            link(st["ap1"], t, 18.0, outage=False),
-            link(st["ap2"], t, 22.0, outage=False, ap_id="ap2"),
-            uplink(st["r0"], t, ranges, depth),
-            truth(st["r0"], t, 0.1 * t, y_m=0.0, ap_id=ap),
-        ]
-        for f in frames[::-1] if t == 2 else frames:  # tick 2 arrives truth first
-            tracker.observe(f)
-    assert [(rid, tick) for rid, tick, _ in got] == [("r0", 2), ("r0", 3)]  # tick 1 has no previous
-    laser_unit = pool_laser(np.asarray(np.float32(ranges), dtype=np.float64)) / 3.5
-    expect2 = reward_terms(
-        prev_dist_m=1.9, dist_m=1.8, arrived=False, min_laser_m=float(np.float32(0.4)), laser_unit=laser_unit,
-        lv_mps=0.2, av_radps=0.0, assoc_snr_db=18.0, max_snr_db=22.0, handover=False,
-        omega=s2.reward.omega, kappa=s2.reward.kappa,
-    )  # fmt: skip
-    assert got[0][2] == pytest.approx(expect2.total, rel=1e-6)
-    # Tick 3: the radio moved to ap2: Omega is ap2's SNR and Phi (Eq. 10) = -kappa/2 * unit(max SNR).
-    expect3 = reward_terms(
-        prev_dist_m=1.8, dist_m=1.7, arrived=False, min_laser_m=float(np.float32(0.4)), laser_unit=laser_unit,
-        lv_mps=0.2, av_radps=0.0, assoc_snr_db=22.0, max_snr_db=22.0, handover=True,
-        omega=s2.reward.omega, kappa=s2.reward.kappa,
-    )  # fmt: skip
-    assert expect3.phi < 0
-    assert got[1][2] == pytest.approx(expect3.total, rel=1e-6)
-    # A tick missing one AP's link state is not scored.
-    tracker.observe(truth(st["r0"], 4, 0.4, y_m=0.0, ap_id="ap2"))
-    tracker.observe(uplink(st["r0"], 4, ranges, depth))
-    tracker.observe(link(st["ap1"], 4, 18.0, outage=False))
-    assert len(got) == 2 and tracker.scored == 2
-
-
 def test_recorder_counts_seq_gaps_and_malformed_frames(s2):
     import logging
 
-    from scenarios.rerun_sink import Recorder
+    from scenarios.rerun.sink import Recorder
 
-    rec = viz.new_recording("gaps")  # buffered, never saved
-    recorder = Recorder(viz.VizLogger(rec, viz.SceneInfo.from_scenario(s2)), logging.getLogger("test"))
+    rec = new_recording("gaps")  # buffered, never saved
+    recorder = Recorder(VizLogger(rec, SceneInfo.from_scenario(s2)), logging.getLogger("test"))
     st = Stamper(RUN, "r0", boot=1)
     frames = [truth(st, t, 0.1 * t) for t in range(1, 6)]
     for f in frames[:2] + frames[4:]:  # seq 3 and 4 never arrive
