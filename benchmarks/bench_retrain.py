@@ -34,6 +34,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budgets", type=int, nargs="+", default=[500, 2000], help="env steps per job")
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--d-at",
+        type=float,
+        nargs=2,
+        default=(1.0, 0.6),
+        metavar=("X", "Y"),
+        help="where D is detected (default the demo's (1.0, 0.6); tests/test_e2e.py (c) moves it to (1.0, 0.0), across the path)",
+    )
     p.add_argument("--no-early-stop", action="store_true", help="always spend the whole budget")
     p.add_argument("--critic-warmup", type=int, default=None, help="RetrainSettings.critic_warmup_updates")
     p.add_argument("--actor-lr-scale", type=float, default=None, help="RetrainSettings.actor_lr_scale")
@@ -49,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_retrain: no policy {policy}", file=sys.stderr)
         return 2
     sc = load_scenario("s2")
-    layout = tuple(Box(i, x, y, w, h) for i, x, y, w, h in DETECTED)
+    detected = (DETECTED[0], ("T2", args.d_at[0], args.d_at[1], *DETECTED[1][3:]))
+    layout = tuple(Box(i, x, y, w, h) for i, x, y, w, h in detected)
     over = {"stop_when_perfect": not args.no_early_stop}
     if args.critic_warmup is not None:
         over["critic_warmup_updates"] = args.critic_warmup
@@ -57,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         over["actor_lr_scale"] = args.actor_lr_scale
     settings = RetrainSettings(**over)
     print(
-        f"policy {policy}; S2 with D detected at (1.0, 0.6); r0 at {AT_TRIGGER} -> (2, 0); cpus {os.cpu_count()}"
+        f"policy {policy}; S2 with D detected at ({args.d_at[0]}, {args.d_at[1]}); r0 at {AT_TRIGGER} -> (2, 0); cpus {os.cpu_count()}"
     )
     print(
         f"{'budget':>7} {'swap s':>7} {'setup':>6} {'predict':>7} {'score':>6} {'RL s':>6} {'env steps':>9} "
