@@ -1,4 +1,4 @@
-"""The one default blueprint of a recording (STYLE.md 9): the map with a heat-map tab per AP on
+"""The one default blueprint of a recording (one view a user opens, sent with the data): the map with a heat-map tab per AP on
 the left; link plots, edge plots, fleet statistics and the text log on the right."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from scenarios.rerun.scene import SceneInfo
 
 
 def default_blueprint(scene: SceneInfo, robot_ids: Sequence[str] | None = None) -> rrb.Blueprint:
-    """The one default blueprint (STYLE.md 9): map with heat-map tabs, link plots, edge plots, log."""
+    """The one default blueprint: map with heat-map tabs, link plots, edge plots, log."""
     rids = list(robot_ids) if robot_ids is not None else [r.id for r in scene.robots]
     x0, x1, y0, y1 = scene.bounds_m
     pad = 0.3

@@ -1,5 +1,5 @@
 """Entity paths and timeline names of the recording: one place, so that the logger, the blueprint
-and the tests agree (DESIGN.md "Visualisation": paths mirror the world).
+and the tests agree (paths mirror the world: an entity path names the robot, AP or shelf it draws).
 
 Timelines: `tick` (sequence, the message header's sim tick) and `sim_time` (duration, tick * dt_s).
 Sim time is authoritative; the wall clock never orders the recording.

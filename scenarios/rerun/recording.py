@@ -31,8 +31,8 @@ def build_sinks(
     record: Path | None, *, headless: bool = False, viewer: bool = False, grpc_port: int = 0,
     server_memory: str = "32MiB",
 ) -> list:  # fmt: skip
-    """Where the recording goes: an .rrd file, a gRPC server on 127.0.0.1 (never 0.0.0.0, see
-    DESIGN.md "Known traps"), and/or the viewer the sink started on 127.0.0.1:`grpc_port`."""
+    """Where the recording goes: an .rrd file, a gRPC server on 127.0.0.1 (never 0.0.0.0: the
+    network is closed and a server on all interfaces would be reachable from outside), and/or the viewer the sink started on 127.0.0.1:`grpc_port`."""
     sinks: list = []
     if record is not None:
         record.parent.mkdir(parents=True, exist_ok=True)

@@ -1,5 +1,5 @@
 """The static scene of a recording: the scenario as plain data (`SceneInfo`), colours, the floor,
-walls and APs (logged once, `static=True`, STYLE.md 9) and the per-AP SNR heat maps.
+walls and APs (logged once, `static=True`: a fact of the run, not of a tick) and the per-AP SNR heat maps.
 
 Coordinates: every entity is logged in the scenario's metres, x right and y up. Rerun's 2D views
 draw y down, so one static `Transform3D` on `world` flips y for display and the map view uses `/`
@@ -123,7 +123,7 @@ def robot_rgb(robot_id: str, scene: SceneInfo | None = None) -> tuple[int, int, 
 
 
 def log_static_scene(rec: rr.RecordingStream, scene: SceneInfo) -> None:
-    """Floor, walls, APs and the y-up display flip, once, `static=True` (STYLE.md 9)."""
+    """Floor, walls, APs and the y-up display flip, once, `static=True`: facts of the run, not of a tick."""
     rec.log("world", rr.Transform3D(mat3x3=[[1, 0, 0], [0, -1, 0], [0, 0, 1]]), static=True)
     x0, x1, y0, y1 = scene.bounds_m
     floor = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
