@@ -315,18 +315,21 @@ def test_c_a_cli_move_is_detected_triggers_once_and_the_retrained_policy_is_swap
 
 
 @pytest.mark.long
+@pytest.mark.timeout(1500)
 def test_c_with_the_shipped_policy_the_robot_then_reaches_its_target_without_collision(tmp_path):
-    # Opt-in (-m long): with the RL retrainer this run does not fit the suite's 240 s per test on 2
-    # cores. Fine-tuning the shipped 3 x 500 behaviour-cloned S2 policy runs at ~13 env steps/s, so
-    # 1,250 steps alone take ~100 s; with the RL-trained 256 x 256 S2 policy (1.0 success, 90.6 steps
-    # over 20 spread targets) the run fits but the robot did not reach its target within 900 ticks
-    # after the move. The mechanics of a retrain and swap are checked by the test above and by
-    # `darwin demo` (tests/test_e2e.py::test_darwin_demo_records_and_says_how_to_open_it).
-    # The trigger's retraining (edge.retrain: RL fine-tuning of the serving policy in the detected
-    # twin, then the guard against the serving policy in twin rollouts) is modelled as taking 30
-    # ticks (--retrain-hold-ticks): the robot drives 3 s on the old weights, then on the new ones.
-    # The clock waits for the held tick (an RL job of 1,250 env steps takes tens of seconds on 2
-    # shared cores), hence the long ack timeout.
+    # Opt-in (-m long), and failing today: it is the target, not a regression guard. D moves to
+    # (1.0, 0.0), across r0's straight run to (2, 0). The shipped S2 policy (TD3 from scratch on
+    # S2's own layout: 1.00 success, 64.45 steps on 20 spread targets) has never seen a shelf on
+    # that line; in the twin it arrives 0 of 5 times from the trigger pose, the RL fine-tuning's
+    # best candidate (1,250 env steps) 2 of 5, and more fine-tuning collapses to 0 of 5 by 1,500
+    # steps (benchmarks/bench_retrain.py --d-at 1.0 0.0). The robot then does not reach its target
+    # within 900 ticks. What would fix it: a policy trained on randomised shelf layouts, so that
+    # it steers by its laser, not by the floor it was trained on. The mechanics of a retrain and
+    # swap are checked by the test above and by `darwin demo`
+    # (tests/test_e2e.py::test_darwin_demo_records_and_says_how_to_open_it).
+    # The trigger's retraining is modelled as taking 30 ticks (--retrain-hold-ticks): the robot
+    # drives 3 s on the old weights, then on the new ones. The clock waits for the held tick (an RL
+    # job of 1,250 env steps takes about a minute on 2 shared cores), hence the long ack timeout.
     run, moved = _run_with_move(
         tmp_path,
         5,
