@@ -212,6 +212,11 @@ class Module3:
                 lv_max_mps=self.lv_max_mps,
                 av_max_radps=self.av_max_radps,
                 dt_s=self.dt_s,
+                # learned: the handover rule the policy was trained with, from the AP the robot is
+                # on (the gate's view of its association), never onto an AP below lambda (Eq. 12)
+                ap_rule=self.policy.ap_rule if self.policy is not None else None,
+                serving_ap=self.ap_ids.index(res.ap_id) if res.ap_id in self.ap_ids else None,
+                outage_db=self.scenario.rf.outage_db,
             )
             ap = self.ap_ids[d.ap_index]
             cmd, stopped = DriveCommand(d.lv_mps, d.av_radps), d.safety_stop

@@ -20,9 +20,9 @@ from twin.scenario import Point2D, load_scenario
 RUN = "sv"
 
 
-def make_module3(**kw) -> tuple[Module3, dict[str, RobotRecord], list]:
+def make_module3(strategy: str = "best", **kw) -> tuple[Module3, dict[str, RobotRecord], list]:
     sc = load_scenario("s2")
-    settings = EdgeSettings(run=RUN, scenario=sc, strategy="best", **kw)
+    settings = EdgeSettings(run=RUN, scenario=sc, strategy=strategy, **kw)
     robots = {r.id: RobotRecord(r.id, r.target, ap_id="") for r in sc.robots}
     stops: list = []
 
@@ -105,3 +105,28 @@ def test_an_obstacle_within_the_safety_distance_stops_the_robot_and_is_reported(
     pub, _ = m3.decide(3, passing, [], hold=False)
     (cmd,) = [m for _, m in pub if isinstance(m, Command)]
     assert cmd.stop and cmd.lv_mps == 0.0 and stops == [(3, "r0")]
+
+
+class _FixedLearnedPolicy:
+    """A learned-strategy policy whose actor always says: full speed, AP1 -10 dB, AP2 +10 dB."""
+
+    def __init__(self, ap_rule) -> None:
+        self.ap_rule = ap_rule
+        self.strategy = "learned"
+
+    def raw(self, x: np.ndarray) -> np.ndarray:
+        return np.tile(np.array([1.0, 0.0, -1.0, 1.0]), (len(x), 1))
+
+
+@pytest.mark.parametrize("with_rule, expected_ap", [(True, "ap1"), (False, "ap2")])
+def test_the_live_edge_picks_the_ap_by_the_policy_s_handover_rule(with_rule, expected_ap):
+    # Serving AP1 at 30 dB, AP2 at 10 dB (lambda 10 dB): the rule scores AP1 30 - 10 + 2 dB margin
+    # = 22 against AP2 10 + 10 = 20 and stays; a file without a rule keeps the plain argmax (AP2).
+    from edge.policy import HandoverRule
+
+    m3, _, _ = make_module3(strategy="learned")
+    m3.policy = _FixedLearnedPolicy(HandoverRule() if with_rule else None)
+    _, passing = m3.frames(0, [open_field(0)])
+    pub, _ = m3.decide(0, passing, [], hold=False)
+    (cmd,) = [m for _, m in pub if isinstance(m, Command)]
+    assert cmd.ap_id == expected_ap
