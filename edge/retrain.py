@@ -39,13 +39,16 @@ wall time does (benchmarks/bench_retrain.py prints it). Nothing here imports zen
 publishes the events (retrain_start, retrain_end, swap). `edge.env`, `edge.learner` and
 stable-baselines3 are imported lazily, in the worker (or `warm()`), so that the live edge starts
 even where the training stack cannot be built (the job then fails with a clear error).
+
+Here: the job, settings and result types and the `Retrainer` thread. The steps of a job (anchors,
+job env, guard rollouts, swap rule) are in `edge.retrain_job`, the planner warm start in
+`edge.retrain_plan`; their names stay importable from here.
 """
 
 from __future__ import annotations
 
 import copy
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable
@@ -56,6 +59,24 @@ from typing import Any
 import numpy as np
 import torch
 
+from edge.retrain_job import (  # noqa: F401 - re-exported
+    GUARD_LEFT_TOLERANCE_M,
+    GUARD_STALL_PROGRESS_M,
+    GUARD_STALL_STEPS,
+    _act_fn,
+    _fingerprint,
+    _free,
+    _job_env_class,
+    _JobEnv,
+    _score_key,
+    _StallWatch,
+    _trip,
+    guard_score,
+    not_worse,
+    predict_poses,
+    slow_actor,
+)
+from edge.retrain_plan import MAX_PLAN_CELLS, LayoutPlanner, outage_risk, planner_warm_start  # noqa: F401
 from twin.scenario import Box, Point2D, Pose2D, Scenario
 
 log = logging.getLogger("darwin.edge.retrain")
@@ -419,314 +440,3 @@ class Retrainer:
         )
         learner.vec_env.close()
         return handed, res
-
-
-def slow_actor(model: Any, hold_updates: int, scale: float) -> None:
-    """A stable-baselines3 model's actor learns at `scale` x its learning rate, and not at all for
-    the first `hold_updates` gradient updates (its critic learns meanwhile). The learning-rate
-    schedule is re-applied by every `train()` call, so this is applied right after it."""
-    if not hasattr(model, "actor") or (hold_updates <= 0 and scale == 1.0):
-        return
-    plain = model._update_learning_rate
-
-    def update_learning_rate(optimizers: Any) -> None:
-        plain(optimizers)
-        factor = 0.0 if model._n_updates < hold_updates else scale
-        for g in model.actor.optimizer.param_groups:
-            g["lr"] *= factor
-
-    model._update_learning_rate = update_learning_rate
-
-
-def _job_env_class() -> type:
-    from edge.env import DarwinEnv
-
-    class JobEnv(DarwinEnv):
-        """The job's training env: the twin on the detected layout, whose trials start near the
-        robot (an anchor, jittered) and go to its target with probability `local_share`."""
-
-        def __init__(self, sc, layout, cfg, rid, anchors, target, st, rng) -> None:
-            super().__init__(sc, layout, cfg, robot_id=rid)
-            self._anchors, self._target, self._st, self._rng = list(anchors), target, st, rng
-
-        def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
-            if options is None and self._anchors and self._rng.random() < self._st.local_share:
-                st, rng = self._st, self._rng
-                for _ in range(20):
-                    a = self._anchors[int(rng.integers(len(self._anchors)))]
-                    p = Pose2D(
-                        a.x_m + rng.uniform(-st.jitter_m, st.jitter_m),
-                        a.y_m + rng.uniform(-st.jitter_m, st.jitter_m),
-                        a.yaw_rad + rng.uniform(-st.jitter_yaw_rad, st.jitter_yaw_rad),
-                    )
-                    if _free(self, p, 0.2):
-                        options = {"start": p, "target": self._target}
-                        break
-            return super().reset(seed=seed, options=options)
-
-    return JobEnv
-
-
-def _JobEnv(*args: Any) -> Any:  # noqa: N802 - a class built lazily (edge.env imports gymnasium)
-    return _job_env_class()(*args)
-
-
-def planner_warm_start(
-    core: Any,
-    learner: Any,
-    rid: str,
-    anchors: list[Pose2D],
-    target: Point2D,
-    settings: RetrainSettings,
-    rng: np.random.Generator,
-    seed: int,
-) -> dict[str, float]:
-    """The A* planner on the detected layout drives pure pursuit from the anchors (and jittered
-    copies) to the target; every transition goes into the learner's replay buffer (a warm start:
-    the critic sees a way around the change; the actor is still trained only by RL)."""
-    from edge.planner import pursuit_command
-    from edge.policy import encode_action
-
-    planner = LayoutPlanner(core, settings)
-    rb = learner.model.replay_buffer
-    scale = learner.cfg.reward_scale
-    starts = list(anchors)
-    for a in anchors:
-        for _ in range(max(settings.planner_demos - 1, 0)):
-            p = Pose2D(
-                a.x_m + rng.uniform(-settings.jitter_m, settings.jitter_m),
-                a.y_m + rng.uniform(-settings.jitter_m, settings.jitter_m),
-                a.yaw_rad + rng.uniform(-settings.jitter_yaw_rad, settings.jitter_yaw_rad),
-            )
-            if _free(core, p, 0.2):
-                starts.append(p)
-    demos = arrived = added = 0
-    for k, s in enumerate(starts):
-        path = planner.plan(s, target)
-        if path is None:
-            continue
-        obs, _ = core.reset(seed=seed + k, options=_trip(rid, s, target))
-        idx = 0
-        info: dict[str, Any] = {}
-        watch = _StallWatch(rid, target)
-        while core.agents and not watch.stop.is_set() and added < rb.buffer_size - 1:
-            r = core.robot(rid)
-            p = r.odom_pose  # as the edge would: the planner drives on odometry
-            lv, av, idx = pursuit_command(
-                path, idx, p.x_m, p.y_m, p.yaw_rad, core.lv_max_mps, core.av_max_radps
-            )
-            a = encode_action(
-                lv, av, int(np.argmax(r.snr_db)), core.n_aps, core.lv_max_mps, core.av_max_radps
-            )
-            a = a.astype(np.float32)
-            nxt, rew, term, trunc, info = core.step({rid: a})
-            rb.add(
-                obs[rid][None],
-                nxt[rid][None],
-                a[None],
-                np.array([rew[rid] * scale], dtype=np.float32),
-                np.array([term[rid] or trunc[rid]]),
-                [{"TimeLimit.truncated": bool(trunc[rid] and not term[rid])}],
-            )
-            added += 1
-            watch(info)
-            obs = nxt
-        demos += 1
-        arrived += int(bool(info) and info[rid]["arrived"])
-    return {"demo_trials": float(demos), "demo_arrived": float(arrived), "demo_transitions": float(added)}
-
-
-def _free(env: Any, start: Pose2D, clearance_m: float = 0.15) -> bool:
-    """A live pose is a usable trial start if it lies on the map and clear of every detected box."""
-    core = getattr(env, "core", env)
-    sc = core.scenario
-    if not sc.map.contains(start.x_m, start.y_m, clearance_m):
-        return False
-    for b in core.layout:
-        dx = max(b.x_min_m - start.x_m, 0.0, start.x_m - b.x_max_m)
-        dy = max(b.y_min_m - start.y_m, 0.0, start.y_m - b.y_max_m)
-        if math.hypot(dx, dy) < clearance_m:
-            return False
-    return True
-
-
-def _fingerprint(actor: torch.nn.Module) -> float:
-    """A number that tells two actors' weights apart (the sum of |w| of the first layer)."""
-    with torch.no_grad():
-        return float(next(actor.parameters()).abs().sum())
-
-
-def _act_fn(actor: torch.nn.Module) -> Callable[[np.ndarray], np.ndarray]:
-    """Deterministic actor output for a (N, obs_dim) batch, as `edge.policy.Policy.raw`."""
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return actor(torch.as_tensor(np.asarray(obs, dtype=np.float32))).numpy()
-
-    return act
-
-
-# ---------------------------------------------------------------------------------------------
-# The steps of a job, as plain functions of a twin env core (tests and benchmarks call them too)
-
-
-def predict_poses(
-    core: Any,
-    act: Callable[[np.ndarray], np.ndarray],
-    rid: str,
-    start: Pose2D,
-    target: Point2D,
-    settings: RetrainSettings,
-    seed: int,
-) -> list[Pose2D]:
-    """Where `act` takes the robot from `start` in the twin: a pose every `predict_every` steps
-    for `predict_steps` (the robot drives on the serving weights while a job runs)."""
-    from edge.training import run_trial
-
-    poses: list[Pose2D] = []
-    stop = threading.Event()  # ends the rollout after predict_steps
-
-    def on_step(info: dict[str, Any]) -> None:
-        i = info[rid]
-        if i["steps"] % settings.predict_every == 0 and not (i["arrived"] or i["collided"]):
-            p = i["odom_pose"]
-            poses.append(Pose2D(p["x_m"], p["y_m"], p["yaw_rad"]))
-        if i["steps"] >= settings.predict_steps:
-            stop.set()
-
-    run_trial(core, act, seed=seed, options=_trip(rid, start, target), stop_event=stop, on_step=on_step)
-    return [p for p in poses if _free(core, p)]
-
-
-def _trip(rid: str, start: Pose2D, target: Point2D) -> dict[str, Any]:
-    return {"starts": {rid: start}, "targets": {rid: target}}
-
-
-MAX_PLAN_CELLS = 20_000  # the demonstration planner's grid, at most (S2 at 5 cm: 6,000)
-
-
-class LayoutPlanner:
-    """`edge.training`'s A* on the detected layout, with more room around boxes and a cost on floor
-    where the robot's likely AP is in outage (module docstring, step 2)."""
-
-    def __init__(self, core: Any, settings: RetrainSettings):
-        from edge.planner import GRID_CELL_M, occupancy
-
-        m = settings.planner_inflate_m
-        grown = tuple(
-            Box(b.id, b.cx_m, b.cy_m, b.w_m + 2 * m, b.h_m + 2 * m, b.height_m) for b in core.layout
-        )
-        fm = core.scenario.map
-        area_m2 = (fm.x_max_m - fm.x_min_m) * (fm.y_max_m - fm.y_min_m)
-        # occupancy() holds (segments x cells) arrays: 5 cm cells on the 50 x 30 m warehouse would
-        # be 600k cells x 164 segments (GBs) inside the live edge; coarser cells there instead
-        self.cell_m = max(GRID_CELL_M, math.sqrt(area_m2 / MAX_PLAN_CELLS))
-        self.free, self.xs, self.ys = occupancy(core.scenario, grown, self.cell_m)
-        snr = np.array([[core.radio.mean_snr_db(x, y) for y in self.ys] for x in self.xs])  # (nx, ny, M)
-        self.cost = 1.0 + settings.rf_risk_cost * outage_risk(
-            snr, core.outage_db + settings.rf_margin_db, settings.rf_reach_m, self.cell_m
-        )
-
-    def plan(self, start: Pose2D, target: Point2D) -> np.ndarray | None:
-        """Waypoints (N, 2) from `start` to `target`, or None when the grid has no path."""
-        from edge.planner import astar, nearest_free
-
-        try:
-            s = nearest_free(self.free, self.xs, self.ys, start.x_m, start.y_m)
-            t = nearest_free(self.free, self.xs, self.ys, target.x_m, target.y_m)
-        except ValueError:
-            return None
-        cells = astar(self.free, self.cost, s, t, self.cell_m)
-        if cells is None:
-            return None
-        return np.array([[self.xs[i], self.ys[j]] for i, j in cells] + [[target.x_m, target.y_m]])
-
-
-def outage_risk(snr_db: np.ndarray, threshold_db: float, reach_m: float, cell_m: float) -> np.ndarray:
-    """(nx, ny) cells of the planner's grid where the AP the robot is likely associated with (the
-    best one at some cell within `reach_m`, best-SNR allocation, Eq. 8) reads below `threshold_db`.
-    A robot that drives into such a cell on that AP is in outage and cannot be switched."""
-    n = int(round(reach_m / cell_m))
-    best = snr_db.argmax(axis=-1)
-    risk = snr_db.max(axis=-1) < threshold_db
-    nx, ny = best.shape
-    for ap in range(snr_db.shape[-1]):
-        padded = np.pad(best == ap, n)
-        near = np.zeros_like(risk)
-        for dx in range(2 * n + 1):
-            for dy in range(2 * n + 1):
-                near |= padded[dx : dx + nx, dy : dy + ny]
-        risk |= near & (snr_db[..., ap] < threshold_db)
-    return risk
-
-
-def guard_score(
-    core: Any,
-    act: Callable[[np.ndarray], np.ndarray],
-    rid: str,
-    starts: list[Pose2D],
-    target: Point2D,
-    seed: int,
-) -> dict[str, float]:
-    """`act` from each start to `target` in the twin: arrivals, collisions, mean distance left (m)."""
-    from edge.training import run_trial
-
-    arrived = collided = 0
-    left_m = 0.0
-    for k, s in enumerate(starts):
-        watch = _StallWatch(rid, target)
-        stats = run_trial(
-            core, act, seed=seed + k, options=_trip(rid, s, target), stop_event=watch.stop, on_step=watch
-        )
-        last = watch.last
-        arrived += int(stats[rid].arrived)
-        collided += int(stats[rid].collided)
-        p = last.get("pose", {"x_m": s.x_m, "y_m": s.y_m})
-        left_m += 0.0 if stats[rid].arrived else math.hypot(p["x_m"] - target.x_m, p["y_m"] - target.y_m)
-    n = max(len(starts), 1)
-    return {
-        "arrived": float(arrived),
-        "collided": float(collided),
-        "left_m": left_m / n,
-        "rollouts": float(n),
-    }
-
-
-GUARD_STALL_STEPS = 100  # a guard rollout ends when the robot got no closer than...
-GUARD_STALL_PROGRESS_M = 0.05  # ...this to its target over that many steps (parked at a shelf)
-
-
-class _StallWatch:
-    """`run_trial` callback: keeps the last step's info and stops a rollout that makes no progress."""
-
-    def __init__(self, rid: str, target: Point2D):
-        self.rid, self.target = rid, target
-        self.stop = threading.Event()
-        self.last: dict[str, Any] = {}
-        self.best_m = math.inf
-        self.best_step = 0
-
-    def __call__(self, info: dict[str, Any]) -> None:
-        i = self.last = info[self.rid]
-        d = math.hypot(i["pose"]["x_m"] - self.target.x_m, i["pose"]["y_m"] - self.target.y_m)
-        if d < self.best_m - GUARD_STALL_PROGRESS_M:
-            self.best_m, self.best_step = d, i["steps"]
-        elif i["steps"] - self.best_step >= GUARD_STALL_STEPS:
-            self.stop.set()
-
-
-def _score_key(s: dict[str, float]) -> tuple[float, float, float]:
-    """Candidates during a job: more arrivals, then fewer collisions, then less distance left."""
-    return (s["arrived"], -s["collided"], -s["left_m"])
-
-
-GUARD_LEFT_TOLERANCE_M = 0.05  # on equal arrivals and collisions: "not worse" within 5 cm left
-
-
-def not_worse(new: dict[str, float], current: dict[str, float]) -> bool:
-    """The swap rule: no fewer arrivals, no more collisions, and on a tie no more distance left."""
-    if new["arrived"] < current["arrived"] or new["collided"] > current["collided"]:
-        return False
-    if new["arrived"] > current["arrived"] or new["collided"] < current["collided"]:
-        return True
-    return new["left_m"] <= current["left_m"] + GUARD_LEFT_TOLERANCE_M
