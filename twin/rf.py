@@ -21,7 +21,8 @@ Terms, each a textbook piece with a stated source (details and fitted values in 
   the floor that keeps the dead zones behind shelves a few dB deep, as measured (Table 4's minima
   move by about 1 dB between S1 and S2-S4).
 - Temporal fading: a stationary AR(1) process in dB per point and AP over the 120 samples of one
-  minute (Sec. 5.1), with Table 4's tiny standard deviation (~0.05 dB: static receiver, static room).
+  minute (Sec. 5.1), with Table 4's tiny standard deviation (~0.05 dB: static receiver, static room);
+  it is `twin.fading`'s (re-exported here).
 
 Everything here is pure and vectorised over (AP, grid point); the per-shelf loss is a separate term
 so that a layout change recomputes only the shelves that moved (`obstacle_loss_db`).
@@ -36,6 +37,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from twin.fading import expected_sample_std_factor, fading_db  # noqa: F401 - re-exported
 from twin.scenario import ApSpec, Box, MapSpec, Scenario, Wall
 
 SPEED_OF_LIGHT_MPS = 299_792_458.0
@@ -393,41 +395,6 @@ def mean_snr_map_db(
     free = free_terms(scenario.aps, scenario.map, xs_m, ys_m, params)
     loss = obstacle_loss_db(scenario.aps, xs_m, ys_m, boxes, params)
     return xs_m, ys_m, combine_snr_db(free, loss, params)
-
-
-def fading_db(
-    shape: tuple[int, ...], n_samples: int, std_db: float | np.ndarray, rho: float, rng: np.random.Generator
-) -> np.ndarray:
-    """Zero-mean temporal fading (shape..., n_samples): stationary AR(1) in dB.
-
-    A static receiver in a static room sees only slow, tiny SNR wander (Table 4: ~0.05 dB over one
-    minute). `std_db` (scalar or broadcastable to `shape`) is the stationary standard deviation;
-    the expected per-point sample std over n_samples is slightly lower because the samples are
-    correlated (`expected_sample_std_factor`).
-    """
-    std = np.broadcast_to(np.asarray(std_db, dtype=float), shape)[..., None]
-    innov = rng.standard_normal((*shape, n_samples))  # draw order: the sample axis fastest
-    # The recursion runs time-major on a contiguous copy (10x faster than strided steps); the
-    # arithmetic per element is the same, so the values are bit-identical to the plain loop.
-    series = np.ascontiguousarray(np.moveaxis(innov, -1, 0))
-    del innov
-    scale = math.sqrt(1.0 - rho * rho)
-    for k in range(1, n_samples):
-        step = series[k]
-        step *= scale
-        step += rho * series[k - 1]
-    out = np.ascontiguousarray(np.moveaxis(series, 0, -1))  # C order, as callers reduce over it
-    out *= std
-    return out
-
-
-def expected_sample_std_factor(n_samples: int, rho: float) -> float:
-    """E[sample variance] / variance for an AR(1) series of n samples, square-rooted."""
-    n = n_samples
-    k = np.arange(1, n)
-    # Var of the sample mean of an AR(1): sigma^2/n * (1 + 2 sum (1 - k/n) rho^k)
-    var_mean = (1.0 + 2.0 * np.sum((1.0 - k / n) * rho**k)) / n
-    return math.sqrt(max(n / (n - 1) * (1.0 - var_mean), 0.0))
 
 
 # ---------------------------------------------------------------------------------------------
