@@ -114,7 +114,9 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out.with_suffix(".png"), dpi=110)
     Path(str(out) + ".json").write_text(
-        json.dumps({"algo": args.algo, "runs": summary, "oracle_bound_steps": bounds, "missing": missing}, indent=1)
+        json.dumps(
+            {"algo": args.algo, "runs": summary, "oracle_bound_steps": bounds, "missing": missing}, indent=1
+        )
     )
     lines = [
         f"{'scenario':<8} {'seed':>4} {'95% at':>7} {'steps':>6} {'wall s':>7} {'eval ok':>7} {'coll':>4} "
