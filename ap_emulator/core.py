@@ -1,4 +1,4 @@
-"""One AP's rules without I/O: robot truth in, link states and lockstep acks out.
+"""One AP's rules without I/O: robot truth in, link batches and lockstep acks out.
 
 Step 3 of the lockstep tick (docs/architecture.md): for every robot's `RobotTruth(tick=t)` the AP
 
@@ -9,9 +9,9 @@ Step 3 of the lockstep tick (docs/architecture.md): for every robot's `RobotTrut
 2. steps that robot's `twin.link.LinkTracker` with the association the truth reports (`ap_id`, the
    AP the robot's radio is on; a truth without one (an older robot) counts as the strongest AP at
    the robot's pose, `twin.link.boot_ap_index`, which is where a radio starts);
-3. returns the `LinkState(tick=t)` of *its own* AP: snr_db, associated, outage (Eq. 12: associated
-   and SNR < lambda), in_handover and until_tick (associated and inside the handover delay), and
-   keeps it for the tick's `LinkBatch`.
+3. builds the robot's `LinkEntry` of tick t for *its own* AP: snr_db, associated, outage (Eq. 12:
+   associated and SNR < lambda), in_handover and until_tick (associated and inside the handover
+   delay), keeps it for the tick's `LinkBatch` and returns it.
 
 Once the links of every expected robot of tick t are in (or `ack_timeout_s` after the first truth of
 t), `due` returns tick t's `LinkBatch` (one message for all robots: a put costs about the same
@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from proto.messages import Ack, AckMode, Clock, LinkBatch, LinkEntry, LinkState, RobotTruth, WorldLayout
+from proto.messages import Ack, AckMode, Clock, LinkBatch, LinkEntry, RobotTruth, WorldLayout
 from proto.runtime import Counters
 from proto.stamp import Freshness, Stamper
 from twin.layout import from_wire
@@ -110,7 +110,7 @@ class ApCore:
         self.stop_seen = False
         self.ack_mode: AckMode = "all"  # the clock's (Clock.acks): "edge" = the APs do not ack
 
-    # -- truth -> link state ---------------------------------------------------------------------
+    # -- truth -> link entry ---------------------------------------------------------------------
 
     def _link(self, rid: str) -> _RobotLink:
         link = self.links.get(rid)
@@ -125,8 +125,9 @@ class ApCore:
     def boot_ap(self, x_m: float, y_m: float) -> int:
         return boot_ap_index(self.radio.mean_snr_db(x_m, y_m))
 
-    def handle_truth(self, truth: RobotTruth, now_s: float) -> LinkState | None:
-        """The link state of this AP for the truth's robot and tick, or None if the frame is dropped."""
+    def handle_truth(self, truth: RobotTruth, now_s: float) -> LinkEntry | None:
+        """This AP's link entry for the truth's robot and tick (kept for the tick's batch), or None
+        if the frame is dropped."""
         reason = self.freshness.check(truth.h, f"truth/{truth.robot_id}")
         if reason is not None:
             self.counters.add(f"truth_{reason}")
@@ -170,16 +171,7 @@ class ApCore:
                 pending.done.add(truth.robot_id)
         else:
             self._late.append((tick, entry))  # its tick's batch is out (or left): on its own
-        return LinkState(
-            h=self.stamper.header(tick, f"link/{truth.robot_id}"),
-            ap_id=self.ap_id,
-            robot_id=entry.robot_id,
-            snr_db=entry.snr_db,
-            associated=entry.associated,
-            outage=entry.outage,
-            in_handover=entry.in_handover,
-            until_tick=entry.until_tick,
-        )
+        return entry
 
     # -- lockstep acks ---------------------------------------------------------------------------
 

@@ -5,7 +5,7 @@ the replay stream; with `--truth-relay` to the lockstep clock's `darwin/<run>/tr
 `TruthBatch` a tick), `darwin/<run>/world` (layout revisions; the current one is queried at start,
 so a late joiner knows the layout), `darwin/<run>/clock` and the robots' liveliness tokens (a robot
 that is gone is not waited for); publishes one `LinkBatch` per tick on `darwin/<run>/ap/<aid>/links`
-(every robot's link state of the tick, in one message) and, unless the clock says `acks="edge"`,
+(every robot's link entry of the tick, in one message) and, unless the clock says `acks="edge"`,
 `darwin/<run>/ack/ap/<aid>` once per tick.
 Every subscription is a `proto.runtime.Inbox` channel (the zenoh callback only appends); the loop
 blocks on the inbox until something arrives, then drains it with try_recv (no polling, so no

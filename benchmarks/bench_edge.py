@@ -91,8 +91,8 @@ def bench(
         c0 = time.thread_time()
         for u in decoded:
             core.on_uplink(u)
-        for ls in links:
-            core.on_link(ls)
+        for lb in links:
+            core.on_links(lb)
         core.process_tick(i)
         tick_s += time.perf_counter() - t0
         cpu_s += time.thread_time() - c0

@@ -7,7 +7,7 @@
 - Incremental: moving one warehouse shelf (RadioTwin.set_obstacles) against a full recompute.
 - Lookups: RadioTwin.snr_db per robot against snr_db_batch for 32 robots.
 - Link state: per robot per tick, SNR vector + LinkTracker.step, and the AP process's whole
-  ApCore.handle_truth (freshness, tracker, LinkState record). Target: <= 20 us.
+  ApCore.handle_truth (freshness, tracker, LinkEntry record). Target: <= 20 us.
 
 Prints one line per figure and a JSON summary on the last line.
 """
@@ -186,7 +186,7 @@ def bench_link_state(results: dict[str, float]) -> None:
     t_core = best_of(lambda: core.handle_truth(next(it), 0.0), repeat=5, number=5000)
     print(
         f"link state per robot per tick: {t_pure * 1e6:6.2f} us (SNR vector + LinkTracker), "
-        f"{t_core * 1e6:6.2f} us in the AP (+ freshness, LinkState); target 20 us: "
+        f"{t_core * 1e6:6.2f} us in the AP (+ freshness, LinkEntry); target 20 us: "
         f"{t_core * 1e6 / 20.0:.2f} of the budget"
     )
     results["link_state_us"] = t_pure * 1e6

@@ -115,7 +115,6 @@ def fuzz_client(
         keys.world(run): "world",
         keys.edge_event(run): "edge",
         **{keys.cmd(run, r): "edge" for r in robots},
-        **{keys.assoc(run, r): "edge" for r in robots},
         **{keys.truth(run, r): f"robot.{r}" for r in robots},
         **{keys.uplink(run, r): f"robot.{r}" for r in robots},
         **{keys.ack(run, "robot", r): f"robot.{r}" for r in robots},

@@ -36,7 +36,8 @@ from proto.messages import (
     Clock,
     Command,
     EdgeEvent,
-    LinkState,
+    LinkBatch,
+    LinkEntry,
     Obstacle,
     RobotTruth,
     StepReward,
@@ -113,24 +114,6 @@ def frames(k_robots: int, ticks: int, ap_ids: tuple[str, ...]) -> list[tuple[str
                     ),
                 )
             )
-            for a, aid in enumerate(ap_ids):
-                out.append(
-                    (
-                        keys.link(RUN, aid, rid),
-                        encode(
-                            LinkState(
-                                h=st[aid].header(t, f"link/{rid}"),
-                                ap_id=aid,
-                                robot_id=rid,
-                                snr_db=float(rng.uniform(0, 30)),
-                                associated=a == t % 2,
-                                outage=False,
-                                in_handover=False,
-                                until_tick=t,
-                            )  # fmt: skip
-                        ),
-                    )
-                )
             out.append(
                 (
                     keys.cmd(RUN, rid),
@@ -147,6 +130,20 @@ def frames(k_robots: int, ticks: int, ap_ids: tuple[str, ...]) -> list[tuple[str
                     ),
                 )
             )
+        for a, aid in enumerate(ap_ids):  # one batch per AP and tick, as the APs publish
+            entries = [
+                LinkEntry(
+                    robot_id=rid,
+                    snr_db=float(rng.uniform(0, 30)),
+                    associated=a == t % 2,
+                    outage=False,
+                    in_handover=False,
+                    until_tick=t,
+                )
+                for rid in rids
+            ]
+            batch = LinkBatch(h=st[aid].header(t, "links"), ap_id=aid, links=entries)
+            out.append((keys.links(RUN, aid), encode(batch)))
         ev = st["edge"]
         out.append(
             (

@@ -33,7 +33,7 @@ from edge.retrain_control import RetrainControl
 from edge.serving import Module3, check_policy
 from edge.tickbook import TickBook
 from edge.twin_pipeline import TwinPipeline
-from proto.messages import LinkBatch, LinkState, Uplink
+from proto.messages import LinkBatch, Uplink
 from proto.stamp import Stamper
 from twin.link import boot_ap_ids
 
@@ -62,9 +62,8 @@ class EdgeCore:
         # at start each robot's radio is on the strongest AP at its start (twin.link.boot_ap_ids);
         # the gate then follows the AP that reports `associated`
         boot_aps = boot_ap_ids(sc)
-        self.robots = {s.id: RobotRecord(s.id, s.target, ap_id=boot_aps[s.id]) for s in sc.robots}
-        initial = {rid: r.ap_id for rid, r in self.robots.items()}
-        self.gate = Gate(self.run, list(self.robots), list(self.ap_ids), initial_assoc=initial)
+        self.robots = {s.id: RobotRecord(s.id, s.target) for s in sc.robots}
+        self.gate = Gate(self.run, list(self.robots), list(self.ap_ids), initial_assoc=boot_aps)
         self.book = TickBook(self.robots, self.gate, self.ap_ids)
         self.module3 = Module3(
             settings,
@@ -136,20 +135,16 @@ class EdgeCore:
         ev = self.gate.offer_uplink(up)
         return [self.events.frame_event(ev)] if ev is not None else []
 
-    def on_link(self, ls: LinkState) -> Published:
-        reason = self.gate.offer_link(ls)
-        if reason is None:
-            self.book.heard_link(ls.h.tick, ls.ap_id)
-        if reason in (gate_mod.DROP_UNKNOWN_ROBOT, "unknown_ap"):
-            text = f"link state {ls.ap_id}->{ls.robot_id}: {reason}"
-            return [self.error(ls.h.tick, text, cause=f"link_{reason}")]
-        return []
-
     def on_links(self, batch: LinkBatch) -> Published:
-        """One AP's link states of a tick (one message per AP and tick), entry by entry."""
+        """One AP's links of a tick (one message per AP and tick)."""
         out: Published = []
-        for ls in batch.states():
-            out.extend(self.on_link(ls))
+        tick = batch.h.tick
+        for entry, reason in zip(batch.links, self.gate.offer_links(batch), strict=True):
+            if reason is None:
+                self.book.heard_link(tick, batch.ap_id)
+            elif reason in (gate_mod.DROP_UNKNOWN_ROBOT, "unknown_ap"):
+                text = f"link state {batch.ap_id}->{entry.robot_id}: {reason}"
+                out.append(self.error(tick, text, cause=f"link_{reason}"))
         return out
 
     def mark_alive(self, robot_id: str, alive: bool, tick: int) -> Published:

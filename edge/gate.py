@@ -1,8 +1,8 @@
 """The edge's link gate (docs/architecture.md, "The lockstep tick", step 4): pure, no I/O, no clock.
 
-Per robot the gate keeps the association and the newest `LinkState` from every AP, and decides for
-each tick `t` what happens to the robot's uplink frame of `t` and to the command for `t + 1`, using
-the *associated* AP's link state for `t`:
+Per robot the gate keeps the association and the newest link entry (`LinkEntry`, as it came in its
+AP's `LinkBatch`) from every AP, and decides for each tick `t` what happens to the robot's uplink
+frame of `t` and to the command for `t + 1`, using the *associated* AP's entry for `t`:
 
 - **outage** (Eq. 12: SNR of the associated AP < lambda): the uplink of `t` is dropped and the
   downlink command is withheld, so the robot keeps its previous action (Sec. 4.3.5);
@@ -12,7 +12,7 @@ the *associated* AP's link state for `t`:
   policy when a fresher one exists). No command is sent while the link is unusable;
 - **stale or out of order** (`proto.stamp.Freshness` over (boot, seq), or a tick the gate has
   already closed): dropped when offered;
-- **no link state** from the associated AP for `t` (AP process dead or late beyond the edge's
+- **no link entry** from the associated AP for `t` (AP process dead or late beyond the edge's
   timeout): dropped as `no_link`; the emulator only knows a link exists from its AP's report.
 
 Every dropped or delayed frame is counted per robot and per reason, and returned as a
@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from proto.messages import LinkState, Uplink
+from proto.messages import Header, LinkBatch, LinkEntry, Uplink
 from proto.runtime import Counters
 from proto.stamp import Freshness
 
@@ -64,7 +64,7 @@ class GateResult:
     frame: Uplink | None  # the uplink that passes this tick (its own, or a released held one)
     downlink_usable: bool  # a command for t + 1 may be sent
     ap_id: str | None  # the associated AP for tick t (None: unknown)
-    link: LinkState | None  # the associated AP's link state for t
+    link: LinkEntry | None  # the associated AP's (`ap_id`) entry for t
     snr_db: dict[str, float]  # newest SNR per AP (tick t where known)
     events: tuple[FrameEvent, ...] = ()
     released: bool = False  # `frame` is a held frame released after a handover
@@ -73,8 +73,8 @@ class GateResult:
 @dataclass
 class _RobotLinks:
     assoc_ap: str | None = None
-    newest: dict[str, LinkState] = field(default_factory=dict)  # per AP, the newest link state
-    by_tick: dict[int, dict[str, LinkState]] = field(default_factory=dict)  # tick -> AP -> state
+    newest: dict[str, tuple[int, LinkEntry]] = field(default_factory=dict)  # per AP: (tick, entry)
+    by_tick: dict[int, dict[str, LinkEntry]] = field(default_factory=dict)  # tick -> AP -> entry
     pending: dict[int, Uplink] = field(default_factory=dict)  # offered, not yet gated
     held: Uplink | None = None
     held_until_tick: int = 0
@@ -83,9 +83,9 @@ class _RobotLinks:
 
 
 class Gate:
-    """Gates every robot's frames by its associated AP's link state (see the module docstring).
+    """Gates every robot's frames by its associated AP's link entry (see the module docstring).
 
-    `keep_ticks` bounds the per-tick link-state memory (a real edge keeps only what it needs).
+    `keep_ticks` bounds the per-tick link memory (a real edge keeps only what it needs).
     """
 
     def __init__(
@@ -109,7 +109,7 @@ class Gate:
         self._uplink_fresh = Freshness(run)
         self._link_fresh = Freshness(run)
         self.counters: dict[str, Counters] = {rid: Counters() for rid in robot_ids}
-        self.rejected = Counters()  # link states and frames that name no known robot or AP
+        self.rejected = Counters()  # link entries and frames that name no known robot or AP
 
     # -- bookkeeping ------------------------------------------------------------------------------
     @property
@@ -119,10 +119,6 @@ class Gate:
     def association(self, robot_id: str) -> str | None:
         return self._robots[robot_id].assoc_ap
 
-    def set_association(self, robot_id: str, ap_id: str) -> None:
-        """The edge's own record (e.g. the AP it just commanded); link states override it."""
-        self._robots[robot_id].assoc_ap = ap_id
-
     def _count(self, ev: FrameEvent) -> FrameEvent:
         self.counters[ev.robot_id].add(f"{ev.direction}:{ev.reason}")
         return ev
@@ -131,27 +127,34 @@ class Gate:
         return dict(self.counters[robot_id].counts)
 
     # -- input ------------------------------------------------------------------------------------
-    def offer_link(self, ls: LinkState) -> str | None:
-        """Store a link state; returns a reject reason (unknown robot/AP, stale) or None."""
-        r = self._robots.get(ls.robot_id)
+    def offer_link(self, ap_id: str, h: Header, entry: LinkEntry) -> str | None:
+        """Store one entry of AP `ap_id`'s `LinkBatch` with header `h` (its tick is `h.tick`);
+        returns a reject reason (unknown robot/AP, stale) or None."""
+        r = self._robots.get(entry.robot_id)
         if r is None:
             self.rejected.add("link:unknown_robot")
             return DROP_UNKNOWN_ROBOT
-        if ls.ap_id not in self.ap_ids:
+        if ap_id not in self.ap_ids:
             self.rejected.add("link:unknown_ap")
             return "unknown_ap"
-        reason = self._link_fresh.check(ls.h, f"link/{ls.robot_id}")
+        # per robot: the batch's seq rises per AP, so each robot's stream sees it rise too
+        reason = self._link_fresh.check(h, f"link/{entry.robot_id}")
         if reason is not None:
             self.rejected.add(f"link:{reason}")
             return reason
-        old = r.newest.get(ls.ap_id)
-        if old is None or ls.h.tick >= old.h.tick:
-            r.newest[ls.ap_id] = ls
-        r.by_tick.setdefault(ls.h.tick, {})[ls.ap_id] = ls
+        tick = h.tick
+        old = r.newest.get(ap_id)
+        if old is None or tick >= old[0]:
+            r.newest[ap_id] = (tick, entry)
+        r.by_tick.setdefault(tick, {})[ap_id] = entry
         if len(r.by_tick) > self.keep_ticks:
             for t in sorted(r.by_tick)[: len(r.by_tick) - self.keep_ticks]:
                 del r.by_tick[t]
         return None
+
+    def offer_links(self, batch: LinkBatch) -> list[str | None]:
+        """Every entry of one AP's batch (`offer_link`): each entry's reject reason, or None."""
+        return [self.offer_link(batch.ap_id, batch.h, e) for e in batch.links]
 
     def offer_uplink(self, up: Uplink) -> FrameEvent | None:
         """Queue an uplink for gating at its tick; a stale or late frame is dropped (and returned)."""
@@ -194,13 +197,13 @@ class Gate:
         # Association: the AP that reports `associated` for t (the robot's radio, read by the APs
         # from its truth); otherwise the edge's own record.
         for ap in self.ap_ids:
-            ls = links_t.get(ap)
-            if ls is not None and ls.associated:
+            e = links_t.get(ap)
+            if e is not None and e.associated:
                 r.assoc_ap = ap
                 break
         link = links_t.get(r.assoc_ap) if r.assoc_ap is not None else None
-        snr = {ap: ls.snr_db for ap, ls in r.newest.items()}
-        snr.update({ap: ls.snr_db for ap, ls in links_t.items()})
+        snr = {ap: e.snr_db for ap, (_, e) in r.newest.items()}
+        snr.update({ap: e.snr_db for ap, e in links_t.items()})
 
         # Frames older than t that were never gated (a tick the service skipped) are dropped late.
         for old_tick in sorted(k for k in r.pending if k < tick):
@@ -242,7 +245,7 @@ class Gate:
             # keeps its previous action). A withheld command is never sent later (a fresher one
             # will exist), so it counts as dropped, once per tick a frame was waiting to be served.
             events.append(self._count(FrameEvent("dropped", robot_id, tick, reason, direction="downlink")))
-        # forget link states the gate can no longer need
+        # forget link entries the gate can no longer need
         for t in [k for k in r.by_tick if k < tick - self.keep_ticks]:
             del r.by_tick[t]
         return GateResult(

@@ -106,8 +106,6 @@ class RobotRecord:
     prev_cmd: DriveCommand = STOP
     pose: Pose2D | None = None  # newest odometry pose
     pose_tick: int = -1  # the tick of the frame that brought it
-    ap_id: str = ""  # the AP the edge last commanded
-    assoc_sent: str = ""  # the AP of the last Association published (sent on a change only)
     dead: bool = False
     alive_seen: bool = False
     missed: int = 0  # consecutive lockstep deadlines missed

@@ -5,8 +5,9 @@ pose and the float32 sensor arrays as received, the per-AP SNR from the link sta
 the previous command sent), one actor pass (one (1, N) pass per robot by default, bit-identical
 to single-robot inference; one batched pass with `batch_inference`), then
 `edge.policy.command_from_action`, the decision path the training env shares: decode, AP
-strategy, 25 cm safety stop. Where the downlink is usable it builds `Command(for_tick=t+1)`, and
-an `Association` when the chosen AP changes. Without a policy (`--policy none`) a deterministic
+strategy, 25 cm safety stop. Where the downlink is usable it builds `Command(for_tick=t+1)`,
+which carries the chosen AP (`Command.ap_id`, the edge's only record of its choice on the wire).
+Without a policy (`--policy none`) a deterministic
 go-to-target controller (`goto_target`) drives instead.
 
 Pure: no session; the policy's weights are swapped in between ticks by retrain control.
@@ -28,7 +29,7 @@ from edge.safety import Command as DriveCommand
 from edge.state import CAMERA_BINS, LASER_RAYS, build_state, state_size, target_error
 from edge.strategies import STRATEGIES, ap_distances_m
 from proto import keys
-from proto.messages import Association, Command, StepReward
+from proto.messages import Command, StepReward
 from proto.stamp import Stamper
 from twin.scenario import Point2D, Pose2D
 from twin.sensors import CAMERA_MAX_M
@@ -227,7 +228,6 @@ class Module3:
             if not res.downlink_usable:
                 continue  # the gate passed the frame (released) but the downlink is not usable
             r.prev_cmd = cmd
-            r.ap_id = ap
             # f (Eq. 6) of the step this frame ended, as the edge sees it: the recording plots it
             reward, r.scored = step_reward(
                 r.scored,
@@ -239,15 +239,6 @@ class Module3:
                 scenario=self.scenario,
             )
             pub.append(self._command(tick, r, cmd, ap, stopped, reward))
-            if ap != r.assoc_sent:
-                # the chosen AP travels in every command; its own record only when it changes
-                r.assoc_sent = ap
-                pub.append(
-                    (
-                        keys.assoc(self.run, r.rid),
-                        Association(h=self.stamper.header(tick, f"assoc/{r.rid}"), robot_id=r.rid, ap_id=ap),
-                    )
-                )
             served.append(r.rid)
             if stopped:
                 pub.extend(self.on_safety_stop(tick, r, lv, av))

@@ -9,8 +9,8 @@ refuses, before any Python code sees them:
 | user           | may put on darwin/<run>/...                          | other rights                       |
 |----------------|------------------------------------------------------|------------------------------------|
 | `robot.<rid>`  | robot/<rid>/truth, robot/<rid>/uplink, ack/robot/<rid> | token alive/robot/<rid>          |
-| `ap.<aid>`     | ap/<aid>/links, ap/<aid>/link/*, ack/ap/<aid>        | token alive/ap/<aid>               |
-| `edge`         | robot/*/cmd, edge/assoc/*, edge/event, ack/edge/*    | token alive/edge/*                 |
+| `ap.<aid>`     | ap/<aid>/links, ack/ap/<aid>                         | token alive/ap/<aid>               |
+| `edge`         | robot/*/cmd, edge/event, ack/edge/*                  | token alive/edge/*                 |
 | `clock`        | clock, truths                                        | token alive/clock/*, launcher/*    |
 | `world`        | world                                                | queryable + replies on world, world/op |
 | `sink`         | nothing                                              | token alive/sink/*                 |
@@ -76,12 +76,12 @@ def _grants(user: str, p: str) -> list[tuple[list[str], list[str]]]:
         ]
     if role == "ap":
         return [
-            (["put"], [f"{p}/ap/{ident}/links", f"{p}/ap/{ident}/link/*", f"{p}/ack/ap/{ident}"]),
+            (["put"], [f"{p}/ap/{ident}/links", f"{p}/ack/ap/{ident}"]),
             (["liveliness_token"], [f"{p}/alive/ap/{ident}"]),
         ]
     if role == "edge":
         return [
-            (["put"], [f"{p}/robot/*/cmd", f"{p}/edge/assoc/*", f"{p}/edge/event", f"{p}/ack/edge/*"]),
+            (["put"], [f"{p}/robot/*/cmd", f"{p}/edge/event", f"{p}/ack/edge/*"]),
             (["liveliness_token"], [f"{p}/alive/edge/*"]),
         ]
     if role == "clock":

@@ -7,19 +7,17 @@
 | darwin/<run>/truths                 | one tick's truths (relayed)  | clock        |
 | darwin/<run>/robot/<rid>/uplink     | sensor frame                 | robot        |
 | darwin/<run>/robot/<rid>/cmd        | downlink command             | edge         |
-| darwin/<run>/ap/<aid>/links         | one tick's link states       | AP           |
-| darwin/<run>/edge/assoc/<rid>       | chosen AP for a robot        | edge         |
+| darwin/<run>/ap/<aid>/links         | one tick's links (LinkBatch) | AP           |
 | darwin/<run>/world                  | layout (queryable + updates) | world keeper |
 | darwin/<run>/world/op               | obstacle requests (query)    | CLI          |
 | darwin/<run>/edge/event             | edge events                  | edge         |
 | darwin/<run>/alive/<role>/<id>      | liveliness token             | all          |
 | darwin/<run>/ack/<role>/<id>        | lockstep: tick done          | all / edge   |
 
-An AP publishes one `LinkBatch` per tick on `ap/<aid>/links` (every robot's link state of
-the tick) instead of one `LinkState` per robot on `ap/<aid>/link/<rid>` (a put costs about the same
-whatever its size, so fewer messages make a cheaper tick); `link()` and the "link"
-kind stay readable for tools that still publish single link states. In lockstep with an edge only
-the edge acks (`Clock(acks="edge")`), and the clock relays every robot's truth of a tick in one
+An AP publishes one `LinkBatch` per tick on `ap/<aid>/links` (every robot's link of the tick: a
+put costs about the same whatever its size, so fewer messages make a cheaper tick). The edge's
+choice of AP travels in every command (`Command.ap_id`), on no key of its own. In lockstep with an
+edge only the edge acks (`Clock(acks="edge")`), and the clock relays every robot's truth of a tick in one
 `TruthBatch` on `truths` for the processes started with `--truth-relay`.
 """
 
@@ -73,15 +71,6 @@ def links(run: str, ap_id: str) -> str:
     return f"{run_prefix(run)}/ap/{check_id('AP id', ap_id)}/links"
 
 
-def link(run: str, ap_id: str, robot_id: str) -> str:
-    """A single robot's link state (readable for tools; no process of ours publishes it)."""
-    return f"{run_prefix(run)}/ap/{check_id('AP id', ap_id)}/link/{check_id('robot id', robot_id)}"
-
-
-def assoc(run: str, robot_id: str) -> str:
-    return f"{run_prefix(run)}/edge/assoc/{check_id('robot id', robot_id)}"
-
-
 def world(run: str) -> str:
     return f"{run_prefix(run)}/world"
 
@@ -124,10 +113,6 @@ def all_links(run: str) -> str:
     return f"{run_prefix(run)}/ap/*/links"
 
 
-def all_assoc(run: str) -> str:
-    return f"{run_prefix(run)}/edge/assoc/*"
-
-
 def all_alive(run: str) -> str:
     return f"{run_prefix(run)}/alive/**"
 
@@ -135,7 +120,7 @@ def all_alive(run: str) -> str:
 @dataclass(frozen=True)
 class ParsedKey:
     run: str
-    kind: str  # clock, truth(s), uplink, cmd, links, link, assoc, world, world_op, edge_event, alive, ack
+    kind: str  # clock, truth(s), uplink, cmd, links, world, world_op, edge_event, alive, ack
     robot_id: str | None = None
     ap_id: str | None = None
     role: str | None = None
@@ -159,12 +144,6 @@ def parse(key: str) -> ParsedKey:
                 return ParsedKey(run, kind, robot_id=check_id("robot id", rid))
             case ["ap", aid, "links"]:
                 return ParsedKey(run, "links", ap_id=check_id("AP id", aid))
-            case ["ap", aid, "link", rid]:
-                return ParsedKey(
-                    run, "link", robot_id=check_id("robot id", rid), ap_id=check_id("AP id", aid)
-                )
-            case ["edge", "assoc", rid]:
-                return ParsedKey(run, "assoc", robot_id=check_id("robot id", rid))
             case ["edge", "event"]:
                 return ParsedKey(run, "edge_event")
             case ["world"]:

@@ -16,10 +16,10 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 
-# 2: LinkBatch per AP and tick instead of LinkState per robot, TruthBatch, Clock.acks and
-# the edge's Ack naming the parties it closed a tick without. A process of an older build is
-# rejected by name ("unknown schema version 1") instead of waiting on keys nobody publishes.
-SCHEMA_VERSION = 2
+# 3: a link travels only as a `LinkBatch` entry (no single `LinkState`), and the edge's choice of AP
+# only in `Command.ap_id` (no `Association`). A process of an older build is rejected by name
+# ("unknown schema version 2") instead of waiting on keys nobody publishes.
+SCHEMA_VERSION = 3
 
 MAX_LASER_RAYS = 4096
 MAX_CAMERA_COLUMNS = 8192
@@ -88,9 +88,11 @@ class RobotTruth(_Msg, tag="truth"):
     reached: bool
     cmd_seq: Count = 0  # seq of the command applied in this tick (0: none yet)
     stopped_by_watchdog: bool = False
-    # The AP the robot's radio is associated with during this tick: the `ap_id` of the last
-    # command it applied (at start: the AP closest to its start pose). APs read the association
-    # from here, so a command lost in an outage also loses its AP switch, as on a real radio.
+    # The AP the robot's radio is associated with during this tick, the one source of truth of the
+    # association: the `ap_id` of the last command it applied, or the AP it roamed to (at start:
+    # the strongest AP at its start pose). APs read it from here and echo it as
+    # `LinkEntry.associated`, so a command lost in an outage also loses its AP switch, as on a
+    # real radio.
     ap_id: OptId = ""
 
 
@@ -154,71 +156,43 @@ class Command(_Msg, tag="cmd"):
     robot_id: Id
     lv_mps: Speed
     av_radps: Speed
-    ap_id: Id
+    ap_id: Id  # the AP the edge chose: a request the robot's radio applies (`RobotTruth.ap_id`)
     for_tick: Count  # the tick this command is meant to be applied in
     stop: bool = False  # safety stop (Sec. 4.2): lv 0, the turn in av_radps kept; or edge shutdown
     reward: StepReward | None = None  # the step that the served frame ended (None: not scored)
 
 
-class LinkState(_Msg, tag="link"):
-    """One AP's view of one robot's link for one tick (Eq. 12 outage, handover delay).
+class LinkEntry(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """One robot's link on the batch's AP for the batch's tick (Eq. 12 outage, handover delay).
 
-    On the wire inside a `LinkBatch` (one per AP per tick); receivers handle the entries as
-    LinkStates. A single LinkState still decodes on the old per-robot key (`keys.link`)."""
+    The one form of a link fact: the AP builds it (`ap_emulator.core`), the edge's gate keeps and
+    reads it (`edge.gate`), the launcher's summary and the Rerun sink read it as it came. The AP
+    and the tick are the batch's (`LinkBatch.ap_id`, `LinkBatch.h.tick`)."""
 
-    ap_id: Id
     robot_id: Id
     snr_db: Db
-    associated: bool  # this AP is the robot's current AP
+    associated: bool  # the robot's radio is on this AP (the AP's echo of `RobotTruth.ap_id`)
     outage: bool  # associated and snr_db < lambda
     in_handover: bool  # associated and still inside the handover delay
     until_tick: Count  # first tick at which the link is usable again (== tick when usable now)
 
 
-class LinkEntry(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    """One robot's link in a `LinkBatch`: a `LinkState` without the header and the AP."""
-
-    robot_id: Id
-    snr_db: Db
-    associated: bool
-    outage: bool
-    in_handover: bool
-    until_tick: Count
-
-
 class LinkBatch(_Msg, tag="links"):
-    """One AP's link states of tick `h.tick`, one entry per robot, in one message.
+    """One AP's links of tick `h.tick`, one entry per robot, in one message.
 
     An AP publishes one batch per tick once it has every live robot's truth of the tick (or at its
     ack timeout, with the robots it has; a truth that comes later goes out in a batch of its own).
     One message instead of K: each put and each delivery cost ~0.1 ms of CPU, whatever its size.
-    Receivers read it as the `LinkState`s it carries (`states()`), as they read single ones before.
+    The header's seq rises batch after batch, so a receiver's per-robot freshness check on it sees
+    one strictly rising seq per AP.
     """
 
     ap_id: Id
     links: Annotated[list[LinkEntry], msgspec.Meta(max_length=MAX_ROBOTS)]
 
-    def states(self) -> list[LinkState]:
-        """The entries as `LinkState`s, each with the batch's header (its seq rises per batch, so
-        a per-robot freshness check still sees one strictly rising seq per AP)."""
-        return [
-            LinkState(
-                h=self.h,
-                ap_id=self.ap_id,
-                robot_id=e.robot_id,
-                snr_db=e.snr_db,
-                associated=e.associated,
-                outage=e.outage,
-                in_handover=e.in_handover,
-                until_tick=e.until_tick,
-            )
-            for e in self.links
-        ]
-
-
-class Association(_Msg, tag="assoc"):
-    robot_id: Id
-    ap_id: Id
+    def entry(self, robot_id: str) -> LinkEntry | None:
+        """This batch's entry for `robot_id`, or None."""
+        return next((e for e in self.links if e.robot_id == robot_id), None)
 
 
 class Obstacle(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
@@ -309,9 +283,7 @@ MESSAGE_TYPES: tuple[type[_Msg], ...] = (
     TruthBatch,
     Uplink,
     Command,
-    LinkState,
     LinkBatch,
-    Association,
     WorldLayout,
     WorldOp,
     WorldOpReply,
@@ -325,9 +297,7 @@ Message = (
     | TruthBatch
     | Uplink
     | Command
-    | LinkState
     | LinkBatch
-    | Association
     | WorldLayout
     | WorldOp
     | WorldOpReply

@@ -7,13 +7,11 @@ import numpy as np
 from proto import keys
 from proto.messages import (
     Ack,
-    Association,
     Clock,
     Command,
     EdgeEvent,
     LinkBatch,
     LinkEntry,
-    LinkState,
     Obstacle,
     RobotTruth,
     TruthBatch,
@@ -78,23 +76,6 @@ def sample_messages(run: str, tick: int = 1) -> list[tuple[str, _Msg]]:
                 ap_id="ap1",
                 for_tick=tick + 1,
             ),
-        ),
-        (
-            keys.link(run, "ap1", "r0"),
-            LinkState(
-                h=st["ap1"].header(tick, "link/r0"),
-                ap_id="ap1",
-                robot_id="r0",
-                snr_db=12.5,
-                associated=True,
-                outage=False,
-                in_handover=False,
-                until_tick=tick,
-            ),
-        ),
-        (
-            keys.assoc(run, "r0"),
-            Association(h=st["edge"].header(tick, "assoc/r0"), robot_id="r0", ap_id="ap2"),
         ),
         (
             keys.world(run),

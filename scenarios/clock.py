@@ -468,15 +468,14 @@ class ZenohClockTransport:
                         if self.layouts.needs_query and self._layout_query is None:
                             self._layout_query = self.session.get(keys.world(self.run), timeout=2.0)
                         continue
-                    # an AP's batch is read as the link states it carries (the summary's input)
-                    yield from msg.states() if isinstance(msg, LinkBatch) else (msg,)
+                    yield msg
                 except (ProtoError, keys.KeyExprError) as exc:
                     parts = key.split("/")
                     # the stream: truth, link, ack, ... (the last chunk that is not an id)
                     stream = next(
                         (
                             p
-                            for p in ("truth", "uplink", "cmd", "links", "link", "ack", "event", "world")
+                            for p in ("truth", "uplink", "cmd", "links", "ack", "event", "world")
                             if p in parts
                         ),
                         "other",

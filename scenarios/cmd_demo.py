@@ -194,10 +194,9 @@ class DemoStory:
             if msg.reached and self.reached_tick is None:
                 self.reached_tick = msg.h.tick
         elif kind == "LinkBatch":
-            for s in msg.states():
-                self.feed(s)
-        elif kind == "LinkState" and msg.robot_id == self.robot_id:
-            if msg.associated and msg.outage and msg.h.tick not in self.outage_ticks[-1:]:
+            mine = msg.entry(self.robot_id)
+            outage = mine is not None and mine.associated and mine.outage
+            if outage and msg.h.tick not in self.outage_ticks[-1:]:
                 self.outage_ticks.append(msg.h.tick)
         elif kind == "WorldLayout":
             if self._first_revision is None or msg.revision < self._first_revision:

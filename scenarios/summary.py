@@ -1,7 +1,6 @@
 """The run summary, built only from the messages a launcher sees on the wire (pure, no I/O).
 
-Fed with `RobotTruth` (reached, collisions, steps, association), `LinkState` (outage, Eq. 12; or
-the `LinkBatch` that carries them),
+Fed with `RobotTruth` (reached, collisions, steps, association), `LinkBatch` (outage, Eq. 12),
 `EdgeEvent` (frames dropped and delayed by the gate, triggers, retrains, swaps, safety stops) and
 `WorldLayout` (the true layout's revision history, for time to adapt), plus what the launcher and
 the clock know (dead processes, lost ticks). `to_dict()` is the `--summary` JSON; `table()` is
@@ -11,8 +10,8 @@ Definitions:
 - steps: ticks until the robot first reported `reached` (tick + 1), else ticks it reported truth;
   the paper's "number of steps" to the target (Tables 5, 6).
 - collisions: rising edges of `collided` (a robot pressed against a wall for 30 ticks is one).
-- outage ratio: ticks whose associated link state says outage (SNR < lambda, Eq. 12) over ticks
-  with an associated link state (Tables 5, 6 "outage ratio").
+- outage ratio: ticks whose associated link entry says outage (SNR < lambda, Eq. 12) over ticks
+  with an associated link entry (Tables 5, 6 "outage ratio").
 - share per AP: fraction of truth ticks associated with each AP (Table 5 "time on each AP").
 - handovers: changes of the radio's AP between consecutive truth ticks.
 - roams: those of the handovers the radio made by itself (client-side roaming, twin.link.RoamRule):
@@ -29,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from proto.messages import EdgeEvent, LinkBatch, LinkState, Message, RobotTruth, WorldLayout
+from proto.messages import EdgeEvent, LinkBatch, Message, RobotTruth, WorldLayout
 
 
 @dataclass
@@ -138,11 +137,8 @@ class RunSummary:
     def feed(self, msg: Message) -> None:
         if isinstance(msg, RobotTruth):
             self.on_truth(msg)
-        elif isinstance(msg, LinkState):
-            self.on_link(msg)
         elif isinstance(msg, LinkBatch):
-            for state in msg.states():
-                self.on_link(state)
+            self.on_links(msg)
         elif isinstance(msg, EdgeEvent):
             self.on_event(msg)
         elif isinstance(msg, WorldLayout):
@@ -168,17 +164,19 @@ class RunSummary:
             r._ap = t.ap_id
         r._cmd_seq = t.cmd_seq
 
-    def on_link(self, s: LinkState) -> None:
-        if not s.associated:
-            return
-        r = self._robot(s.robot_id)
-        if s.h.tick in r._link_seen:
-            return
-        r._link_seen.add(s.h.tick)
-        r.link_ticks += 1
-        if s.outage:
-            r.outage_ticks += 1
-            r.outage_tick_list.append(s.h.tick)
+    def on_links(self, batch: LinkBatch) -> None:
+        tick = batch.h.tick
+        for e in batch.links:
+            if not e.associated:
+                continue
+            r = self._robot(e.robot_id)
+            if tick in r._link_seen:
+                continue
+            r._link_seen.add(tick)
+            r.link_ticks += 1
+            if e.outage:
+                r.outage_ticks += 1
+                r.outage_tick_list.append(tick)
 
     def on_event(self, e: EdgeEvent) -> None:
         self.edge_counts[e.kind] = self.edge_counts.get(e.kind, 0) + 1

@@ -94,3 +94,15 @@ class Children:
             for stream in (proc.stdout, proc.stderr):
                 if stream:
                     stream.close()
+
+
+def link_batch(stamper, tick: int, ap_id: str, robot_id: str = "r0", **entry):
+    """A `LinkBatch` of AP `ap_id` for `tick` holding one entry for `robot_id` (defaults: 20 dB,
+    associated, usable; `until_tick` defaults to `tick`)."""
+    from proto.messages import LinkBatch, LinkEntry
+
+    fields = {"snr_db": 20.0, "associated": True, "outage": False, "in_handover": False, "until_tick": tick}
+    fields.update(entry)
+    return LinkBatch(
+        h=stamper.header(tick, "links"), ap_id=ap_id, links=[LinkEntry(robot_id=robot_id, **fields)]
+    )

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from ap_emulator.core import ApCore
 from edge.policy import Policy
 from edge.service import EdgeCore, EdgeSettings
-from proto.messages import Command, EdgeEvent, RobotTruth, Uplink, WorldLayout
+from proto.messages import Command, EdgeEvent, LinkBatch, RobotTruth, Uplink, WorldLayout
 from proto.stamp import Stamper
 from robot_agent.core import RobotCore
 from twin.layout import Layout, apply_op, initial_layout, to_wire
@@ -97,10 +97,8 @@ class InProcessRun:
             ups.append(up)
         now_s = t * self.sc.dt_s
         for ap in self.aps.values():
-            for tr in truths.values():
-                ls = ap.handle_truth(tr, now_s)
-                if ls is not None:
-                    self.edge.on_link(ls)
+            entries = [e for tr in truths.values() if (e := ap.handle_truth(tr, now_s)) is not None]
+            self.edge.on_links(LinkBatch(h=ap.stamper.header(t, "links"), ap_id=ap.ap_id, links=entries))
         for up in ups:
             self.edge.on_uplink(up)
         out = self.edge.process_tick(t)

@@ -15,7 +15,7 @@ from ap_emulator.__main__ import main as ap_main
 from ap_emulator.core import ApConfigError, ApCore
 from proto import keys, runtime
 from proto.codec import decode, encode
-from proto.messages import Ack, Clock, LinkBatch, LinkState, RobotTruth, WorldLayout
+from proto.messages import Ack, Clock, LinkBatch, LinkEntry, RobotTruth, WorldLayout
 from proto.stamp import Stamper
 from tests.helpers import REPO, free_port, port_is_free
 from twin.layout import to_wire
@@ -74,7 +74,7 @@ class Expected:
         return out
 
 
-def _fields(link: LinkState) -> tuple:
+def _fields(link: LinkEntry) -> tuple:
     return (link.snr_db, link.associated, link.outage, link.in_handover, link.until_tick)
 
 
@@ -219,7 +219,7 @@ class Listener:
     def __init__(self, session):
         self.links = runtime.fifo_subscriber(session, keys.all_links(RUN))
         self.acks = runtime.fifo_subscriber(session, keys.all_acks(RUN))
-        self.got: dict[tuple[str, str, int], LinkState] = {}
+        self.got: dict[tuple[str, str, int], LinkEntry] = {}  # (AP, robot, tick) -> entry
         self.batches = 0  # LinkBatch messages: one per AP per tick
         self.acked: dict[tuple[str, int], int] = {}
 
@@ -227,11 +227,10 @@ class Listener:
         for s in runtime.drain(self.links):
             batch = decode(LinkBatch, s.payload.to_bytes(), ap_id=keys.parse(str(s.key_expr)).ap_id)
             self.batches += 1
-            for msg in batch.states():
-                assert (msg.ap_id, msg.robot_id, msg.h.tick) not in self.got, (
-                    "a link state was published twice"
-                )
-                self.got[(msg.ap_id, msg.robot_id, msg.h.tick)] = msg
+            for e in batch.links:
+                key = (batch.ap_id, e.robot_id, batch.h.tick)
+                assert key not in self.got, "a link entry was published twice"
+                self.got[key] = e
         for s in runtime.drain(self.acks):
             ack = decode(Ack, s.payload.to_bytes())
             self.acked[(ack.ident, ack.h.tick)] = self.acked.get((ack.ident, ack.h.tick), 0) + 1
@@ -422,7 +421,7 @@ def test_a_late_ap_takes_the_layout_from_the_world_keeper_and_follows_its_moves(
             exp = Expected(sc, sc.seed, "r0")
             base_db = float(RadioTwin(sc).mean_snr_db(-0.5, 0.9)[1])
 
-            def tick(t: int, x: float, y: float) -> LinkState:
+            def tick(t: int, x: float, y: float) -> LinkEntry:
                 session.put(keys.truth(RUN, "r0"), encode(_truth(robot, "r0", t, x, y, "ap2")))
                 listen.wait(lambda: ("ap2", "r0", t) in listen.got)
                 return listen.got[("ap2", "r0", t)]

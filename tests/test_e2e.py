@@ -132,13 +132,14 @@ def test_a_two_robots_reach_their_targets_in_s1(tmp_path):
 
 def _link_ticks(run: Run, rid: str) -> tuple[set[int], set[int], dict[int, object]]:
     outage, handover, by_tick = set(), set(), {}
-    for ls in run.of("LinkState", rid):
-        if ls.associated:
-            by_tick[ls.h.tick] = ls
-            if ls.outage:
-                outage.add(ls.h.tick)
-            elif ls.in_handover:
-                handover.add(ls.h.tick)
+    for batch in run.of("LinkBatch"):
+        e = batch.entry(rid)
+        if e is not None and e.associated:
+            by_tick[batch.h.tick] = e
+            if e.outage:
+                outage.add(batch.h.tick)
+            elif e.in_handover:
+                handover.add(batch.h.tick)
     return outage, handover, by_tick
 
 

@@ -283,13 +283,13 @@ def test_edge_commands_are_the_shared_decision_of_each_robots_frame(tmp_path, ba
     ((ups, links),) = world_frames(sc, "dec", 1)
     for u in ups:
         core.on_uplink(u)
-    for ls in links:
-        core.on_link(ls)
+    for lb in links:
+        core.on_links(lb)
     cmds = {m.robot_id: m for _, m in core.process_tick(0).publish if isinstance(m, Command)}
     assert set(cmds) == {r.id for r in sc.robots}
     for u in ups:
         spec = next(r for r in sc.robots if r.id == u.robot_id)
-        snr = np.array([ls.snr_db for ls in links if ls.robot_id == u.robot_id])
+        snr = np.array([lb.entry(u.robot_id).snr_db for lb in links])
         d = decide(
             policy,
             laser_m=u.laser_m(),
@@ -342,8 +342,8 @@ def test_warm_up_before_ready_changes_no_command_and_no_twin(tmp_path, batch):
         for ups, links in frames:
             for u in ups:
                 core.on_uplink(u)
-            for ls in links:
-                core.on_link(ls)
+            for lb in links:
+                core.on_links(lb)
             out = core.process_tick(ups[0].h.tick).publish
             cmds += [
                 (m.robot_id, m.lv_mps, m.av_radps, m.ap_id, m.stop) for _, m in out if isinstance(m, Command)
@@ -365,8 +365,8 @@ def test_each_robot_is_served_as_soon_as_its_frame_is_in_and_once_per_tick():
     ((ups, links),) = world_frames(sc, "inc", 1)
     r0_up = next(u for u in ups if u.robot_id == "r0")
     core.on_uplink(r0_up)
-    for ls in links:
-        core.on_link(ls)
+    for lb in links:
+        core.on_links(lb)
     aps = ("ap1", "ap2")
     assert core.ready_robots(0, aps) == ["r0"] and not core.complete(0, aps)
     first = core.serve_robots(0, core.ready_robots(0, aps))
@@ -408,14 +408,14 @@ def test_the_edge_ack_names_the_robots_and_aps_it_closed_the_tick_without():
     (ups0, links0), (ups1, links1) = world_frames(sc, "acks", 2)
     for u in ups0:
         core.on_uplink(u)
-    for ls in links0:
-        core.on_link(ls)
+    for lb in links0:
+        core.on_links(lb)
     (ack,) = [m for _, m in core.serve_tick(0, live_aps=("ap1", "ap2")).publish if isinstance(m, Ack)]
     assert ack.without_robots == [] and ack.without_aps == []
     core.on_uplink(next(u for u in ups1 if u.robot_id == "r0"))  # r1's frame and ap2's links lost
-    for ls in links1:
-        if ls.ap_id == "ap1":
-            core.on_link(ls)
+    for lb in links1:
+        if lb.ap_id == "ap1":
+            core.on_links(lb)
     out = core.serve_tick(1, timed_out=True, live_aps=("ap1", "ap2")).publish
     (ack,) = [m for _, m in out if isinstance(m, Ack)]
     assert ack.h.tick == 1 and ack.without_robots == ["r1"] and ack.without_aps == ["ap2"]

@@ -12,7 +12,7 @@ from edge.events import EdgeEvents
 from edge.gate import GateResult
 from edge.records import EdgeConfigError, EdgeSettings, RobotRecord, StageTimes
 from edge.serving import Module3, check_policy, goto_target
-from proto.messages import Association, Command, float32_bin
+from proto.messages import Command, float32_bin
 from proto.samples import sample_uplink
 from proto.stamp import Stamper
 from twin.scenario import Point2D, load_scenario
@@ -23,7 +23,7 @@ RUN = "sv"
 def make_module3(strategy: str = "best", **kw) -> tuple[Module3, dict[str, RobotRecord], list]:
     sc = load_scenario("s2")
     settings = EdgeSettings(run=RUN, scenario=sc, strategy=strategy, **kw)
-    robots = {r.id: RobotRecord(r.id, r.target, ap_id="") for r in sc.robots}
+    robots = {r.id: RobotRecord(r.id, r.target) for r in sc.robots}
     stops: list = []
 
     def on_stop(tick, r, lv, av):
@@ -73,18 +73,15 @@ def test_frames_pass_with_their_arrays_and_pose_and_a_short_laser_is_an_error():
     assert m3.events.errors == {"bad_laser": 1}
 
 
-def test_a_usable_downlink_gets_a_command_for_the_next_tick_and_one_association():
+def test_a_usable_downlink_gets_one_command_for_the_next_tick_carrying_the_chosen_ap():
     m3, robots, stops = make_module3()
     served: list[str] = []
     _, passing = m3.frames(0, [open_field(0)])
     pub, held = m3.decide(0, passing, served, hold=False)
-    (cmd,) = [m for _, m in pub if isinstance(m, Command)]
-    (assoc,) = [m for _, m in pub if isinstance(m, Association)]
-    assert cmd.for_tick == 1 and cmd.ap_id == assoc.ap_id == "ap1" and not cmd.stop and cmd.lv_mps > 0
+    (cmd,) = [m for _, m in pub]  # the command is all: the chosen AP travels in it, nowhere else
+    assert isinstance(cmd, Command)
+    assert cmd.for_tick == 1 and cmd.ap_id == "ap1" and not cmd.stop and cmd.lv_mps > 0
     assert served == ["r0"] and not held and not stops and robots["r0"].prev_cmd.lv_mps == cmd.lv_mps
-    _, passing = m3.frames(1, [open_field(1)])
-    pub, _ = m3.decide(1, passing, served, hold=False)
-    assert not any(isinstance(m, Association) for _, m in pub)  # the AP did not change
 
 
 def test_holding_gives_zero_velocity_and_an_unusable_downlink_withholds_the_command():

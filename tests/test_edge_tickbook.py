@@ -16,7 +16,7 @@ APS = ("ap1", "ap2")
 def make_book(robots=("r0", "r1")) -> tuple[TickBook, Gate, dict[str, RobotRecord]]:
     _RADIOS.clear()  # a fresh gate: the senders' sequence numbers start again
     _ROBOTS.clear()
-    recs = {r: RobotRecord(r, Point2D(1.0, 1.0), ap_id="ap1") for r in robots}
+    recs = {r: RobotRecord(r, Point2D(1.0, 1.0)) for r in robots}
     gate = Gate(RUN, list(robots), list(APS), initial_assoc={r: "ap1" for r in robots})
     return TickBook(recs, gate, APS), gate, recs
 
@@ -26,10 +26,10 @@ _ROBOTS: dict[str, Stamper] = {}
 
 
 def links_in(book: TickBook, gate: Gate, rid: str, tick: int, aps=APS) -> None:
-    for ls in _RADIOS.setdefault(rid, Radio(rid)).links(tick):
-        if ls.ap_id in aps:
-            assert gate.offer_link(ls) is None
-            book.heard_link(tick, ls.ap_id)
+    for batch in _RADIOS.setdefault(rid, Radio(rid)).links(tick):
+        if batch.ap_id in aps:
+            assert gate.offer_links(batch) == [None]
+            book.heard_link(tick, batch.ap_id)
 
 
 def uplink_in(gate: Gate, rid: str, tick: int) -> None:

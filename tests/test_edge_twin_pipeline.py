@@ -14,8 +14,8 @@ def served_core(ticks: int, **kw) -> EdgeCore:
     sc = with_robot_count(load_scenario("s2"), 2)
     core = EdgeCore(EdgeSettings(run="tp", scenario=sc, strategy="best", **kw), policy=None, boot=1)
     for t, (ups, links) in enumerate(world_frames(sc, "tp", ticks)):
-        for ls in links:
-            core.on_link(ls)
+        for batch in links:
+            core.on_links(batch)
         for u in ups:
             core.on_uplink(u)
         core.serve_tick(t)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from edge.gate import Gate
-from proto.messages import LinkState
+from proto.messages import LinkBatch, LinkEntry
 from proto.samples import sample_uplink
 from proto.stamp import Stamper
 
@@ -13,7 +13,7 @@ RUN = "gt"
 
 
 class Radio:
-    """Plays the two APs for one robot: link states as the AP processes publish them."""
+    """Plays the two APs for one robot: each AP's `LinkBatch` as the AP processes publish them."""
 
     def __init__(self, robot_id: str = "r0"):
         self.robot_id = robot_id
@@ -21,23 +21,20 @@ class Radio:
 
     def links(
         self, tick: int, assoc: str = "ap1", *, outage: bool = False, handover_until: int | None = None
-    ) -> list[LinkState]:
+    ) -> list[LinkBatch]:
         out = []
         for ap in ("ap1", "ap2"):
             mine = ap == assoc
             in_ho = mine and handover_until is not None and tick < handover_until
-            out.append(
-                LinkState(
-                    h=self.st[ap].header(tick, f"link/{self.robot_id}"),
-                    ap_id=ap,
-                    robot_id=self.robot_id,
-                    snr_db=5.0 if (mine and outage) else (20.0 if ap == "ap1" else 15.0),
-                    associated=mine,
-                    outage=mine and outage,
-                    in_handover=in_ho,
-                    until_tick=handover_until if in_ho else tick,
-                )
+            entry = LinkEntry(
+                robot_id=self.robot_id,
+                snr_db=5.0 if (mine and outage) else (20.0 if ap == "ap1" else 15.0),
+                associated=mine,
+                outage=mine and outage,
+                in_handover=in_ho,
+                until_tick=handover_until if in_ho else tick,
             )
+            out.append(LinkBatch(h=self.st[ap].header(tick, "links"), ap_id=ap, links=[entry]))
         return out
 
 
@@ -48,8 +45,8 @@ def make_gate(robots=("r0",)) -> Gate:
 def run_ticks(gate: Gate, radio: Radio, robot: Stamper, ticks, link_kw, skip_uplink=()):
     results = []
     for t in ticks:
-        for ls in radio.links(t, **link_kw(t)):
-            assert gate.offer_link(ls) is None
+        for batch in radio.links(t, **link_kw(t)):
+            assert gate.offer_links(batch) == [None]
         if t not in skip_uplink:
             assert gate.offer_uplink(sample_uplink(robot, t)) is None
         results.append(gate.step("r0", t))
@@ -113,8 +110,8 @@ def test_held_frame_is_released_when_it_is_still_the_newest():
 def test_stale_and_out_of_order_frames_are_dropped_with_their_reason():
     gate, radio = make_gate(), Radio()
     robot = Stamper(RUN, "r0", boot=5)
-    for ls in radio.links(0):
-        gate.offer_link(ls)
+    for batch in radio.links(0):
+        gate.offer_links(batch)
     first = sample_uplink(robot, 0)
     assert gate.offer_uplink(first) is None
     assert gate.offer_uplink(first).reason == "stale_seq"  # a replay
@@ -138,8 +135,8 @@ def test_stale_and_out_of_order_frames_are_dropped_with_their_reason():
 def test_frames_of_a_skipped_tick_are_dropped_late_when_a_later_tick_is_gated():
     gate, radio, robot = make_gate(), Radio(), Stamper(RUN, "r0", boot=1)
     gate.offer_uplink(sample_uplink(robot, 0))
-    for ls in radio.links(1):
-        gate.offer_link(ls)
+    for batch in radio.links(1):
+        gate.offer_links(batch)
     gate.offer_uplink(sample_uplink(robot, 1))
     res = gate.step("r0", 1)
     assert res.frame.h.tick == 1
@@ -154,18 +151,19 @@ def test_no_link_state_for_the_associated_ap_drops_the_frame():
     assert gate.counts("r0") == {"uplink:no_link": 1, "downlink:no_link": 1}
 
 
-def test_link_states_set_association_snr_and_reject_stale_or_unknown():
+def test_link_entries_set_association_snr_and_reject_stale_or_unknown():
     gate, radio = make_gate(), Radio()
     links = radio.links(0, assoc="ap2")
-    for ls in links:
-        assert gate.offer_link(ls) is None
-    assert gate.offer_link(links[0]) == "stale_seq"
+    for batch in links:
+        assert gate.offer_links(batch) == [None]
+    assert gate.offer_links(links[0]) == ["stale_seq"]
     assert gate.has_links("r0", 0) and not gate.has_links("r0", 1)
     res = gate.step("r0", 0)
-    assert res.ap_id == "ap2" and res.link.ap_id == "ap2"
+    assert res.ap_id == "ap2" and res.link == links[1].links[0] and res.link.snr_db == 15.0
     assert res.snr_db == {"ap1": 20.0, "ap2": 15.0}
-    other = Radio("r9").links(0)[0]
-    assert gate.offer_link(other) == "unknown_robot"
+    assert gate.offer_links(Radio("r9").links(0)[0]) == ["unknown_robot"]
+    ap9 = Radio().links(1)[0]
+    assert gate.offer_link("ap9", ap9.h, ap9.links[0]) == "unknown_ap"
     assert gate.rejected.get("link:stale_seq") == 1 and gate.rejected.get("link:unknown_robot") == 1
 
 
@@ -173,8 +171,8 @@ def test_counters_are_kept_per_robot():
     gate = make_gate(("r0", "r1"))
     r0, r1 = Stamper(RUN, "r0", boot=1), Stamper(RUN, "r1", boot=1)
     radio0, radio1 = Radio("r0"), Radio("r1")
-    for ls in radio0.links(0, outage=True) + radio1.links(0):
-        gate.offer_link(ls)
+    for batch in radio0.links(0, outage=True) + radio1.links(0):
+        gate.offer_links(batch)
     gate.offer_uplink(sample_uplink(r0, 0, robot_id="r0"))
     gate.offer_uplink(sample_uplink(r1, 0, robot_id="r1"))
     assert gate.step("r0", 0).frame is None

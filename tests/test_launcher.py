@@ -329,29 +329,22 @@ def _hdr(tick: int, sender: str = "x"):
 
 
 def test_summary_outage_ratio_collisions_drops_and_time_to_adapt(tmp_path):
-    from proto.messages import EdgeEvent, LinkState, Obstacle, RobotTruth, WorldLayout
+    from proto.messages import EdgeEvent, LinkBatch, LinkEntry, Obstacle, RobotTruth, WorldLayout
     from scenarios.summary import RunSummary
+
+    def links(t: int, ap: str, rid: str, associated: bool, outage: bool) -> LinkBatch:
+        entry = LinkEntry(robot_id=rid, snr_db=5.0, associated=associated, outage=outage, in_handover=False,
+                          until_tick=t)  # fmt: skip
+        return LinkBatch(h=_hdr(t, ap), ap_id=ap, links=[entry])
 
     s = RunSummary("s", "S1", ["r0"], dt_s=0.1)
     for t in range(10):
         for ap, assoc in (("ap1", True), ("ap2", False)):
-            s.feed(LinkState(h=_hdr(t, ap), ap_id=ap, robot_id="r0", snr_db=5.0, associated=assoc,
-                             outage=assoc and t in (2, 3, 7), in_handover=False, until_tick=t))  # fmt: skip
+            s.feed(links(t, ap, "r0", assoc, outage=assoc and t in (2, 3, 7)))
         collided = t in (4, 5, 8)
         s.feed(RobotTruth(h=_hdr(t, "r0"), robot_id="r0", x_m=0.0, y_m=0.0, yaw_rad=0.0, lv_mps=0.0,
                           av_radps=0.0, collided=collided, reached=t >= 9, ap_id="ap1"))  # fmt: skip
-    s.feed(
-        LinkState(
-            h=_hdr(3, "ap1"),
-            ap_id="ap1",
-            robot_id="r0",
-            snr_db=5.0,
-            associated=True,
-            outage=True,
-            in_handover=False,
-            until_tick=3,
-        )
-    )  # fmt: skip  a duplicate tick counts once
+    s.feed(links(3, "ap1", "r0", True, outage=True))  # a duplicate tick counts once
     for text, n in (("outage", 2), ("stale_seq", 1), ("outage", 1)):
         s.feed(
             EdgeEvent(h=_hdr(1, "edge"), kind="frame_dropped", robot_id="r0", text=text, values={"count": n})
@@ -377,8 +370,7 @@ def test_summary_outage_ratio_collisions_drops_and_time_to_adapt(tmp_path):
     assert json.loads(path.read_text())["robots"]["r0"]["collisions"] == 2
     assert "outage on every tick" not in s.table()
     for t in range(10, 12):  # a second robot whose link was never usable is called out
-        s.feed(LinkState(h=_hdr(t, "ap1"), ap_id="ap1", robot_id="r9", snr_db=5.0, associated=True,
-                         outage=True, in_handover=False, until_tick=t))  # fmt: skip
+        s.feed(links(t, "ap1", "r9", True, outage=True))
         s.feed(RobotTruth(h=_hdr(t, "r9"), robot_id="r9", x_m=0.0, y_m=0.0, yaw_rad=0.0, lv_mps=0.0,
                           av_radps=0.0, collided=False, reached=False, ap_id="ap1"))  # fmt: skip
     assert "note: r9 was in outage on every tick (on ap1)" in s.table()

@@ -166,8 +166,8 @@ def test_a_robot_started_off_the_map_is_reported_by_name_and_kept_out_of_the_twi
     sc = load_scenario("s2")
     core = EdgeCore(EdgeSettings(run="off", scenario=sc, strategy="best"), policy=None, boot=1)
     ((_, links),) = world_frames(sc, "off", 1)
-    for ls in links:
-        core.on_link(ls)
+    for batch in links:
+        core.on_links(batch)
     core.on_uplink(open_field_uplink(Stamper("off", "r0", boot=2), 0, "r0", x_m=9.0))
     pub = core.process_tick(0).publish
     errors = [m for _, m in pub if getattr(m, "kind", "") == "error"]

@@ -18,14 +18,12 @@ from proto.messages import (
     MESSAGE_TYPES,
     SCHEMA_VERSION,
     Ack,
-    Association,
     Clock,
     Command,
     EdgeEvent,
     Header,
     LinkBatch,
     LinkEntry,
-    LinkState,
     Obstacle,
     RobotTruth,
     StepReward,
@@ -123,7 +121,7 @@ def truths(header_strategy):
     )
 
 
-# the fields a LinkState and a LinkBatch entry share (one robot's link on one AP)
+# a LinkBatch entry's fields (one robot's link on the batch's AP)
 LINK_FIELDS = dict(
     robot_id=ids,
     snr_db=floats(-200, 200),
@@ -164,7 +162,6 @@ STRATEGIES = {
             reward=st.none() | step_rewards(h.tick),
         )
     ),
-    LinkState: st.builds(LinkState, h=headers, ap_id=ids, **LINK_FIELDS),
     LinkBatch: st.builds(
         LinkBatch,
         h=headers,
@@ -175,7 +172,6 @@ STRATEGIES = {
             unique_by=lambda e: e.robot_id,
         ),
     ),
-    Association: st.builds(Association, h=headers, robot_id=ids, ap_id=ids),
     WorldLayout: st.builds(
         WorldLayout,
         h=headers,
@@ -376,7 +372,7 @@ def test_oversized_arrays_and_strings_are_rejected():
 
 @pytest.mark.parametrize("where", ["top", "header", "nested obstacle"])
 def test_unknown_fields(where):
-    doc = plain_of(SAMPLES[6][1])
+    doc = plain_of(next(m for _, m in SAMPLES if type(m) is WorldLayout))
     if where == "top":
         doc["extra"] = 1
         field = "extra"
@@ -396,6 +392,19 @@ def test_future_version_is_reported_as_such_even_with_new_fields():
     expect_error(RobotTruth, pack(doc), "h.v", "unknown schema version")
     doc["brand_new_field"] = [1, 2]
     expect_error(RobotTruth, pack(doc), "h.v", "unknown schema version")
+
+
+def test_a_frame_of_a_removed_message_type_names_its_cause():
+    # "link" (one LinkState) and "assoc" (Association) are gone: a build that still sends them is
+    # refused by its schema version, and a frame of the current version by its unknown tag
+    link = plain_of(SAMPLES[1][1])
+    link.update(msg="link", ap_id="ap1")
+    with pytest.raises(ProtoError, match="unknown schema version 2") as old:
+        decode_any(pack({**link, "h": {**link["h"], "v": 2}}))
+    assert old.value.field == "h.v"
+    for tag in ("link", "assoc"):
+        with pytest.raises(ProtoError, match=f"Invalid value '{tag}'"):
+            decode_any(pack({**link, "msg": tag}))
 
 
 def test_wrong_message_type_on_a_key():
@@ -471,9 +480,6 @@ def test_msgspec_and_plain_msgpack_write_the_same_bytes():
 
 
 def test_keys_round_trip_and_runs_do_not_mix():
-    assert keys.parse(keys.link("runA", "ap1", "r3")) == keys.ParsedKey(
-        "runA", "link", robot_id="r3", ap_id="ap1"
-    )
     assert keys.parse(keys.links("runA", "ap2")) == keys.ParsedKey("runA", "links", ap_id="ap2")
     assert keys.all_links("runA") == "darwin/runA/ap/*/links"
     assert keys.parse(keys.cmd("runB", "r0")).kind == "cmd"
@@ -490,7 +496,16 @@ def test_bad_ids_are_refused(bad):
 
 
 @pytest.mark.parametrize(
-    "key", ["other/run/clock", "darwin/run/robot/r0/foo", "darwin/run", "darwin/r*/clock"]
+    "key",
+    [
+        "other/run/clock",
+        "darwin/run/robot/r0/foo",
+        "darwin/run",
+        "darwin/r*/clock",
+        # keys nobody publishes any more: a single link state, the edge's association record
+        "darwin/run/ap/ap1/link/r0",
+        "darwin/run/edge/assoc/r0",
+    ],
 )
 def test_bad_keys_are_refused(key):
     with pytest.raises(keys.KeyExprError):
@@ -510,13 +525,12 @@ def test_freshness_drops_replays_and_accepts_restarts():
     assert fresh.check(Stamper("other", "edge", 300).header(1)) == "foreign_run"
 
 
-def test_a_link_batch_is_its_link_states_and_a_bad_one_names_the_cause():
+def test_a_link_batch_carries_its_entries_and_a_bad_one_names_the_cause():
     key, batch = next((k, m) for k, m in SAMPLES if isinstance(m, LinkBatch))
     assert keys.parse(key).ap_id == "ap1"
     got = decode(LinkBatch, encode(batch), ap_id="ap1")
-    states = got.states()
-    assert [s.robot_id for s in states] == ["r0", "r1"]
-    assert all(s.h == batch.h and s.ap_id == "ap1" and s.snr_db == 12.5 for s in states)
+    assert got == batch and [e.robot_id for e in got.links] == ["r0", "r1"]
+    assert got.entry("r1") is got.links[1] and got.entry("r9") is None
     with pytest.raises(ProtoError, match="payload names 'ap1' but the key names 'ap2'"):
         decode(LinkBatch, encode(batch), ap_id="ap2")
     twice = msgspec.structs.replace(batch, links=[batch.links[0], batch.links[0]])
@@ -670,7 +684,8 @@ def test_the_acl_gives_each_role_only_its_own_keys():
         "darwin/run/robot/r0/uplink",
         "darwin/run/ack/robot/r0",
     }
-    assert "darwin/run/robot/*/cmd" in puts("edge") and "darwin/run/edge/assoc/*" in puts("edge")
+    assert puts("edge") == {"darwin/run/robot/*/cmd", "darwin/run/edge/event", "darwin/run/ack/edge/*"}
+    assert puts("ap.ap1") == {"darwin/run/ap/ap1/links", "darwin/run/ack/ap/ap1"}
     assert puts("clock") == {"darwin/run/clock", "darwin/run/truths"}
     assert puts("sink") == set() and puts("cli") == set()
     assert all(k.startswith("darwin/run/") for r in block["rules"] for k in r["key_exprs"])

@@ -111,8 +111,8 @@ def test_the_edges_step_reward_crosses_the_wire_into_the_recording(tmp_path):
     for t, (ups, links) in enumerate(world_frames(sc, "wire", 3)):
         for u in ups:
             core.on_uplink(u)
-        for ls in links:
-            core.on_link(ls)
+        for batch in links:
+            core.on_links(batch)
         for key, msg in core.serve_tick(t).publish:
             recorder.handle(key, encode(msg))
             if isinstance(msg, Command) and msg.reward is not None:

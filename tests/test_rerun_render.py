@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from proto.messages import (
-    Association,
     Clock,
+    Command,
     EdgeEvent,
-    LinkState,
+    LinkBatch,
+    LinkEntry,
     Obstacle,
     RobotTruth,
     Uplink,
@@ -94,20 +95,19 @@ def demo_recording(path) -> None:
         snr = radio.mean_snr_db(x, y)
         for k, aid in enumerate(("ap1", "ap2")):
             assoc = (aid == "ap1") == (u < 0.5)
-            lg.log(
-                LinkState(
-                    h=st[aid].header(t, "link"),
-                    ap_id=aid,
-                    robot_id="r0",
-                    snr_db=float(snr[k]),
-                    associated=assoc,
-                    outage=assoc and snr[k] < sc.rf.outage_db,
-                    in_handover=assoc and t == 31,
-                    until_tick=t,
-                )
+            entry = LinkEntry(
+                robot_id="r0",
+                snr_db=float(snr[k]),
+                associated=assoc,
+                outage=assoc and snr[k] < sc.rf.outage_db,
+                in_handover=assoc and t == 31,
+                until_tick=t,
             )
-        if t == 30:
-            lg.log(Association(h=st["edge"].header(t, "assoc"), robot_id="r0", ap_id="ap2"))
+            lg.log(LinkBatch(h=st[aid].header(t, "links"), ap_id=aid, links=[entry]))
+        if t == 30:  # the edge switches the robot to ap2
+            cmd = Command(h=st["edge"].header(t, "cmd"), robot_id="r0", lv_mps=0.2, av_radps=0.0, ap_id="ap2",
+                          for_tick=t + 1)  # fmt: skip
+            lg.log(cmd)
         seen = boxes if t >= 32 else initial  # the twin catches up two ticks after the move
         twin_boxes = [
             Obstacle(id=f"t{o.id}", cx_m=o.cx_m + 0.04, cy_m=o.cy_m - 0.03, w_m=o.w_m * 0.9, h_m=o.h_m * 0.9)

@@ -18,8 +18,9 @@ from edge.retrain import Retrainer, RetrainJob, RetrainSettings, not_worse, outa
 from edge.service import EdgeCore, EdgeSettings
 from proto import keys
 from proto.codec import decode_any, encode
-from proto.messages import EdgeEvent, LinkState, Uplink, float32_bin
+from proto.messages import EdgeEvent, LinkBatch, Uplink, float32_bin
 from proto.stamp import Stamper
+from tests.helpers import link_batch
 from twin.scenario import Box, Point2D, Pose2D, load_scenario
 from twin.world import World
 
@@ -197,7 +198,7 @@ class Robot:
         self.st = Stamper(run, "r0", boot=1)
         self.aps = {a.id: Stamper(run, a.id, boot=1) for a in sc.aps}
 
-    def frames(self, tick: int) -> tuple[Uplink, list[LinkState]]:
+    def frames(self, tick: int) -> tuple[Uplink, list[LinkBatch]]:
         laser, camera = self.world.sense("r0", None, noiseless=True)
         p = self.world.robot_pose("r0")
         up = Uplink(
@@ -215,19 +216,7 @@ class Robot:
             camera_n=camera.size,
             camera=float32_bin(camera),
         )
-        links = [
-            LinkState(
-                h=st.header(tick, "link/r0"),
-                ap_id=ap,
-                robot_id="r0",
-                snr_db=20.0,
-                associated=ap == "ap1",
-                outage=False,
-                in_handover=False,
-                until_tick=tick,
-            )
-            for ap, st in self.aps.items()
-        ]
+        links = [link_batch(st, tick, ap, associated=ap == "ap1") for ap, st in self.aps.items()]
         return up, links
 
     def feed(self, core: EdgeCore, tick: int, move_tick: int = 12) -> None:
@@ -237,8 +226,8 @@ class Robot:
             self.world.move_obstacle("D", 1.0, -0.6)
         up, links = self.frames(tick)
         core.on_uplink(up)
-        for ls in links:
-            core.on_link(ls)
+        for batch in links:
+            core.on_links(batch)
 
 
 def test_edge_trigger_retrains_on_the_detected_layout_and_swaps_between_ticks(s2, tiny_ckpt):
@@ -330,18 +319,7 @@ def test_safety_stop_sends_a_stop_and_schedules_a_larger_budget_once_per_cooldow
                 )
             )
             for ap, s in aps.items():
-                core.on_link(
-                    LinkState(
-                        h=s.header(tick, "link/r0"),
-                        ap_id=ap,
-                        robot_id="r0",
-                        snr_db=20.0,
-                        associated=ap == "ap1",
-                        outage=False,
-                        in_handover=False,
-                        until_tick=tick,
-                    )
-                )
+                core.on_links(link_batch(s, tick, ap, associated=ap == "ap1"))
             pubs += [m for _, m in core.process_tick(tick).publish]
     finally:
         retrainer.close()
@@ -563,18 +541,7 @@ def test_the_demo_story_reads_each_step_from_the_run_messages():
         )
 
     for t in range(40, 46):  # r0 crosses a dead zone: outage on its AP, the gate drops its frames
-        story.feed(
-            LinkState(
-                h=st.header(t, "link"),
-                ap_id="ap1",
-                robot_id="r0",
-                snr_db=5.0,
-                associated=True,
-                outage=True,
-                in_handover=False,
-                until_tick=t,
-            )
-        )
+        story.feed(link_batch(st, t, "ap1", snr_db=5.0, outage=True))
         story.feed(ev(t, "frame_dropped", robot_id="r0", text="uplink:outage"))
     story.feed(WorldLayout(h=st.header(0, "world"), revision=1, obstacles=[]))
     text, whole = story.report()

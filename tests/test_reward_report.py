@@ -88,8 +88,8 @@ def test_the_edge_core_sends_each_robots_step_reward_in_its_command():
     for t, (ups, links) in enumerate(world_frames(sc, "rw", 3)):
         for u in ups:
             core.on_uplink(u)
-        for ls in links:
-            core.on_link(ls)
+        for batch in links:
+            core.on_links(batch)
         cmds = [m for _, m in core.serve_tick(t).publish if isinstance(m, Command)]
         rewards[t] = {c.robot_id: c.reward for c in cmds}
     assert set(rewards[0].values()) == {None}  # a robot's first frame has no previous distance

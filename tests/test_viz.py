@@ -16,11 +16,11 @@ import pytest
 from proto import keys, runtime
 from proto.codec import encode
 from proto.messages import (
-    Association,
     Clock,
     Command,
     EdgeEvent,
-    LinkState,
+    LinkBatch,
+    LinkEntry,
     Obstacle,
     RobotTruth,
     StepReward,
@@ -50,11 +50,12 @@ def truth(st: Stamper, tick: int, x_m: float, **kw) -> RobotTruth:
     return RobotTruth(h=st.header(tick, "truth"), **base)
 
 
-def link(st: Stamper, tick: int, snr_db: float, outage: bool, ap_id: str = "ap1") -> LinkState:
-    return LinkState(
-        h=st.header(tick, f"link/{ap_id}"), ap_id=ap_id, robot_id="r0", snr_db=snr_db,
-        associated=ap_id == "ap1", outage=outage, in_handover=False, until_tick=tick,
+def link(st: Stamper, tick: int, snr_db: float, outage: bool, ap_id: str = "ap1") -> LinkBatch:
+    entry = LinkEntry(
+        robot_id="r0", snr_db=snr_db, associated=ap_id == "ap1", outage=outage, in_handover=False,
+        until_tick=tick,
     )  # fmt: skip
+    return LinkBatch(h=st.header(tick, "links"), ap_id=ap_id, links=[entry])
 
 
 def uplink(st: Stamper, tick: int, ranges: np.ndarray, depth: np.ndarray) -> Uplink:
@@ -112,7 +113,6 @@ def recording(s2, tmp_path_factory):
         lg.log(link(st["ap1"], t, 20.0 - t, outage=t == 3))
         lg.log(link(st["ap2"], t, 5.0 + t, outage=False, ap_id="ap2"))
         lg.log(uplink(st["r0"], t, ranges if t < 5 else np.full(360, 3.5), depth))
-    lg.log(Association(h=st["edge"].header(3, "assoc"), robot_id="r0", ap_id="ap2"))
     lg.log(
         Command(
             h=st["edge"].header(2, "cmd"), robot_id="r0", lv_mps=0.2, av_radps=-0.1, ap_id="ap2", for_tick=3
@@ -157,8 +157,8 @@ def test_link_outage_flag_and_snr_per_ap(recording):
     assert rows["links/r0/outage"].series() == {1: 0.0, 2: 0.0, 3: 1.0, 4: 0.0, 5: 0.0}
     assert rows["links/r0/snr/ap1"].series() == pytest.approx({t: 20.0 - t for t in range(1, 6)})
     assert rows["links/r0/snr/ap2"].series() == pytest.approx({t: 5.0 + t for t in range(1, 6)})
-    # ap2 is the scenario's second AP: from the commands of ticks 2 and 5 and the Association of 3
-    assert rows["links/r0/assoc"].series() == {2: 2.0, 3: 2.0, 5: 2.0}
+    # ap2 is the scenario's second AP: the edge's choice, from the commands of ticks 2 and 5
+    assert rows["links/r0/assoc"].series() == {2: 2.0, 5: 2.0}
     assert rows["links/r0/cmd"].at(2, "Scalars:scalars") == pytest.approx([0.2, -0.1])
     # The gate's drops are a running count per robot, not 1 text line per frame.
     assert rows["links/r0/dropped"].values["Scalars:scalars"] == [[1.0], [2.0]]
@@ -340,7 +340,7 @@ def test_sink_records_frames_over_zenoh_and_flushes_on_sigterm(children, tmp_pat
             for k in (
                 keys.clock(RUN),
                 keys.truth(RUN, "r0"),
-                keys.link(RUN, "ap1", "r0"),
+                keys.links(RUN, "ap1"),
                 keys.edge_event(RUN),
             )
         }
@@ -351,7 +351,7 @@ def test_sink_records_frames_over_zenoh_and_flushes_on_sigterm(children, tmp_pat
         for t in range(1, 4):
             pubs[keys.clock(RUN)].put(encode(Clock(h=st["clock"].header(t), dt_s=0.1)))
             pubs[keys.truth(RUN, "r0")].put(encode(truth(st["r0"], t, 0.1 * t)))
-            pubs[keys.link(RUN, "ap1", "r0")].put(encode(link(st["ap1"], t, 12.0, outage=t == 2)))
+            pubs[keys.links(RUN, "ap1")].put(encode(link(st["ap1"], t, 12.0, outage=t == 2)))
         box = Obstacle(id="T1", cx_m=0.3, cy_m=0.3, w_m=0.2, h_m=0.2)
         pubs[keys.edge_event(RUN)].put(encode(twin_event(st["edge"], 3, [box])))
         pubs[keys.truth(RUN, "r0")].put(b"\x93not a message")  # malformed: counted, not fatal

@@ -127,9 +127,9 @@ def frame_sizes(sc: Any) -> dict[str, int]:
 
 
 def world_frames(sc: Any, run: str, ticks: int) -> list[tuple[list[Any], list[Any]]]:
-    """Uplinks and link states of every robot of `sc` for `ticks` ticks, sensed once by the world
-    at the start poses (noisy, seeded), every link usable: steady-state edge input."""
-    from proto.messages import LinkState, Uplink, float32_bin
+    """Per tick, every robot's uplink and every AP's `LinkBatch` for `ticks` ticks, sensed once by
+    the world at the start poses (noisy, seeded), every link usable: steady-state edge input."""
+    from proto.messages import LinkBatch, LinkEntry, Uplink, float32_bin
     from proto.stamp import Stamper
     from twin.world import World
 
@@ -142,7 +142,7 @@ def world_frames(sc: Any, run: str, ticks: int) -> list[tuple[list[Any], list[An
     sensed = {r.id: world.sense(r.id, rng) for r in sc.robots}
     out = []
     for tick in range(ticks):
-        ups, links = [], []
+        ups = []
         for r in sc.robots:
             laser, camera = sensed[r.id]
             p = world.robot_pose(r.id)
@@ -163,11 +163,12 @@ def world_frames(sc: Any, run: str, ticks: int) -> list[tuple[list[Any], list[An
                     camera=float32_bin(camera),
                 )
             )
-            for j, a in enumerate(sc.aps):
-                links.append(
-                    LinkState(
-                        h=ap_st[a.id].header(tick, f"link/{r.id}"),
-                        ap_id=a.id,
+        links = [
+            LinkBatch(
+                h=ap_st[a.id].header(tick, "links"),
+                ap_id=a.id,
+                links=[
+                    LinkEntry(
                         robot_id=r.id,
                         snr_db=20.0 - j,
                         associated=j == 0,
@@ -175,7 +176,11 @@ def world_frames(sc: Any, run: str, ticks: int) -> list[tuple[list[Any], list[An
                         in_handover=False,
                         until_tick=tick,
                     )
-                )
+                    for r in sc.robots
+                ],
+            )
+            for j, a in enumerate(sc.aps)
+        ]
         out.append((ups, links))
     return out
 
@@ -203,8 +208,8 @@ def measure_inference_us(sc: Any, policy_path: Path, ticks: int = 40) -> dict[st
             core.times.__init__()
         for u in ups:
             core.on_uplink(u)
-        for ls in links:
-            core.on_link(ls)
+        for batch in links:
+            core.on_links(batch)
         core.process_tick(i)
     n = max(core.times.frames, 1)
     return {

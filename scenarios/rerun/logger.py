@@ -20,12 +20,10 @@ import numpy as np
 import rerun as rr
 
 from proto.messages import (
-    Association,
     Clock,
     Command,
     EdgeEvent,
     LinkBatch,
-    LinkState,
     Obstacle,
     RobotTruth,
     StepReward,
@@ -336,30 +334,24 @@ class VizLogger:
             self.rec.log(path, rr.SeriesLines(names=["lv_mps", "av_radps"]), static=True)
             self._cmd_named.add(rid)
         self._scalar(path, [msg.lv_mps, msg.av_radps])
-        # the chosen AP travels in every command (the edge's Association only on a change)
+        # the edge's choice of AP travels in every command, and only there
         self._scalar(link_path(rid, "assoc"), float(self.scene.ap_index(msg.ap_id)))
         if msg.stop:
             self.rec.log(LOG_EVENTS, rr.TextLog(f"{rid}: stop command for tick {msg.for_tick}", level="WARN"))
         if msg.reward is not None:  # last: it moves the time cursor to the reward's tick
             self._reward(rid, msg.reward)
 
-    def _link(self, msg: LinkState) -> None:
-        rid = msg.robot_id
-        self._scalar(link_path(rid, "snr", msg.ap_id), msg.snr_db)
-        if msg.associated:
-            self._scalar(link_path(rid, "outage"), 1.0 if msg.outage else 0.0)
-            self._scalar(link_path(rid, "handover"), 1.0 if msg.in_handover else 0.0)
-            fs = self.stats
-            fs.assoc_links += 1
-            fs.outage_links += int(msg.outage)
-            self._stats_tick = max(self._stats_tick, msg.h.tick)
-
     def _links(self, msg: LinkBatch) -> None:
-        for ls in msg.states():
-            self._link(ls)
-
-    def _assoc(self, msg: Association) -> None:
-        self._scalar(link_path(msg.robot_id, "assoc"), float(self.scene.ap_index(msg.ap_id)))
+        fs = self.stats
+        for e in msg.links:
+            rid = e.robot_id
+            self._scalar(link_path(rid, "snr", msg.ap_id), e.snr_db)
+            if e.associated:
+                self._scalar(link_path(rid, "outage"), 1.0 if e.outage else 0.0)
+                self._scalar(link_path(rid, "handover"), 1.0 if e.in_handover else 0.0)
+                fs.assoc_links += 1
+                fs.outage_links += int(e.outage)
+                self._stats_tick = max(self._stats_tick, msg.h.tick)
 
     def _world(self, msg: WorldLayout) -> None:
         self._log_boxes("truth", msg.obstacles, self._truth_ids)
@@ -483,9 +475,7 @@ _HANDLERS = {
     RobotTruth: VizLogger._truth,
     Uplink: VizLogger._uplink,
     Command: VizLogger._command,
-    LinkState: VizLogger._link,
     LinkBatch: VizLogger._links,
-    Association: VizLogger._assoc,
     WorldLayout: VizLogger._world,
     WorldOpReply: VizLogger._world_reply,
     EdgeEvent: VizLogger._edge_event,

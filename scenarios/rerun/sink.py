@@ -23,7 +23,7 @@ import zenoh
 
 from proto import keys, runtime
 from proto.codec import ProtoError, decode_any
-from proto.messages import Clock, LinkBatch, WorldLayout
+from proto.messages import Clock, WorldLayout
 from proto.stamp import LayoutRevisions, clock_tick_window, tick_window
 from scenarios.rerun.blueprint import default_blueprint
 from scenarios.rerun.logger import VizLogger
@@ -35,7 +35,7 @@ from twin.scenario import Scenario, load_scenario, with_robot_count
 SKIPPED_KINDS = ("alive", "ack", "world_op")  # liveliness and lockstep plumbing: nothing to draw
 # Keys whose frames carry one seq stream that the sink sees in full. Not "world": the keeper's
 # layout seq also counts the query replies it sends to others, so its gaps are not losses.
-GAP_KINDS = ("clock", "truth", "uplink", "cmd", "links", "link", "assoc", "edge_event")
+GAP_KINDS = ("clock", "truth", "uplink", "cmd", "links", "edge_event")
 RING_SIZE = 1 << 14  # K = 16 robots, 2 APs: ~70 small frames a tick, so > 200 ticks of slack
 UPLINK_RING_SIZE = 1 << 12  # ~9.4 kB each: at most ~40 MB queued
 POLL_S = 0.02  # the main loop drains every stream this often (they do not wake it)
@@ -133,9 +133,7 @@ class Recorder:
         if parsed.kind in GAP_KINDS:
             self._check_gap(key, msg.h.boot, msg.h.seq)
         try:
-            # an AP's batch is logged as the link states it carries, one by one
-            for item in msg.states() if isinstance(msg, LinkBatch) else (msg,):
-                self.viz.log(item)
+            self.viz.log(msg)
         except Exception as exc:  # noqa: BLE001 - a logging failure is reported, not fatal
             self._malformed(key, f"could not log {type(msg).__name__}: {type(exc).__name__}: {exc}")
 
