@@ -268,7 +268,7 @@ class Ack(_Msg, tag="ack"):
     Under `Clock(acks="edge")` only the edge acks (see `Clock`).
     """
 
-    role: Literal["robot", "ap", "edge", "world"]
+    role: Literal["robot", "ap", "edge"]  # the parties the clock waits for (the world keeper never acks)
     ident: Id
     # The edge's ack only: the robots whose uplink and the APs whose link states of the tick it
     # did not have when it closed the tick (its timeout). Under `Clock(acks="edge")` the clock

@@ -210,7 +210,7 @@ STRATEGIES = {
     Ack: st.builds(
         Ack,
         h=headers,
-        role=st.sampled_from(["robot", "ap", "edge", "world"]),
+        role=st.sampled_from(["robot", "ap", "edge"]),
         ident=ids,
         without_robots=st.lists(ids, max_size=3),
         without_aps=st.lists(ids, max_size=3),
