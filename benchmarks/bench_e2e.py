@@ -169,9 +169,12 @@ def live_run(
     sink: bool = False,
     settle_s: float = 0.0,
     insecure: bool | None = None,
+    edge_acks: bool | None = None,
+    truth_relay: bool | None = None,
 ) -> dict:
     """`insecure`: darwin up's open mode (no Zenoh users or access control); the runs whose probes
-    open their own sessions use it (the probes have no credentials)."""
+    open their own sessions use it (the probes have no credentials). `edge_acks`, `truth_relay`:
+    `UpConfig`'s protocol switches (None: as `darwin up` ships them)."""
     endpoint = f"tcp/127.0.0.1:{runtime.free_tcp_port()}"
     cfg = UpConfig(
         insecure=insecure,
@@ -189,6 +192,8 @@ def live_run(
         edge_args=("--no-retrain",),
         stop_when_done=False,
         grace_s=5.0,
+        edge_acks=edge_acks,
+        truth_relay=truth_relay,
     )
     cpu = CpuSampler()
     marks: dict[str, dict[str, float]] = {}
