@@ -194,8 +194,9 @@ class Gate:
         r = self._robots[robot_id]
         events: list[FrameEvent] = []
         links_t = r.by_tick.get(tick, {})
-        # Association: the AP that reports `associated` for t (the robot's radio, read by the APs
-        # from its truth); otherwise the edge's own record.
+        # Association: the AP that reports `associated` for t (the APs' echo of the robot's radio,
+        # `RobotTruth.ap_id`); otherwise the last one reported (at start: the strongest AP at the
+        # robot's start pose, `initial_assoc`).
         for ap in self.ap_ids:
             e = links_t.get(ap)
             if e is not None and e.associated:

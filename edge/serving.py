@@ -7,8 +7,8 @@ to single-robot inference; one batched pass with `batch_inference`), then
 `edge.policy.command_from_action`, the decision path the training env shares: decode, AP
 strategy, 25 cm safety stop. Where the downlink is usable it builds `Command(for_tick=t+1)`,
 which carries the chosen AP (`Command.ap_id`, the edge's only record of its choice on the wire).
-Without a policy (`--policy none`) a deterministic
-go-to-target controller (`goto_target`) drives instead.
+Without a policy (`--policy none`) a deterministic go-to-target controller (`goto_target`) drives
+instead.
 
 Pure: no session; the policy's weights are swapped in between ticks by retrain control.
 """
