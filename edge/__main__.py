@@ -67,85 +67,71 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def settings_from_args(args: argparse.Namespace, sc, policy_path: Path | None):
+    """The flags as `EdgeSettings`, which checks them (EdgeConfigError names the field). Without
+    --strategy, the scenario's stands in until the policy is loaded (`main` then takes its own)."""
+    from edge.records import EdgeSettings
+
+    budgets = {}
+    if args.retrain_steps is not None:  # a safety stop retrains 1.5 x as long (Sec. 4.2)
+        budgets = {
+            "trigger_budget_steps": args.retrain_steps,
+            "safety_budget_steps": max(1, round(1.5 * args.retrain_steps)),
+        }
+    return EdgeSettings(
+        run=args.run,
+        scenario=sc,
+        strategy=args.strategy or sc.ap_strategy,
+        policy_path=policy_path,
+        seed=sc.seed if args.seed is None else args.seed,
+        retrain=not args.no_retrain,
+        tick_timeout_s=args.tick_timeout,
+        detect_method=args.detect,
+        retrain_max_steps=args.retrain_max_steps,
+        batch_inference=args.batch_inference,
+        retrain_hold_ticks=args.retrain_hold_ticks,
+        hold_while_retraining=args.hold_while_retraining,
+        **budgets,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = runtime.setup_logging(args.log_level, "edge")
     from twin.scenario import ScenarioError, load_scenario, with_robot_count
 
-    # Argument checks that need no torch come first: a typo fails in a fraction of a second.
     try:
         sc = load_scenario(args.scenario)
         if args.robots is not None:
-            if args.robots < 1:
-                raise ValueError(f"--robots {args.robots}: need at least 1 robot")
             sc = with_robot_count(sc, args.robots)
-        if not args.tick_timeout > 0:
-            raise ValueError(f"--tick-timeout {args.tick_timeout}: must be > 0 s")
-        if args.retrain_steps is not None and args.retrain_steps < 1:
-            raise ValueError(f"--retrain-steps {args.retrain_steps}: must be >= 1")
-        if args.retrain_hold_ticks is not None and args.retrain_hold_ticks < 0:
-            raise ValueError(f"--retrain-hold-ticks {args.retrain_hold_ticks}: must be >= 0")
-        if args.retrain_max_steps is not None and args.retrain_max_steps < 1:
-            raise ValueError(f"--retrain-max-steps {args.retrain_max_steps}: must be >= 1")
-        no_policy = args.policy is not None and args.policy.lower() == "none"
-        if no_policy and args.strategy == "learned":
-            raise ValueError("--strategy learned needs a trained policy (its AP outputs); got --policy none")
-        if args.policy is not None and not no_policy and not Path(args.policy).is_file():
-            raise ValueError(f"--policy {args.policy}: no such checkpoint file")
+        if args.policy is None:
+            from edge.service import default_policy_path
+
+            policy_path = default_policy_path(sc)
+            if policy_path is None:
+                raise ValueError(
+                    "no policy: neither scenarios/policies/s2.pt nor s2_best.pt exists yet; pass --policy CKPT "
+                    "(see darwin train) or --policy none for the go-to-target test controller"
+                )
+        else:
+            policy_path = None if args.policy.lower() == "none" else Path(args.policy)
+        settings = settings_from_args(args, sc, policy_path)
     except (ScenarioError, OSError, ValueError) as exc:
         print(f"edge: {exc}", file=sys.stderr)
         return 2
+    import dataclasses
+
+    import torch
+
     from edge.retrain import Retrainer
-    from edge.service import (
-        EdgeConfigError,
-        EdgeCore,
-        EdgeService,
-        EdgeSettings,
-        default_policy_path,
-        load_policy,
-    )
+    from edge.service import EdgeCore, EdgeService, load_policy
 
-    if args.policy is None:
-        policy_path = default_policy_path(sc)
-        if policy_path is None:
-            print(
-                "edge: no policy: neither scenarios/policies/s2.pt nor s2_best.pt exists yet; pass --policy CKPT "
-                "(see darwin train) or --policy none for the go-to-target test controller",
-                file=sys.stderr,
-            )
-            return 2
-    elif args.policy.lower() == "none":
-        policy_path = None
-    else:
-        policy_path = Path(args.policy)
+    torch.set_num_threads(1)  # 2 shared cores: inference and retraining one thread each
     try:
-        import torch
-
-        torch.set_num_threads(1)  # 2 shared cores: inference and retraining one thread each
         policy = load_policy(policy_path)
-        strategy = args.strategy or (policy.strategy if policy is not None else sc.ap_strategy)
-        settings = EdgeSettings(
-            run=args.run,
-            scenario=sc,
-            strategy=strategy,
-            policy_path=policy_path,
-            seed=sc.seed if args.seed is None else args.seed,
-            retrain=not args.no_retrain,
-            tick_timeout_s=args.tick_timeout,
-            detect_method=args.detect,
-            retrain_max_steps=args.retrain_max_steps,
-            batch_inference=args.batch_inference,
-            retrain_hold_ticks=args.retrain_hold_ticks,
-            hold_while_retraining=args.hold_while_retraining,
-            **(
-                {}
-                if args.retrain_steps is None
-                else {
-                    "trigger_budget_steps": args.retrain_steps,
-                    "safety_budget_steps": max(1, round(1.5 * args.retrain_steps)),
-                }
-            ),
-        )
+        if args.strategy is None and policy is not None:
+            settings = dataclasses.replace(settings, strategy=policy.strategy)
+        strategy = settings.strategy
         retrainer = None
         if settings.retrain and policy_path is not None:
             retrainer = Retrainer(
@@ -156,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             retrainer.warm()  # load the trainable agent now, not after the first trigger
         core = EdgeCore(settings, policy=policy, boot=time.time_ns(), retrainer=retrainer)
-    except (EdgeConfigError, ValueError) as exc:
+    except ValueError as exc:  # EdgeConfigError: the policy does not fit the scenario
         print(f"edge: {exc}", file=sys.stderr)
         return 2
     log.info(

@@ -7,6 +7,7 @@ the twin pipeline (localization) and retrain control (the safety-stop cooldown).
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +16,10 @@ from edge.retrain import SAFETY_BUDGET_STEPS, TRIGGER_BUDGET_STEPS
 from edge.reward_report import ScoredFrame
 from edge.safety import STOP
 from edge.safety import Command as DriveCommand
+from edge.strategies import STRATEGIES
+from proto import keys
 from proto.messages import _Msg
+from twin.detect.params import METHODS as DETECT_METHODS
 from twin.localize import LocalizeParams, Localizer, LocalizeResult
 from twin.scenario import Point2D, Pose2D, Scenario
 from twin.similarity import DEFAULT_TOLERANCE
@@ -95,6 +99,51 @@ class EdgeSettings:
     # n * dt * lv_max (capped at 0.5 m): it may have driven that far (an outage drops its frames,
     # not its motion). False: the radius alone, as before.
     mask_grow_stale: bool = True
+
+    def __post_init__(self) -> None:
+        """Every field in its range, else `EdgeConfigError` (a ValueError) naming the field: the one
+        place the edge's settings are checked (`python -m edge` only parses its flags)."""
+        try:
+            keys.check_id("run id", self.run)
+        except keys.KeyExprError as exc:
+            raise EdgeConfigError(f"run: {exc}") from None
+        if self.strategy not in STRATEGIES:
+            raise EdgeConfigError(
+                f"strategy: unknown AP strategy {self.strategy!r}; allowed: {list(STRATEGIES)}"
+            )
+        if self.strategy == "learned" and self.policy_path is None:
+            raise EdgeConfigError(
+                "strategy: learned needs a trained policy (its AP outputs); got policy_path None (--policy none)"
+            )
+        if self.policy_path is not None and not Path(self.policy_path).is_file():
+            raise EdgeConfigError(f"policy_path {self.policy_path}: no such checkpoint file (--policy)")
+        if self.detect_method not in DETECT_METHODS:
+            raise EdgeConfigError(f"detect_method {self.detect_method!r}: allowed {list(DETECT_METHODS)}")
+        if not (math.isfinite(self.tick_timeout_s) and self.tick_timeout_s > 0):
+            raise EdgeConfigError(f"tick_timeout_s must be > 0 s (--tick-timeout), got {self.tick_timeout_s}")
+        if not 0.0 <= self.trigger_tolerance <= 1.0:
+            raise EdgeConfigError(
+                f"trigger_tolerance must be in [0, 1] (Eq. 5), got {self.trigger_tolerance}"
+            )
+        at_least = {
+            "trigger_budget_steps": 1,  # --retrain-steps
+            "safety_budget_steps": 1,
+            "twin_event_every": 1,
+            "localize_min_hits": 1,
+            "localize_map_every_ticks": 1,
+            "trigger_cooldown_ticks": 0,
+            "trigger_warmup_ticks": 0,
+            "safety_retrain_cooldown_ticks": 0,
+            "hold_cooldown_ticks": 0,
+        }
+        optional = {"retrain_max_steps": 1, "retrain_hold_ticks": 0}  # None: not set
+        for name, low in [*at_least.items(), *optional.items()]:
+            value = getattr(self, name)
+            if value is None and name in optional:
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                flag = "--" + name.replace("_", "-")
+                raise EdgeConfigError(f"{name} must be an integer >= {low} ({flag}), got {value!r}")
 
 
 @dataclass

@@ -26,7 +26,7 @@ from edge.records import EdgeConfigError, EdgeSettings, Published, RobotRecord, 
 from edge.reward_report import step_reward
 from edge.safety import Command as DriveCommand
 from edge.state import CAMERA_BINS, LASER_RAYS, build_state, state_size, target_error
-from edge.strategies import STRATEGIES, ap_distances_m
+from edge.strategies import ap_distances_m
 from proto import keys
 from proto.messages import Association, Command, StepReward
 from proto.stamp import Stamper
@@ -55,12 +55,8 @@ def goto_target(
 
 
 def check_policy(settings: EdgeSettings, policy: Policy | None) -> None:
-    """The strategy is known and the policy fits the scenario's APs, else `EdgeConfigError`."""
+    """The policy fits the scenario's APs, else `EdgeConfigError` (`EdgeSettings` checks the rest)."""
     sc = settings.scenario
-    if settings.strategy not in STRATEGIES:
-        raise EdgeConfigError(f"unknown AP strategy {settings.strategy!r}; allowed: {list(STRATEGIES)}")
-    if policy is None and settings.strategy == "learned":
-        raise EdgeConfigError("--strategy learned needs a trained policy (its AP outputs); got --policy none")
     n_aps = len(sc.aps)
     if policy is not None:
         want = state_size(n_aps)

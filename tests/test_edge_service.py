@@ -230,7 +230,7 @@ def test_bad_arguments_exit_2_with_the_cause(children, tmp_path):
     cases = [
         (["--policy", "/nonexistent/p.pt"], "/nonexistent/p.pt: no such checkpoint"),
         (["--policy", "none", "--strategy", "learned"], "learned needs a trained policy"),
-        (["--policy", "none", "--robots", "0"], "--robots 0"),
+        (["--policy", "none", "--robots", "0"], "robot count must be at least 1"),
         (["--scenario", "nope", "--policy", "none"], "nope"),
     ]
     corrupt = tmp_path / "corrupt.pt"

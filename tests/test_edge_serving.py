@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -124,7 +125,7 @@ def test_the_live_edge_picks_the_ap_by_the_policy_s_handover_rule(with_rule, exp
     # = 22 against AP2 10 + 10 = 20 and stays; a file without a rule keeps the plain argmax (AP2).
     from edge.policy import HandoverRule
 
-    m3, _, _ = make_module3(strategy="learned")
+    m3, _, _ = make_module3(strategy="learned", policy_path=Path(__file__))  # the policy: a stand-in
     m3.policy = _FixedLearnedPolicy(HandoverRule() if with_rule else None)
     _, passing = m3.frames(0, [open_field(0)])
     pub, _ = m3.decide(0, passing, [], hold=False)
