@@ -55,12 +55,17 @@ class AgentConfig:
     truth_relay: bool = False
 
     def __post_init__(self) -> None:
+        """Every field in its range, else ValueError naming the field (KeyError: an unknown robot)."""
         if self.rtf is not None and not (math.isfinite(self.rtf) and 0.0 < self.rtf <= 1e4):
-            raise ValueError(f"--rtf must be in (0, 1e4], got {self.rtf}")
+            raise ValueError(f"rtf: --rtf must be in (0, 1e4], got {self.rtf}")
         if not (math.isfinite(self.peer_wait_s) and 0.0 <= self.peer_wait_s <= 10.0):
-            raise ValueError(f"peer wait must be in [0, 10] s, got {self.peer_wait_s}")
+            raise ValueError(f"peer_wait_s must be in [0, 10] s (--peer-wait), got {self.peer_wait_s}")
         if not (math.isfinite(self.world_timeout_s) and 0.0 < self.world_timeout_s <= 60.0):
-            raise ValueError(f"world timeout must be in (0, 60] s, got {self.world_timeout_s}")
+            raise ValueError(
+                f"world_timeout_s must be in (0, 60] s (--world-timeout), got {self.world_timeout_s}"
+            )
+        if self.max_ticks is not None and self.max_ticks < 1:
+            raise ValueError(f"max_ticks must be >= 1 (--max-ticks), got {self.max_ticks}")
         self.scenario.robot(self.robot_id)  # KeyError naming the known robots
         keys.check_id("robot id", self.robot_id)
         keys.check_id("run id", self.run)
