@@ -48,9 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scenario = load_scenario(args.scenario)
         if args.robots is not None:
-            if args.robots < 1:
-                raise ApConfigError(f"--robots {args.robots}: need at least one robot")
-            scenario = with_robot_count(scenario, args.robots)
+            scenario = with_robot_count(scenario, args.robots)  # ValueError below 1
         opts = runtime.options_from_args(args, user=acl.user_for("ap", args.ap))
         stamper = Stamper(args.run, args.ap, time.time_ns())
         core = ApCore(

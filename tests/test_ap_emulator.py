@@ -200,7 +200,7 @@ def test_bad_arguments_name_the_cause(capsys: pytest.CaptureFixture[str]) -> Non
     assert ap_main(["--scenario", "nope", "--ap", "ap1"]) == 2
     assert "nope" in capsys.readouterr().err
     assert ap_main(["--scenario", "s2", "--ap", "ap1", "--robots", "0"]) == 2
-    assert "--robots 0" in capsys.readouterr().err
+    assert "robot count must be at least 1" in capsys.readouterr().err
 
 
 def test_ap_emulator_never_imports_torch() -> None:
