@@ -189,7 +189,20 @@ def _answer_op(keeper: WorldKeeper, query: zenoh.Query, log) -> tuple[WorldOpRep
     return reply, update
 
 
-def main(argv: list[str] | None = None) -> int:
+@dataclass(frozen=True)
+class KeeperConfig:
+    """What `python -m scenarios.world_keeper` runs with (its flags, checked here)."""
+
+    scenario: Scenario
+    run: str
+    zenoh: runtime.ZenohOptions
+    truth_relay: bool = False  # read the robots' poses from the lockstep clock's relay
+
+    def __post_init__(self) -> None:
+        keys.check_id("run id", self.run)
+
+
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m scenarios.world_keeper", description=__doc__)
     parser.add_argument("--scenario", required=True, help="scenario file or shipped name")
     parser.add_argument("--robots", type=int, help="robot count K (twin.scenario.with_robot_count)")
@@ -201,34 +214,39 @@ def main(argv: list[str] | None = None) -> int:
     )
     runtime.add_run_args(parser)
     runtime.add_zenoh_args(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     log = runtime.setup_logging(args.log_level, "world")
     try:
         scenario = load_scenario(args.scenario)
         if args.robots is not None:
             scenario = with_robot_count(scenario, args.robots)
-    except (ScenarioError, ValueError) as exc:
+        cfg = KeeperConfig(
+            scenario=scenario,
+            run=args.run,
+            zenoh=runtime.options_from_args(args, user=acl.user_for("world")),
+            truth_relay=args.truth_relay,
+        )
+    except (ScenarioError, ValueError) as exc:  # CredentialsError is a ValueError
         print(f"world keeper: {exc}", file=sys.stderr)
         return 2
     stop = runtime.stop_on_signals()
-    keeper = WorldKeeper(scenario, Stamper(args.run, "world", boot=time.time_ns()))
+    keeper = WorldKeeper(cfg.scenario, Stamper(cfg.run, "world", boot=time.time_ns()))
     keeper.rejects.log = log
-    try:
-        opts = runtime.options_from_args(args, user=acl.user_for("world"))
-    except ValueError as exc:
-        print(f"world keeper: {exc}", file=sys.stderr)
-        return 2
-    with runtime.open_session(opts) as session:
+    with runtime.open_session(cfg.zenoh) as session:
         serve(
             session,
             keeper,
-            args.run,
+            cfg.run,
             stop,
             log,
             ready=lambda: print(
-                f"world keeper ready: run {args.run}, revision {keeper.layout.revision}", flush=True
+                f"world keeper ready: run {cfg.run}, revision {keeper.layout.revision}", flush=True
             ),
-            truth_relay=args.truth_relay,
+            truth_relay=cfg.truth_relay,
         )
     log.info("stopped; counters %s", keeper.counters.counts)
     print(keeper.rejects.report_line("world"), flush=True)
