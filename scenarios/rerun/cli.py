@@ -23,7 +23,6 @@ Prints "sink ready" once every subscription is declared, and "sink stopped: ..."
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
@@ -89,18 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     log = runtime.setup_logging(args.log_level, "sink")
     if args.render:
         return _render_cli(*args.render)
-    if args.robots is not None and not 1 <= args.robots <= 256:
-        parser.error(f"--robots {args.robots}: allowed 1..256")
-    if not 0 <= args.grpc_port <= 65535:
-        parser.error(f"--grpc-port {args.grpc_port}: allowed 0 (a free one) .. 65535")
-    if not re.fullmatch(r"[0-9]+(\.[0-9]+)?\s*(B|KiB|MiB|GiB|KB|MB|GB)", args.server_memory):
-        parser.error(f"--server-memory {args.server_memory}: expected a size such as 128MiB")
-    if args.record is not None and args.record.suffix != ".rrd":
-        parser.error(f"--record {args.record}: the file name must end in .rrd")
-    if not (args.record or args.viewer or args.headless):
-        parser.error("give at least one of --record OUT.rrd, --viewer, --headless")
     try:
-        keys.check_id("run id", args.run)
         cfg = SinkConfig(
             scenario=args.scenario,
             run=args.run,

@@ -14,6 +14,7 @@ frames (and counts the gaps in seq) but it never back-pressures the run.
 from __future__ import annotations
 
 import dataclasses
+import re
 import threading
 import time
 from dataclasses import dataclass, field
@@ -56,6 +57,26 @@ class SinkConfig:
     recording_id: str | None = None
     heatmap: bool = True
     keep_viewer: bool = True  # --viewer: the window outlives a clean stop (killed on errors)
+
+    def __post_init__(self) -> None:
+        """Every field in its range, else ValueError naming the field (and its flag)."""
+        keys.check_id("run id", self.run)
+        if self.robots is not None and not 1 <= self.robots <= 256:
+            raise ValueError(f"robots (--robots) {self.robots}: allowed 1..256")
+        if not 0 <= self.grpc_port <= 65535:
+            raise ValueError(f"grpc_port (--grpc-port) {self.grpc_port}: allowed 0 (a free one) .. 65535")
+        if not re.fullmatch(r"[0-9]+(\.[0-9]+)?\s*(B|KiB|MiB|GiB|KB|MB|GB)", self.server_memory):
+            raise ValueError(
+                f"server_memory (--server-memory) {self.server_memory}: expected a size such as 128MiB"
+            )
+        if self.record is not None and Path(self.record).suffix != ".rrd":
+            raise ValueError(f"record (--record) {self.record}: the file name must end in .rrd")
+        if self.viewer and self.headless:
+            raise ValueError("viewer and headless: choose one of --viewer, --headless")
+        if not (self.record or self.viewer or self.headless):
+            raise ValueError(
+                "record, viewer, headless: give at least one of --record OUT.rrd, --viewer, --headless"
+            )
 
 
 @dataclass
