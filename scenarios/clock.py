@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -220,14 +221,21 @@ class ClockConfig:
     relay_timeout_s: float = DEFAULT_RELAY_TIMEOUT_S
 
     def __post_init__(self) -> None:
-        if not self.dt_s > 0:
+        """Every field in its range, else ValueError naming the field (and its flag)."""
+        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
             raise ValueError(f"dt_s must be > 0, got {self.dt_s!r}")
         if self.steps is not None and self.steps < 1:
-            raise ValueError(f"--steps must be >= 1, got {self.steps}")
-        if self.rtf is not None and not (0 < self.rtf <= 1e4):
-            raise ValueError(f"--rtf must be in (0, 1e4], got {self.rtf!r}")
-        if not self.ack_timeout_s > 0:
-            raise ValueError(f"ack timeout must be > 0 s, got {self.ack_timeout_s!r}")
+            raise ValueError(f"steps: --steps must be >= 1, got {self.steps}")
+        if self.rtf is not None and not (math.isfinite(self.rtf) and 0 < self.rtf <= 1e4):
+            raise ValueError(f"rtf: --rtf must be in (0, 1e4], got {self.rtf!r}")
+        if not (math.isfinite(self.ack_timeout_s) and self.ack_timeout_s > 0):
+            raise ValueError(
+                f"ack_timeout_s: ack timeout must be > 0 s (--ack-timeout), got {self.ack_timeout_s!r}"
+            )
+        if not (math.isfinite(self.relay_timeout_s) and self.relay_timeout_s > 0):
+            raise ValueError(f"relay_timeout_s must be > 0 s, got {self.relay_timeout_s!r}")
+        if not (math.isfinite(self.poll_s) and self.poll_s >= 0):
+            raise ValueError(f"poll_s must be >= 0 s, got {self.poll_s!r}")
 
 
 @dataclass
