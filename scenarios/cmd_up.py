@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 import os
 import sys
 import time
@@ -100,6 +101,28 @@ class UpConfig:
     credentials: Path | None = None
     zenoh_config: Path | None = None  # JSON5 config for the launcher's own session (flags override it)
 
+    def __post_init__(self) -> None:
+        """Every field in its range, else ValueError naming the field (and its flag); the scenario
+        file itself is read by `resolve`."""
+        if self.robots is not None and self.robots < 1:
+            raise ValueError(f"robots: --robots must be >= 1, got {self.robots}")
+        if self.rtf is not None and not (math.isfinite(self.rtf) and 0 < self.rtf <= 1e4):
+            raise ValueError(f"rtf: --rtf must be in (0, 1e4], got {self.rtf!r}")
+        if self.steps is not None and self.steps < 1:
+            raise ValueError(f"steps: --steps must be >= 1, got {self.steps}")
+        for name, flag in (("ack_timeout_s", "--ack-timeout"), ("ready_timeout_s", "--ready-timeout")):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be > 0 s ({flag}), got {value!r}")
+        if not (math.isfinite(self.grace_s) and self.grace_s >= 0):
+            raise ValueError(f"grace_s must be >= 0 s, got {self.grace_s!r}")
+        if self.run_id is not None:
+            keys.check_id("run id (--run-id)", self.run_id)
+        for rid in self.remote_robots:
+            keys.check_id("robot id (--remote-robot)", rid)
+        if self.record is not None and Path(self.record).suffix != ".rrd":
+            raise ValueError(f"record (--record) {self.record}: the file name must end in .rrd")
+
 
 @dataclass
 class UpResult:
@@ -131,8 +154,6 @@ def resolve(cfg: UpConfig) -> tuple[Scenario, str]:
     path = str(resolve_scenario_path(cfg.scenario).resolve())
     sc = load_scenario(path)
     if cfg.robots is not None:
-        if cfg.robots < 1:
-            raise ValueError(f"--robots must be >= 1, got {cfg.robots}")
         sc = with_robot_count(sc, cfg.robots)
     return sc, path
 
@@ -596,7 +617,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_argv(argv: list[str]) -> UpConfig:
-    """`darwin up` flags -> UpConfig (argparse exits 2 with a usage message on bad flags)."""
+    """`darwin up` flags -> UpConfig (argparse exits 2 with a usage message on bad flags; UpConfig
+    raises ValueError naming a bad value)."""
     args = build_parser().parse_args(argv)
     runtime.setup_logging("WARNING" if not args.verbose else "INFO", "up")
     return UpConfig(
@@ -627,7 +649,12 @@ def config_from_argv(argv: list[str]) -> UpConfig:
 
 
 def main(argv: list[str]) -> int:
-    return run_up(config_from_argv(argv), out=lambda s: print(s, flush=True)).exit_code
+    try:
+        cfg = config_from_argv(argv)
+    except ValueError as exc:
+        print(f"darwin up: {exc}", file=sys.stderr)
+        return 2
+    return run_up(cfg, out=lambda s: print(s, flush=True)).exit_code
 
 
 if __name__ == "__main__":

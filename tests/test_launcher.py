@@ -159,19 +159,38 @@ def test_build_specs_passes_the_shared_flags_to_every_child():
         assert argv[argv.index("--record") + 1] == str(Path("out/x.rrd").resolve()) and "--seed" not in argv
 
 
+def test_bad_arguments_fail_before_anything_starts():
+    lines: list[str] = []
+    result = run_up(UpConfig(scenario="nope"), out=lines.append, install_signals=False)
+    assert result.exit_code == 2 and "no such scenario" in lines[0]
+
+
 @pytest.mark.parametrize(
-    "cfg, needle",
+    "kw, needle",
     [
-        (UpConfig(scenario="nope"), "no such scenario"),
-        (UpConfig(scenario="s1", robots=0), "robots"),
-        (UpConfig(scenario="s1", run_id="a/b"), "run id"),
-        (UpConfig(scenario="s1", rtf=-2.0), "--rtf"),
+        ({"robots": 0}, "robots: --robots must be >= 1"),
+        ({"run_id": "a/b"}, "run id"),
+        ({"rtf": -2.0}, "rtf: --rtf"),
+        ({"steps": 0}, "steps: --steps"),
+        ({"ack_timeout_s": 0.0}, "ack_timeout_s must be > 0"),
+        ({"ready_timeout_s": float("nan")}, "ready_timeout_s must be > 0"),
+        ({"grace_s": -1.0}, "grace_s must be >= 0"),
+        ({"remote_robots": ("r*",)}, "robot id"),
+        ({"record": Path("out.txt")}, "record (--record) out.txt"),
     ],
 )
-def test_bad_arguments_fail_before_anything_starts(cfg, needle):
-    lines: list[str] = []
-    result = run_up(cfg, out=lines.append, install_signals=False)
-    assert result.exit_code == 2 and needle in lines[0]
+def test_up_config_names_the_bad_field(kw, needle):
+    with pytest.raises(ValueError) as err:
+        UpConfig(scenario="s1", **kw)
+    assert needle in str(err.value)
+
+
+def test_darwin_up_prints_a_bad_value_in_one_line_and_exits_2(capsys):
+    from scenarios.cmd_up import main
+
+    assert main(["s1", "--robots", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--robots must be >= 1" in err
 
 
 # --- the shell over a real router, with stand-in children ------------------------------------
