@@ -39,11 +39,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     runtime.add_run_args(p)
     runtime.add_zenoh_args(p)
+    runtime.add_config_arg(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = runtime.parse_with_config(_parser(), argv, "ap")
     log = runtime.setup_logging(args.log_level, f"ap.{args.ap}")
     try:
         scenario = load_scenario(args.scenario)

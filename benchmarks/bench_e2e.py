@@ -289,7 +289,7 @@ def null_party_ticks_per_s(scenario: str, k: int, steps: int, tmp: Path) -> floa
                    log_dir=tmp / f"null_logs_k{k}", stop_when_done=False)  # fmt: skip
     sc, path = resolve(cfg)
     specs = [s if s.role == "world" else ChildSpec(s.role, s.ident, (sys.executable, str(script), s.role, s.ident,
-             run_id, endpoint)) for s in build_specs(cfg, sc, path, run_id, endpoint)]  # fmt: skip
+             run_id, endpoint)) for s in build_specs(cfg, sc, run_id)]  # fmt: skip
     result = run_up(cfg, factory=PopenFactory(log_dir=cfg.log_dir, cwd=REPO), specs=specs, out=lambda s: None,
                     install_signals=False)  # fmt: skip
     if result.clock is None:

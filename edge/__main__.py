@@ -64,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     runtime.add_run_args(p)
     runtime.add_zenoh_args(p)
+    runtime.add_config_arg(p)
     return p
 
 
@@ -96,7 +97,7 @@ def settings_from_args(args: argparse.Namespace, sc, policy_path: Path | None):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = runtime.parse_with_config(build_parser(), argv, "edge")
     log = runtime.setup_logging(args.log_level, "edge")
     from twin.scenario import ScenarioError, load_scenario, with_robot_count
 

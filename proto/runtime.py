@@ -18,6 +18,7 @@ import logging
 import os
 import secrets
 import signal
+import sys
 import tempfile
 import threading
 from collections import Counter, deque
@@ -245,6 +246,132 @@ def options_from_args(args: argparse.Namespace, user: str | None = None) -> Zeno
 def add_run_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", default="default", help="run id: the key namespace darwin/<run>/...")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+
+
+# -- the run config file ---------------------------------------------------------------------------
+# `darwin up` writes one JSON file per run (runs/<run>/run.json) that holds every child's settings,
+# one section per role; each child reads its section with `--config FILE` and takes only its
+# identity (`--robot r0`, `--ap ap1`) from the command line. The keys of a section are the flags'
+# argparse names (`--tick-timeout` is `tick_timeout`). The section gives the defaults: a flag given
+# on the command line overrides it, so a child started by hand with a run's file can still change
+# one setting. Every value is still checked by the process's config dataclass.
+RUN_CONFIG_VERSION = 1
+
+
+class RunConfigError(ValueError):
+    """A run config file that cannot be used: the message names the file and the cause."""
+
+
+def add_config_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE",
+        help="the run config darwin up writes (runs/<run>/run.json): this process's section gives the "
+        "defaults, flags given here override them",
+    )
+
+
+def write_run_config(path: Path, run: str, roles: dict[str, dict[str, Any]]) -> Path:
+    """Write the run's config atomically (a temporary file in the same folder, then a rename), so
+    a child never reads half a file. Returns the absolute path."""
+    path = Path(path).resolve()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps({"darwin_run_config": RUN_CONFIG_VERSION, "run": run, "roles": roles}, indent=2)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_run_config(path: Path, role: str) -> dict[str, Any]:
+    """One role's section of a run config file; RunConfigError naming the file and the cause."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise RunConfigError(f"{path}: cannot read the run config: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunConfigError(f"{path}: not a JSON run config: {exc}") from None
+    if not isinstance(data, dict) or data.get("darwin_run_config") != RUN_CONFIG_VERSION:
+        raise RunConfigError(
+            f'{path}: not a run config of version {RUN_CONFIG_VERSION} (no "darwin_run_config": 1)'
+        )
+    roles = data.get("roles")
+    if not isinstance(roles, dict) or not all(isinstance(v, dict) for v in roles.values()):
+        raise RunConfigError(f'{path}: "roles" must map each role to its settings')
+    if role not in roles:
+        raise RunConfigError(f"{path}: no settings for role {role!r} (it has {sorted(roles)})")
+    return roles[role]
+
+
+def _config_value(action: argparse.Action, value: Any, where: str) -> Any:
+    """The JSON value as the flag would give it, or RunConfigError naming the setting."""
+    if value is None:
+        return None
+    if isinstance(action, argparse._StoreConstAction):  # store_true / store_false
+        ok, want = isinstance(value, bool), "true or false"
+    elif isinstance(action, argparse._AppendAction):
+        ok, want = isinstance(value, list) and all(isinstance(v, str) for v in value), "a list of strings"
+    elif action.type is int:
+        ok, want = isinstance(value, int) and not isinstance(value, bool), "an integer"
+    elif action.type is float:
+        ok, want = isinstance(value, (int, float)) and not isinstance(value, bool), "a number"
+        value = float(value) if ok else value
+    else:
+        ok, want = isinstance(value, str), "a string"
+    if not ok:
+        raise RunConfigError(f"{where}.{action.dest}: expected {want}, got {value!r}")
+    if action.choices is not None and value not in action.choices:
+        raise RunConfigError(f"{where}.{action.dest}: {value!r} is not one of {list(action.choices)}")
+    return value
+
+
+def parse_with_config(
+    parser: argparse.ArgumentParser, argv: list[str] | None, role: str
+) -> argparse.Namespace:
+    """Parse `argv` with `role`'s section of `--config FILE` as the defaults (flags override).
+
+    A missing or unusable file, an unknown key or a value of the wrong type print one line naming
+    the file and the cause and exit 2, as argparse does for a bad flag."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    pre = argparse.ArgumentParser(prog=parser.prog, add_help=False)
+    pre.add_argument("--config", type=Path)
+    path = pre.parse_known_args(argv)[0].config
+    if path is not None:
+        try:
+            _apply_config(parser, load_run_config(path, role), argv, f"{path}: {role}")
+        except RunConfigError as exc:
+            print(f"{parser.prog}: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
+    return parser.parse_args(argv)
+
+
+def _apply_config(
+    parser: argparse.ArgumentParser, values: dict[str, Any], argv: list[str], where: str
+) -> None:
+    actions = {a.dest: a for a in parser._actions if a.option_strings and a.dest not in ("help", "config")}
+    given = {
+        a.dest
+        for a in actions.values()
+        if any(tok == o or tok.startswith(o + "=") for tok in argv for o in a.option_strings)
+    }
+    defaults = {}
+    for key, value in values.items():
+        action = actions.get(key)
+        if action is None:
+            raise RunConfigError(f"{where}: unknown setting {key!r} (known: {', '.join(sorted(actions))})")
+        value = _config_value(action, value, where)
+        if key not in given:  # a flag on the command line wins (an appended flag too)
+            defaults[key] = value
+            action.required = False
+    parser.set_defaults(**defaults)
 
 
 def setup_logging(level: str, name: str) -> logging.Logger:

@@ -37,11 +37,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     runtime.add_run_args(p)
     runtime.add_zenoh_args(p)
+    runtime.add_config_arg(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = runtime.parse_with_config(build_parser(), argv, "robot")
     log = runtime.setup_logging(args.log_level, f"robot.{args.robot}")
     try:
         sc = load_scenario(args.scenario)

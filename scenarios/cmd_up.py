@@ -9,9 +9,11 @@ What it does, in order:
    that one is taken), or joins an existing router with `--connect` (multi-host: docs/running.md);
 2. subscribes to truth, link states, edge events, the world layout and acks, before any child
    starts, so that the summary misses nothing;
-3. starts, as subprocesses in their own process groups: the world keeper, one `ap_emulator` per
-   AP, one `robot_agent` per robot, the edge and the Rerun sink (if `scenarios/rerun_sink.py`
-   exists), and waits for each one's "ready" line;
+3. writes every child's settings into one run config file, runs/<run-id>/run.json (atomically;
+   one section per role: `child_settings`), then starts, as subprocesses in their own process
+   groups, each with `--config FILE` and its identity only: the world keeper, one `ap_emulator`
+   per AP (`--ap`), one `robot_agent` per robot (`--robot`), the edge and the Rerun sink (if
+   `scenarios/rerun_sink.py` exists), and waits for each one's "ready" line;
 4. runs the clock (scenarios/clock.py) in lockstep or at `--rtf X`, then publishes Clock(stop);
 5. stops every child (they exit on Clock(stop); TERM, grace, KILL, reap), writes the summary JSON
    (`--summary`) and prints the summary table.
@@ -100,6 +102,7 @@ class UpConfig:
     # there and kept.
     credentials: Path | None = None
     zenoh_config: Path | None = None  # JSON5 config for the launcher's own session (flags override it)
+    run_config: Path | None = None  # the children's settings file; None: runs/<run-id>/run.json
 
     def __post_init__(self) -> None:
         """Every field in its range, else ValueError naming the field (and its flag); the scenario
@@ -170,64 +173,97 @@ def relays_truth(cfg: UpConfig, sc: Scenario) -> bool:
     return cfg.truth_relay if cfg.truth_relay is not None else len(sc.robots) >= RELAY_MIN_ROBOTS
 
 
-def build_specs(
+def edge_flags(edge_args: tuple[str, ...]) -> dict[str, object]:
+    """`--edge-arg`s as edge settings (the flags' argparse names), parsed by the edge's own parser
+    so that a bad one is refused before anything starts (ValueError naming it)."""
+    from edge.__main__ import build_parser
+
+    parser = build_parser()
+
+    def refuse(message: str):
+        raise ValueError(f"--edge-arg {' '.join(edge_args)}: {message}")
+
+    parser.error = refuse  # argparse would print the edge's usage and exit
+    values = vars(parser.parse_args(list(edge_args)))
+    return {
+        k: str(v) if isinstance(v, Path) else v
+        for k, v in values.items()
+        if v != parser.get_default(k) and k != "config"
+    }
+
+
+def child_settings(
     cfg: UpConfig,
     sc: Scenario,
     scenario_path: str,
     run_id: str,
     endpoint: str,
     credentials: Path | None = None,
-) -> list[ChildSpec]:
-    """`credentials`: the run's credentials file; each child authenticates as its role with it."""
-    auth = ["--credentials", str(Path(credentials).resolve())] if credentials is not None else []
-    common = ["--scenario", scenario_path, "--run", run_id, "--connect", endpoint, *auth]
+) -> dict[str, dict[str, object]]:
+    """Every child's settings by role, as the run config file holds them (`--config`): keys are
+    the children's flags' argparse names. `credentials`: each child authenticates as its role
+    with it. ValueError if an `--edge-arg` is not an edge flag."""
+    common: dict[str, object] = {"scenario": scenario_path, "run": run_id, "connect": [endpoint]}
+    if credentials is not None:
+        common["credentials"] = str(Path(credentials).resolve())
     if cfg.robots is not None:
-        common += ["--robots", str(cfg.robots)]
+        common["robots"] = cfg.robots
+    sink = dict(common)  # the sink has no randomness, so no seed
     if cfg.seed is not None:
-        common += ["--seed", str(cfg.seed)]
+        common["seed"] = cfg.seed
     # the edge never reads truth; the sink records every robot's own
-    relay = ["--truth-relay"] if relays_truth(cfg, sc) else []
-    specs = [ChildSpec("world", "world", python_argv("scenarios.world_keeper", *common, *relay))]
-    specs += [
-        ChildSpec("ap", a.id, python_argv("ap_emulator", *common, *relay, "--ap", a.id)) for a in sc.aps
-    ]
-    robot_common = list(common) + relay
+    relay = {"truth_relay": relays_truth(cfg, sc)}
+    robot = {**common, **relay}
     if cfg.seed is not None and seed_moves_robots(cfg, scenario_path):
         # robot_agent applies --seed before --robots (extra robots placed from N), every other
         # process places them from the file's seed: without --seed the robots agree with the rest
         # on where every robot starts and where it goes (their sensor noise then uses the file's seed)
-        i = robot_common.index("--seed")
-        del robot_common[i : i + 2]
+        del robot["seed"]
+    # Children run in the repository (cwd=REPO), so file arguments are made absolute here: a
+    # relative --policy or --record means relative to where `darwin up` was typed.
+    edge = dict(common)
+    if cfg.policy:
+        edge["policy"] = cfg.policy if cfg.policy.lower() == "none" else str(Path(cfg.policy).resolve())
+    edge.update(edge_flags(cfg.edge_args))
+    # real time: the robots' frames come in a burst; one batched actor pass serves the robots that
+    # are ready together (~10x cheaper for 16 robots). Lockstep keeps the per-robot passes that
+    # reproduce the in-process env bit for bit (edge.records.EdgeSettings.batch_inference).
+    edge["batch_inference"] = bool(edge.get("batch_inference")) or cfg.rtf is not None
+    # With a recording and no viewer the sink only writes the file; with neither it hosts its
+    # gRPC server so that a viewer can connect later.
+    if cfg.record is not None:
+        sink["record"] = str(Path(cfg.record).resolve())
+    sink["viewer"] = cfg.viewer
+    sink["headless"] = not cfg.viewer and cfg.record is None
+    return {
+        "world": {**common, **relay},
+        "ap": {**common, **relay},
+        "robot": robot,
+        "edge": edge,
+        "sink": sink,
+    }
+
+
+def run_config_path(cfg: UpConfig, run_id: str) -> Path:
+    """Where the run config goes: `cfg.run_config`, else runs/<run-id>/run.json (absolute, so the
+    children, which run in the repository, read the file `darwin up` wrote)."""
+    return Path(cfg.run_config or Path("runs") / run_id / "run.json").resolve()
+
+
+def build_specs(cfg: UpConfig, sc: Scenario, run_id: str) -> list[ChildSpec]:
+    """The children `darwin up` starts: each reads its settings from the run config file, and
+    takes only its identity from the command line."""
+    config = ("--config", str(run_config_path(cfg, run_id)))
+    specs = [ChildSpec("world", "world", python_argv("scenarios.world_keeper", *config))]
+    specs += [ChildSpec("ap", a.id, python_argv("ap_emulator", *config, "--ap", a.id)) for a in sc.aps]
     specs += [
-        ChildSpec("robot", r.id, python_argv("robot_agent", *robot_common, "--robot", r.id))
+        ChildSpec("robot", r.id, python_argv("robot_agent", *config, "--robot", r.id))
         for r in sc.robots
         if r.id not in cfg.remote_robots  # started on another host: awaited at the router instead
     ]
-    # Children run in the repository (cwd=REPO), so file arguments are made absolute here: a
-    # relative --policy or --record means relative to where `darwin up` was typed.
-    policy = cfg.policy
-    if policy and policy.lower() != "none":
-        policy = str(Path(policy).resolve())
-    edge = list(common) + (["--policy", policy] if policy else []) + list(cfg.edge_args)
-    if cfg.rtf is not None and "--batch-inference" not in edge:
-        # real time: the robots' frames come in a burst; one batched actor pass serves the robots
-        # that are ready together (~10x cheaper for 16 robots). Lockstep keeps the per-robot passes
-        # that reproduce the in-process env bit for bit (edge.service.EdgeSettings.batch_inference).
-        edge.append("--batch-inference")
-    specs.append(ChildSpec("edge", "edge", python_argv("edge", *edge)))
+    specs.append(ChildSpec("edge", "edge", python_argv("edge", *config)))
     if cfg.sink and sink_available():
-        # The sink has no randomness, so no --seed. With a recording and no viewer it only writes
-        # the file; with neither it hosts its gRPC server so that a viewer can connect later.
-        sink = ["--scenario", scenario_path, "--run", run_id, "--connect", endpoint, *auth]
-        if cfg.robots is not None:
-            sink += ["--robots", str(cfg.robots)]
-        if cfg.record is not None:
-            sink += ["--record", str(Path(cfg.record).resolve())]
-        if cfg.viewer:
-            sink.append("--viewer")
-        elif cfg.record is None:
-            sink.append("--headless")
-        specs.append(ChildSpec("sink", "sink", python_argv("scenarios.rerun_sink", *sink)))
+        specs.append(ChildSpec("sink", "sink", python_argv("scenarios.rerun_sink", *config)))
     return specs
 
 
@@ -339,6 +375,7 @@ def run_up(
             raise ValueError(
                 f"--remote-robot {', '.join(unknown)}: not a robot of {sc.name} ({[r.id for r in sc.robots]})"
             )
+        edge_flags(cfg.edge_args)  # a bad --edge-arg is refused before anything starts
         steps = cfg.steps if cfg.steps is not None else sc.max_steps
         edge_acks = cfg.edge_acks if cfg.edge_acks is not None else (specs is None and parties is None)
         clock_cfg = ClockConfig(
@@ -403,11 +440,12 @@ def run_up(
     try:
         extra = [keys.all_links(run_id), keys.edge_event(run_id), keys.world(run_id), *hooks.extra_keys]
         transport = ZenohClockTransport(session, run_id, extra, wake_on_acks=cfg.rtf is None)
-        child_specs = (
-            specs
-            if specs is not None
-            else build_specs(cfg, sc, scenario_path, run_id, endpoint, credentials=creds_file)
-        )
+        roles = child_settings(cfg, sc, scenario_path, run_id, endpoint, credentials=creds_file)
+        try:
+            config_file = runtime.write_run_config(run_config_path(cfg, run_id), run_id, roles)
+        except OSError as exc:
+            raise LaunchError(f"cannot write the run config {run_config_path(cfg, run_id)}: {exc}") from None
+        child_specs = specs if specs is not None else build_specs(cfg, sc, run_id)
         if cfg.record is not None and not any(s.role == "sink" for s in child_specs):
             out("darwin up: no Rerun sink (scenarios/rerun_sink.py is missing): nothing is recorded")
         if creds is not None:
@@ -429,6 +467,7 @@ def run_up(
         out(
             f"darwin up: run {run_id} ({sc.name}, {len(robot_ids)} robot(s), {mode}) on {endpoint}; logs in {log_dir}"
         )
+        out(f"darwin up: the children's settings are in {config_file}")
         launcher.start(cfg.ready_timeout_s, should_abort=lambda: stop is not None and stop.is_set())
         if cfg.remote_robots:
             remote = [Party("robot", r) for r in cfg.remote_robots]

@@ -214,11 +214,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     runtime.add_run_args(parser)
     runtime.add_zenoh_args(parser)
+    runtime.add_config_arg(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = runtime.parse_with_config(build_parser(), argv, "world")
     log = runtime.setup_logging(args.log_level, "world")
     try:
         scenario = load_scenario(args.scenario)

@@ -229,11 +229,15 @@ def test_the_truth_relay_sends_each_tick_once_complete_or_late_and_late_truths_a
 
 
 def test_darwin_up_has_the_children_read_the_relay_from_eight_robots_in_lockstep():
-    from scenarios.cmd_up import RELAY_MIN_ROBOTS, UpConfig, build_specs, relays_truth, resolve
+    from scenarios.cmd_up import RELAY_MIN_ROBOTS, UpConfig, child_settings, relays_truth, resolve
 
     def flagged(cfg: UpConfig) -> set[str]:
         sc, path = resolve(cfg)
-        return {s.role for s in build_specs(cfg, sc, path, "runA", "tcp/x:1") if "--truth-relay" in s.argv}
+        return {
+            role
+            for role, s in child_settings(cfg, sc, path, "runA", "tcp/x:1").items()
+            if s.get("truth_relay")
+        }
 
     few = UpConfig(scenario="s2", robots=RELAY_MIN_ROBOTS - 1, sink=False)
     many = UpConfig(scenario="s2", robots=RELAY_MIN_ROBOTS, sink=False)

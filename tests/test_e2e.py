@@ -58,6 +58,7 @@ def live(tmp_path, *, on_message=None, on_ready=None, stop_when=None, cmds: bool
             "run_id": run_id,
             "summary": tmp_path / "summary.json",
             "log_dir": tmp_path / "logs",
+            "run_config": tmp_path / "run.json",
             "grace_s": 5.0,
             "ack_timeout_s": 3.0,
             **cfg_kw,

@@ -11,9 +11,10 @@ from pathlib import Path
 
 import pytest
 
+from proto import runtime
 from scenarios import launcher as launcher_mod
 from scenarios.clock import Party
-from scenarios.cmd_up import Hooks, UpConfig, build_specs, resolve, run_up
+from scenarios.cmd_up import Hooks, UpConfig, build_specs, child_settings, resolve, run_up
 from scenarios.launcher import ChildEvent, ChildSpec, Launcher, LaunchError, PopenFactory, python_argv
 from twin.scenario import load_scenario
 
@@ -129,34 +130,94 @@ def test_duplicate_children_are_refused():
         Launcher([SPECS[0], SPECS[0]], FakeFactory(ALL))
 
 
-def test_build_specs_passes_the_shared_flags_to_every_child():
+def test_the_run_config_gives_every_child_the_shared_settings():
     cfg = UpConfig(scenario="s1", robots=2, seed=7, policy="none", sink=False)
     sc, path = resolve(cfg)
-    specs = build_specs(cfg, sc, path, "runA", "tcp/127.0.0.1:1234")
+    roles = child_settings(cfg, sc, path, "runA", "tcp/127.0.0.1:1234")
+    assert sorted(roles) == ["ap", "edge", "robot", "sink", "world"]
+    for role, settings in roles.items():
+        assert settings["run"] == "runA" and settings["robots"] == 2 and settings["scenario"] == path
+        assert settings["connect"] == ["tcp/127.0.0.1:1234"] and "credentials" not in settings
+        # S1 has one robot, so r1 is an extra robot, which robot_agent would place from --seed:
+        # the robots get no seed, every other process but the sink (no randomness) gets it
+        assert ("seed" in settings) == (role not in ("robot", "sink"))
+        assert role == "robot" or role == "sink" or settings["seed"] == 7
+    same_k = UpConfig(scenario="s1", robots=1, seed=7, sink=False)
+    assert child_settings(same_k, sc, path, "runA", "tcp/x:1")["robot"]["seed"] == 7  # no extra robots
+    assert roles["edge"]["policy"] == "none" and roles["edge"]["batch_inference"] is False
+    cfg = UpConfig(
+        scenario="s1", policy="some/ckpt.pt", record=Path("out/x.rrd"), rtf=1.0, edge_args=("--no-retrain",)
+    )
+    roles = child_settings(cfg, sc, path, "runA", "tcp/127.0.0.1:1234", credentials=Path("c.json"))
+    assert roles["edge"]["policy"] == str(Path("some/ckpt.pt").resolve())  # children run in the repository
+    assert roles["edge"]["no_retrain"] is True and roles["edge"]["batch_inference"] is True  # real time
+    assert roles["sink"]["record"] == str(Path("out/x.rrd").resolve()) and roles["sink"]["headless"] is False
+    assert all(r["credentials"] == str(Path("c.json").resolve()) for r in roles.values())
+    with pytest.raises(ValueError, match="--edge-arg --bogus: unrecognized arguments: --bogus"):
+        child_settings(UpConfig(scenario="s1", edge_args=("--bogus",)), sc, path, "runA", "tcp/x:1")
+
+
+def test_build_specs_starts_each_child_with_the_run_config_and_its_identity(tmp_path):
+    cfg = UpConfig(scenario="s1", robots=2, sink=False, run_config=tmp_path / "run.json")
+    sc, _ = resolve(cfg)
+    specs = build_specs(cfg, sc, "runA")
     assert [s.name for s in specs] == ["world", "ap ap1", "ap ap2", "robot r0", "robot r1", "edge"]
     for s in specs:
-        argv = list(s.argv)
-        assert argv[argv.index("--run") + 1] == "runA" and argv[argv.index("--robots") + 1] == "2"
-        assert argv[argv.index("--connect") + 1] == "tcp/127.0.0.1:1234"
-        # S1 has one robot, so r1 is an extra robot, which robot_agent would place from --seed:
-        # the robots get no --seed, every other process gets it
-        if s.role == "robot":
-            assert "--seed" not in argv
-        else:
-            assert argv[argv.index("--seed") + 1] == "7"
-    same_k = build_specs(UpConfig(scenario="s1", robots=1, seed=7, sink=False), sc, path, "runA", "tcp/x:1")
-    assert all("--seed" in s.argv for s in same_k)  # no extra robots: --seed goes to every process
-    assert specs[3].argv[2] == "robot_agent" and specs[3].argv[-2:] == ("--robot", "r0")
-    assert specs[1].argv[2] == "ap_emulator" and specs[1].argv[-2:] == ("--ap", "ap1")
-    assert specs[-1].argv[-2:] == ("--policy", "none")
-    cfg = UpConfig(scenario="s1", policy="some/ckpt.pt", record="out/x.rrd", sink=True)
-    specs = build_specs(cfg, sc, path, "runA", "tcp/127.0.0.1:1234")
-    edge = specs[[s.role for s in specs].index("edge")]
-    assert edge.argv[-1] == str(Path("some/ckpt.pt").resolve())  # children run in the repository
-    sinks = [s for s in specs if s.role == "sink"]
-    if sinks:  # the sink exists
-        argv = list(sinks[0].argv)
-        assert argv[argv.index("--record") + 1] == str(Path("out/x.rrd").resolve()) and "--seed" not in argv
+        assert s.argv[3:5] == ("--config", str(tmp_path / "run.json"))
+    assert specs[3].argv[2] == "robot_agent" and specs[3].argv[5:] == ("--robot", "r0")
+    assert specs[1].argv[2] == "ap_emulator" and specs[1].argv[5:] == ("--ap", "ap1")
+    assert specs[-1].argv[2:] == ("edge", "--config", str(tmp_path / "run.json"))
+
+
+def test_a_child_reads_its_section_and_its_own_flags_override_it(tmp_path):
+    from robot_agent.__main__ import build_parser
+
+    path = runtime.write_run_config(
+        tmp_path / "run.json",
+        "runA",
+        {"robot": {"scenario": "s1", "run": "runA", "rtf": 2, "connect": ["tcp/a:1"]}},
+    )
+    assert not list(tmp_path.glob(".run.json.*"))  # written through a temporary file, then renamed
+    args = runtime.parse_with_config(build_parser(), ["--config", str(path), "--robot", "r0"], "robot")
+    assert (args.scenario, args.run, args.rtf, args.connect, args.robot) == (
+        "s1",
+        "runA",
+        2.0,
+        ["tcp/a:1"],
+        "r0",
+    )
+    argv = ["--config", str(path), "--robot", "r0", "--rtf", "3", "--connect", "tcp/b:2"]
+    args = runtime.parse_with_config(build_parser(), argv, "robot")
+    assert args.rtf == 3.0 and args.connect == ["tcp/b:2"]  # replaced, not appended to
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        (None, "cannot read the run config"),
+        ("{not json", "not a JSON run config"),
+        ('{"roles": {}}', "not a run config of version 1"),
+        ('{"darwin_run_config": 1, "roles": {"edge": {}}}', "no settings for role 'robot' (it has ['edge'])"),
+        ('{"darwin_run_config": 1, "roles": {"robot": {"rtff": 1}}}', "robot: unknown setting 'rtff'"),
+        ('{"darwin_run_config": 1, "roles": {"robot": {"rtf": "fast"}}}', "robot.rtf: expected a number"),
+        (
+            '{"darwin_run_config": 1, "roles": {"robot": {"truth_relay": 1}}}',
+            "truth_relay: expected true or false",
+        ),
+        ('{"darwin_run_config": 1, "roles": {"robot": {"connect": "tcp/a:1"}}}', "connect: expected a list"),
+        ('{"darwin_run_config": 1, "roles": {"robot": {"log_level": "LOUD"}}}', "'LOUD' is not one of"),
+    ],
+)
+def test_a_bad_run_config_is_one_line_naming_the_file_and_exit_2(tmp_path, capsys, text, needle):
+    from robot_agent.__main__ import main
+
+    path = tmp_path / "run.json"
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(SystemExit) as exc:
+        main(["--config", str(path), "--robot", "r0"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1 and str(path) in err and needle in err, err
 
 
 def test_bad_arguments_fail_before_anything_starts():
@@ -249,8 +310,8 @@ def stand_in(tmp_path):
 
 
 def _stand_in_specs(cfg: UpConfig, stand_in, endpoint: str, run_id: str, **extra: dict[str, list[str]]):
-    sc, path = resolve(cfg)
-    real = build_specs(cfg, sc, path, run_id, endpoint)
+    sc, _ = resolve(cfg)
+    real = build_specs(cfg, sc, run_id)
     specs = [real[0]]  # the real world keeper
     for s in real[1:]:
         argv = ["--role", s.role, "--ident", s.ident, "--run", run_id, "--connect", endpoint]
@@ -266,7 +327,7 @@ def _run(tmp_path, stand_in, steps: int, sink_dies_at: int | None = None, **extr
     run_id = f"lt{os.getpid()}"
     cfg = UpConfig(
         scenario="s1", robots=2, steps=steps, sink=False, listen=endpoint, run_id=run_id,
-        summary=tmp_path / "summary.json", log_dir=tmp_path / "logs", ack_timeout_s=1.0, grace_s=3.0,
+        summary=tmp_path / "summary.json", log_dir=tmp_path / "logs", run_config=tmp_path / "run.json", ack_timeout_s=1.0, grace_s=3.0,
     )  # fmt: skip
     lines: list[str] = []
     seen: list = []
@@ -443,10 +504,11 @@ def test_up_joins_an_existing_router_and_waits_for_a_remote_robot(tmp_path, stan
     cfg = UpConfig(
         scenario="s1", robots=2, steps=8, sink=False, connect=(endpoint,), run_id=run_id,
         remote_robots=("r1",), summary=tmp_path / "s.json", log_dir=tmp_path / "logs", grace_s=3.0,
+        run_config=tmp_path / "run.json",
     )  # fmt: skip
     sc, path = resolve(cfg)
     specs = [s for s in _stand_in_specs(cfg, stand_in, endpoint, run_id)]
-    assert "robot r1" not in [s.name for s in build_specs(cfg, sc, path, run_id, endpoint)]
+    assert "robot r1" not in [s.name for s in build_specs(cfg, sc, run_id)]
     specs = [s for s in specs if s.name != "robot r1"]
     lines: list[str] = []
     result = run_up(
@@ -467,7 +529,7 @@ def test_a_remote_robot_that_never_joins_is_named(tmp_path, stand_in):
     run_id = f"rn{os.getpid()}"
     cfg = UpConfig(
         scenario="s1", robots=2, steps=8, sink=False, listen=endpoint, run_id=run_id, remote_robots=("r1",),
-        log_dir=tmp_path / "logs", ready_timeout_s=6.0, grace_s=3.0,
+        log_dir=tmp_path / "logs", run_config=tmp_path / "run.json", ready_timeout_s=6.0, grace_s=3.0,
     )  # fmt: skip
     # 6 s, not 1.5: the local children must be ready within it too (on a loaded machine the world keeper
     # may take seconds)

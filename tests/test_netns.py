@@ -17,7 +17,7 @@ import sys
 import pytest
 
 from proto import acl, keys, runtime
-from scenarios.cmd_up import Hooks, UpConfig, build_specs, resolve, run_up
+from scenarios.cmd_up import Hooks, UpConfig, build_specs, child_settings, resolve, run_up
 from scenarios.exchange import ping
 from scenarios.launcher import ChildSpec, PopenFactory
 from tests.helpers import REPO, free_port
@@ -112,10 +112,11 @@ def test_a_robot_in_its_own_namespace_is_served_by_the_edge(veth, tmp_path):
     # the robot's own file, as `darwin up --remote-robot r0` writes it beside the run's
     remote = tmp_path / "credentials-robot.r0.json"
     specs = []
-    for s in build_specs(cfg, sc, path, run_id, endpoint, credentials=creds):
+    assert child_settings(cfg, sc, path, run_id, endpoint, credentials=creds)["robot"]["credentials"]
+    for s in build_specs(cfg, sc, run_id):
         if s.role == "robot":  # the robot "on another host": only the veth leads to the router
-            argv = tuple(str(remote) if a == str(creds.resolve()) else a for a in s.argv)
-            assert argv != s.argv, "the robot must be started with credentials"
+            # with its own credentials file: the flag overrides the run config's
+            argv = (*s.argv, "--credentials", str(remote))
             s = ChildSpec(s.role, s.ident, ("ip", "netns", "exec", ns, *argv))
         specs.append(s)
     # written before any child starts: the run's file, then the robot's own entry beside it

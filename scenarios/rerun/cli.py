@@ -84,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     runtime.add_run_args(parser)
     runtime.add_zenoh_args(parser)
-    args = parser.parse_args(argv)
+    runtime.add_config_arg(parser)
+    args = runtime.parse_with_config(parser, argv, "sink")
     log = runtime.setup_logging(args.log_level, "sink")
     if args.render:
         return _render_cli(*args.render)
