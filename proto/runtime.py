@@ -132,14 +132,30 @@ class ZenohOptions:
     acl: Credentials | None = None
     max_message_bytes: int = MAX_MESSAGE_BYTES
 
+    def __post_init__(self) -> None:
+        """Every field in its range, else ValueError naming it (the JSON5 file is read at open)."""
+        if self.mode not in MODES:
+            raise ValueError(f"zenoh mode {self.mode!r} (--mode): allowed {MODES}")
+        for endpoint in (*self.connect, *self.listen):
+            check_endpoint(endpoint)
+        if self.user is not None and self.password is None:
+            raise ValueError(f"zenoh user {self.user!r} without a password")
+        if self.acl is not None and self.mode != "router":
+            raise ValueError("access control is enforced by a router: use mode router")
+        if self.max_message_bytes < 1:
+            raise ValueError(f"max_message_bytes must be >= 1, got {self.max_message_bytes}")
+
+
+def check_endpoint(endpoint: str) -> str:
+    """A Zenoh endpoint (`--connect`, `--listen`) has the form PROTO/ADDRESS, else ValueError."""
+    if not isinstance(endpoint, str) or "/" not in endpoint:
+        raise ValueError(f"zenoh endpoint {endpoint!r}: expected PROTO/ADDRESS, e.g. {DEFAULT_ENDPOINT}")
+    return endpoint
+
 
 def zenoh_config(opts: ZenohOptions) -> zenoh.Config:
-    """Build a zenoh.Config: the JSON5 file (if any) first, then our explicit settings on top."""
-    if opts.mode not in MODES:
-        raise ValueError(f"zenoh mode {opts.mode!r}: allowed {MODES}")
-    for endpoint in opts.connect + opts.listen:
-        if "/" not in endpoint:
-            raise ValueError(f"zenoh endpoint {endpoint!r}: expected PROTO/ADDRESS, e.g. {DEFAULT_ENDPOINT}")
+    """Build a zenoh.Config: the JSON5 file (if any) first, then our explicit settings on top
+    (`ZenohOptions` has checked its fields)."""
     if opts.config_file is not None:
         try:
             config = zenoh.Config.from_file(str(opts.config_file))
@@ -164,13 +180,9 @@ def zenoh_config(opts: ZenohOptions) -> zenoh.Config:
     }
     config.insert_json5("low_pass_filter", json.dumps([size_filter]))
     if opts.user is not None:
-        if opts.password is None:
-            raise ValueError(f"zenoh user {opts.user!r} without a password")
         config.insert_json5("transport/auth/usrpwd/user", json.dumps(opts.user))
         config.insert_json5("transport/auth/usrpwd/password", json.dumps(opts.password))
     if opts.acl is not None:
-        if opts.mode != "router":
-            raise ValueError("access control is enforced by a router: use mode router")
         config.insert_json5("access_control", json.dumps(acl.access_control(opts.acl.run, opts.acl.users)))
     return config
 

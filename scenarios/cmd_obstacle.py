@@ -92,7 +92,7 @@ def main(argv: list[str]) -> int:
         args.credentials = find_credentials(args.run)
     try:
         opts = runtime.options_from_args(args, user="cli")  # proto.acl: read + ask for edits
-    except runtime.CredentialsError as exc:
+    except ValueError as exc:  # CredentialsError, a bad endpoint
         print(f"darwin obstacle: {exc}", file=sys.stderr)
         return 2
     try:

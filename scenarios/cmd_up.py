@@ -125,6 +125,8 @@ class UpConfig:
             keys.check_id("robot id (--remote-robot)", rid)
         if self.record is not None and Path(self.record).suffix != ".rrd":
             raise ValueError(f"record (--record) {self.record}: the file name must end in .rrd")
+        for endpoint in (*self.connect, *([self.listen] if self.listen else [])):
+            runtime.check_endpoint(endpoint)  # --connect, --listen
 
 
 @dataclass

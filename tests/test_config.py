@@ -132,3 +132,31 @@ def test_keeper_config_checks_the_run_id_and_its_cli_exits_2_in_one_line(capsys)
     assert main(["--scenario", "s2", "--run", "a/b"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "world keeper: bad run id" in err
+
+
+@pytest.mark.parametrize(
+    "kw, needle",
+    [
+        ({"mode": "hub"}, "zenoh mode 'hub' (--mode)"),
+        ({"connect": ("localhost:7447",)}, "zenoh endpoint 'localhost:7447': expected PROTO/ADDRESS"),
+        ({"listen": ("7447",)}, "zenoh endpoint '7447'"),
+        ({"user": "edge"}, "zenoh user 'edge' without a password"),
+        ({"acl": runtime.Credentials("r", {})}, "use mode router"),
+        ({"max_message_bytes": 0}, "max_message_bytes must be >= 1"),
+    ],
+)
+def test_zenoh_options_name_the_bad_field(kw, needle):
+    with pytest.raises(ValueError) as err:
+        runtime.ZenohOptions(**kw)
+    assert needle in str(err.value)
+
+
+def test_a_bad_endpoint_flag_is_one_line_and_exit_2(capsys):
+    from robot_agent.__main__ import main as robot_main
+    from scenarios.cmd_up import UpConfig
+
+    assert robot_main(["--scenario", "s2", "--robot", "r0", "--connect", "nowhere"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "zenoh endpoint 'nowhere'" in err
+    with pytest.raises(ValueError, match="zenoh endpoint 'here'"):
+        UpConfig(listen="here")
