@@ -635,6 +635,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--ready-timeout", type=float, default=90.0, help="seconds to wait for the children")
     p.add_argument("--log-dir", type=Path, help="child logs (default runs/<run-id>/logs)")
+    p.add_argument(
+        "--run-config",
+        type=Path,
+        metavar="FILE",
+        help="where to write the children's settings (default runs/<run-id>/run.json)",
+    )
     p.add_argument("--no-sink", action="store_true", help="do not start the Rerun sink")
     p.add_argument(
         "--keep-going", action="store_true", help="keep ticking after every robot is done (until --steps)"
@@ -681,6 +687,7 @@ def config_from_argv(argv: list[str]) -> UpConfig:
         ack_timeout_s=args.ack_timeout,
         ready_timeout_s=args.ready_timeout,
         log_dir=args.log_dir,
+        run_config=args.run_config,
         sink=not args.no_sink,
         echo_children=args.verbose,
         edge_args=tuple(args.edge_arg),

@@ -112,7 +112,7 @@ def attacked(tmp_path_factory):
     run_id = f"au{os.getpid()}"
     cfg = UpConfig(
         scenario="s2", policy="none", sink=True, listen=endpoint, run_id=run_id, steps=300,
-        summary=tmp / "summary.json", log_dir=tmp / "logs", grace_s=5.0, ack_timeout_s=3.0,
+        summary=tmp / "summary.json", log_dir=tmp / "logs", run_config=tmp / "run.json", grace_s=5.0, ack_timeout_s=3.0,
     )  # fmt: skip
     attacker = Attacker()
     seen_mode: list[int] = []
@@ -181,7 +181,7 @@ def test_insecure_keeps_the_open_mode_and_says_so(tmp_path):
     run_id = f"in{os.getpid()}"
     cfg = UpConfig(
         scenario="s2", policy="none", sink=False, listen=endpoint, run_id=run_id, steps=15,
-        insecure=True, summary=tmp_path / "s.json", log_dir=tmp_path / "logs", grace_s=5.0,
+        insecure=True, summary=tmp_path / "s.json", log_dir=tmp_path / "logs", run_config=tmp_path / "run.json", grace_s=5.0,
     )  # fmt: skip
     seen: list = []
     opened: list[zenoh.Session] = []

@@ -485,7 +485,7 @@ def test_sigterm_to_darwin_up_stops_every_child_cleanly(tmp_path, children):
     up = children.python(
         "-m", "scenarios.cli", "up", "s2", "--policy", "none", "--no-sink", "--steps", "100000", "--keep-going",
         "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", run_id, "--log-dir", str(tmp_path / "logs"),
-        "--summary", str(tmp_path / "s.json"),
+        "--summary", str(tmp_path / "s.json"), "--run-config", str(tmp_path / f"{run_id}.json"),  # in every argv
     )  # fmt: skip
     children.wait_for_line(up, "children ready", timeout_s=120)
     assert len(_procs_with(run_id)) >= 5  # launcher, keeper, two APs, robot, edge

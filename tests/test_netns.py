@@ -105,7 +105,7 @@ def test_a_robot_in_its_own_namespace_is_served_by_the_edge(veth, tmp_path):
     creds = tmp_path / "credentials.json"
     cfg = UpConfig(
         scenario="s2", steps=30, policy="none", sink=False, listen=endpoint, run_id=run_id,
-        summary=tmp_path / "s.json", log_dir=tmp_path / "logs", grace_s=5.0,
+        summary=tmp_path / "s.json", log_dir=tmp_path / "logs", run_config=tmp_path / "run.json", grace_s=5.0,
         insecure=False, credentials=creds,
     )  # fmt: skip
     sc, path = resolve(cfg)
