@@ -12,7 +12,6 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from edge.retrain import SAFETY_BUDGET_STEPS, TRIGGER_BUDGET_STEPS
 from edge.reward_report import ScoredFrame
 from edge.safety import STOP
 from edge.safety import Command as DriveCommand
@@ -24,6 +23,10 @@ from twin.localize import LocalizeParams, Localizer, LocalizeResult
 from twin.scenario import Point2D, Pose2D, Scenario
 from twin.similarity import DEFAULT_TOLERANCE
 
+# Sec. 4.2 updates the policy "for one trial" after a trigger and "for a few trials" after a safety
+# stop; here budgets are env steps of RL in the twin (a trial of the paper's S2 route is ~90 steps).
+TRIGGER_BUDGET_STEPS = 2_000
+SAFETY_BUDGET_STEPS = 3_000
 DEFAULT_TICK_TIMEOUT_S = 1.0  # below the clock's 2 s ack timeout, so the edge acks before it gives up
 
 Published = list[tuple[str, _Msg]]  # (key expression, message) pairs for the shell to put

@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from edge.records import SAFETY_BUDGET_STEPS, TRIGGER_BUDGET_STEPS  # noqa: F401 - the budgets, Sec. 4.2
 from edge.retrain_job import (  # noqa: F401 - re-exported
     GUARD_LEFT_TOLERANCE_M,
     GUARD_STALL_PROGRESS_M,
@@ -80,11 +81,6 @@ from edge.retrain_plan import MAX_PLAN_CELLS, LayoutPlanner, outage_risk, planne
 from twin.scenario import Box, Point2D, Pose2D, Scenario
 
 log = logging.getLogger("darwin.edge.retrain")
-
-# Sec. 4.2 updates the policy "for one trial" after a trigger and "for a few trials" after a safety
-# stop; here budgets are env steps of RL in the twin (a trial of the paper's S2 route is ~90 steps).
-TRIGGER_BUDGET_STEPS = 2_000
-SAFETY_BUDGET_STEPS = 3_000
 
 
 @dataclass(frozen=True)

@@ -160,3 +160,16 @@ def test_a_bad_endpoint_flag_is_one_line_and_exit_2(capsys):
     assert err.count("\n") == 1 and "zenoh endpoint 'nowhere'" in err
     with pytest.raises(ValueError, match="zenoh endpoint 'here'"):
         UpConfig(listen="here")
+
+
+def test_the_edge_refuses_a_bad_setting_before_it_imports_torch():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from edge.__main__ import main; "
+        "rc = main(['--policy', 'none', '--tick-timeout', '0']); print(rc, 'torch' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.stdout.split() == ["2", "False"], done.stderr
+    assert "edge: tick_timeout_s must be > 0 s (--tick-timeout), got 0.0" in done.stderr
