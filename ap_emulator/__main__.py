@@ -4,6 +4,8 @@ One AP of a run: replays SNR at every robot's true pose, publishes a link state 
 tick (outage Eq. 12, handover delay) and acks each tick for the lockstep clock. Prints
 "ap <id> ready" once subscribed, and "ap <id> stopped: {counters}" after SIGTERM / SIGINT.
 Bad arguments print one line naming the cause and exit 2. Never imports torch.
+`--config FILE --ap ap1` (what `darwin up` passes) takes the other settings from the `ap` section
+of a run config file; flags given override it (docs/running.md).
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 The edge process (docs/edge.md). It prints "edge ready" on stdout once subscribed, serves until
 `Clock(stop=True)`, SIGINT or SIGTERM, then closes its session and prints a summary.
+`--config FILE` (what `darwin up` passes) reads the `edge` section of a run config file as the
+flags' defaults; flags given override it (docs/running.md). `EdgeSettings` checks every value.
 Exit codes: 0 done, 2 bad arguments (scenario, policy, strategy), 1 cannot reach the router.
 """
 

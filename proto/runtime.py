@@ -374,6 +374,10 @@ def _apply_config(
         for a in actions.values()
         if any(tok == o or tok.startswith(o + "=") for tok in argv for o in a.option_strings)
     }
+    for group in parser._mutually_exclusive_groups:  # `--viewer` given: the file's `headless` goes too
+        dests = {a.dest for a in group._group_actions}
+        if dests & given:
+            given |= dests
     defaults = {}
     for key, value in values.items():
         action = actions.get(key)

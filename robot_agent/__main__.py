@@ -3,6 +3,8 @@
 One simulated TurtleBot: pymunk drive, laser, depth camera, odometry and IMU (twin/), following
 darwin/<run>/clock in lockstep (default) or pacing itself with --rtf. Exit 0 on Clock(stop=True),
 SIGINT or SIGTERM; exit 2 with a message naming the cause on bad arguments or scenario files.
+`--config FILE --robot r0` (what `darwin up` passes) takes the other settings from the `robot`
+section of a run config file; flags given override it (docs/running.md).
 """
 
 from __future__ import annotations

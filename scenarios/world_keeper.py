@@ -1,6 +1,7 @@
 """The world keeper: owns the true obstacle layout of a run, with a revision number.
 
-`python -m scenarios.world_keeper --scenario s2 --run R` (the launcher starts it):
+`python -m scenarios.world_keeper --scenario s2 --run R` (the launcher starts it with
+`--config FILE`, the `world` section of its run config file; flags given override it):
 - answers queries on `darwin/<run>/world` with the current `WorldLayout` (late joiners);
 - publishes every new revision on `darwin/<run>/world`;
 - answers `WorldOp` queries on `darwin/<run>/world/op` with a `WorldOpReply`, validating every op

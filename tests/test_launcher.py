@@ -191,6 +191,42 @@ def test_a_child_reads_its_section_and_its_own_flags_override_it(tmp_path):
     assert args.rtf == 3.0 and args.connect == ["tcp/b:2"]  # replaced, not appended to
 
 
+def test_every_child_reads_the_section_darwin_up_writes_for_it(tmp_path):
+    """Every key darwin up writes is a flag of that child, and each child parses its section to
+    the values the flags would give (the file is what the children run with)."""
+    from ap_emulator.__main__ import _parser as ap_parser
+    from edge.__main__ import build_parser as edge_parser
+    from robot_agent.__main__ import build_parser as robot_parser
+    from scenarios.rerun.cli import build_parser as sink_parser
+    from scenarios.world_keeper import build_parser as world_parser
+
+    cfg = UpConfig(
+        scenario="s1", robots=2, seed=3, policy="none", record=Path("x.rrd"), edge_args=("--no-retrain",)
+    )
+    sc, path = resolve(cfg)
+    roles = child_settings(cfg, sc, path, "runA", "tcp/127.0.0.1:9", credentials=tmp_path / "c.json")
+    file = runtime.write_run_config(tmp_path / "run.json", "runA", roles)
+    parsers = {
+        "world": world_parser,
+        "ap": ap_parser,
+        "robot": robot_parser,
+        "edge": edge_parser,
+        "sink": sink_parser,
+    }
+    ident = {"ap": ["--ap", "ap1"], "robot": ["--robot", "r1"]}
+    for role, build in parsers.items():
+        args = runtime.parse_with_config(build(), ["--config", str(file), *ident.get(role, [])], role)
+        assert (args.scenario, args.run, args.connect) == (path, "runA", ["tcp/127.0.0.1:9"]), role
+        assert args.credentials == (tmp_path / "c.json").resolve(), role  # a Path, as the flag gives
+        assert args.robots == 2, role
+    edge = runtime.parse_with_config(edge_parser(), ["--config", str(file)], "edge")
+    assert edge.no_retrain and edge.policy == "none" and edge.seed == 3 and not edge.batch_inference
+    robot = runtime.parse_with_config(robot_parser(), ["--config", str(file), "--robot", "r1"], "robot")
+    assert robot.seed is None  # r1 is an extra robot: no seed for the robots (see above)
+    sink = runtime.parse_with_config(sink_parser(), ["--config", str(file), "--viewer"], "sink")
+    assert sink.viewer and not sink.headless and sink.record == Path("x.rrd").resolve()  # --viewer wins
+
+
 @pytest.mark.parametrize(
     "text, needle",
     [

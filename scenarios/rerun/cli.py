@@ -3,7 +3,9 @@
     python -m scenarios.rerun_sink --scenario s2 --run R [--robots K] --connect tcp/127.0.0.1:P \
         [--record OUT.rrd] [--viewer | --headless] [--grpc-port N] [--recording-id ID]
 
-The service itself is `scenarios.rerun.sink`; this module is its command line only.
+The service itself is `scenarios.rerun.sink`; this module is its command line only. `darwin up`
+starts it with `--config FILE` (the `sink` section of the run config file; flags given override
+it); `SinkConfig` checks every value.
 
 - `--record OUT.rrd` streams the recording to a file (flushed every ~2 s and on SIGTERM / SIGINT).
 - `--headless` hosts a Rerun gRPC server on 127.0.0.1:`--grpc-port` (never 0.0.0.0; default 0: a
@@ -51,7 +53,7 @@ def _render_cli(rrd: Path, png: Path) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m scenarios.rerun_sink", description=__doc__.split("\n\n")[0]
     )
@@ -85,7 +87,11 @@ def main(argv: list[str] | None = None) -> int:
     runtime.add_run_args(parser)
     runtime.add_zenoh_args(parser)
     runtime.add_config_arg(parser)
-    args = runtime.parse_with_config(parser, argv, "sink")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = runtime.parse_with_config(build_parser(), argv, "sink")
     log = runtime.setup_logging(args.log_level, "sink")
     if args.render:
         return _render_cli(*args.render)
