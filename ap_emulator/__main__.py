@@ -4,6 +4,8 @@ One AP of a run: replays SNR at every robot's true pose, publishes a link state 
 tick (outage Eq. 12, handover delay) and acks each tick for the lockstep clock. Prints
 "ap <id> ready" once subscribed, and "ap <id> stopped: {counters}" after SIGTERM / SIGINT.
 Bad arguments print one line naming the cause and exit 2. Never imports torch.
+`--config FILE --ap ap1` (what `darwin up` passes) takes the other settings from the `ap` section
+of a run config file; flags given override it (docs/running.md).
 """
 
 from __future__ import annotations
@@ -39,18 +41,17 @@ def _parser() -> argparse.ArgumentParser:
     )
     runtime.add_run_args(p)
     runtime.add_zenoh_args(p)
+    runtime.add_config_arg(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = runtime.parse_with_config(_parser(), argv, "ap")
     log = runtime.setup_logging(args.log_level, f"ap.{args.ap}")
     try:
         scenario = load_scenario(args.scenario)
         if args.robots is not None:
-            if args.robots < 1:
-                raise ApConfigError(f"--robots {args.robots}: need at least one robot")
-            scenario = with_robot_count(scenario, args.robots)
+            scenario = with_robot_count(scenario, args.robots)  # ValueError below 1
         opts = runtime.options_from_args(args, user=acl.user_for("ap", args.ap))
         stamper = Stamper(args.run, args.ap, time.time_ns())
         core = ApCore(

@@ -3,6 +3,8 @@
 One simulated TurtleBot: pymunk drive, laser, depth camera, odometry and IMU (twin/), following
 darwin/<run>/clock in lockstep (default) or pacing itself with --rtf. Exit 0 on Clock(stop=True),
 SIGINT or SIGTERM; exit 2 with a message naming the cause on bad arguments or scenario files.
+`--config FILE --robot r0` (what `darwin up` passes) takes the other settings from the `robot`
+section of a run config file; flags given override it (docs/running.md).
 """
 
 from __future__ import annotations
@@ -37,11 +39,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     runtime.add_run_args(p)
     runtime.add_zenoh_args(p)
+    runtime.add_config_arg(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = runtime.parse_with_config(build_parser(), argv, "robot")
     log = runtime.setup_logging(args.log_level, f"robot.{args.robot}")
     try:
         sc = load_scenario(args.scenario)

@@ -3,7 +3,9 @@
     python -m scenarios.rerun_sink --scenario s2 --run R [--robots K] --connect tcp/127.0.0.1:P \
         [--record OUT.rrd] [--viewer | --headless] [--grpc-port N] [--recording-id ID]
 
-The service itself is `scenarios.rerun.sink`; this module is its command line only.
+The service itself is `scenarios.rerun.sink`; this module is its command line only. `darwin up`
+starts it with `--config FILE` (the `sink` section of the run config file; flags given override
+it); `SinkConfig` checks every value.
 
 - `--record OUT.rrd` streams the recording to a file (flushed every ~2 s and on SIGTERM / SIGINT).
 - `--headless` hosts a Rerun gRPC server on 127.0.0.1:`--grpc-port` (never 0.0.0.0; default 0: a
@@ -23,7 +25,6 @@ Prints "sink ready" once every subscription is declared, and "sink stopped: ..."
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
@@ -52,7 +53,7 @@ def _render_cli(rrd: Path, png: Path) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m scenarios.rerun_sink", description=__doc__.split("\n\n")[0]
     )
@@ -85,22 +86,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     runtime.add_run_args(parser)
     runtime.add_zenoh_args(parser)
-    args = parser.parse_args(argv)
+    runtime.add_config_arg(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = runtime.parse_with_config(build_parser(), argv, "sink")
     log = runtime.setup_logging(args.log_level, "sink")
     if args.render:
         return _render_cli(*args.render)
-    if args.robots is not None and not 1 <= args.robots <= 256:
-        parser.error(f"--robots {args.robots}: allowed 1..256")
-    if not 0 <= args.grpc_port <= 65535:
-        parser.error(f"--grpc-port {args.grpc_port}: allowed 0 (a free one) .. 65535")
-    if not re.fullmatch(r"[0-9]+(\.[0-9]+)?\s*(B|KiB|MiB|GiB|KB|MB|GB)", args.server_memory):
-        parser.error(f"--server-memory {args.server_memory}: expected a size such as 128MiB")
-    if args.record is not None and args.record.suffix != ".rrd":
-        parser.error(f"--record {args.record}: the file name must end in .rrd")
-    if not (args.record or args.viewer or args.headless):
-        parser.error("give at least one of --record OUT.rrd, --viewer, --headless")
     try:
-        keys.check_id("run id", args.run)
         cfg = SinkConfig(
             scenario=args.scenario,
             run=args.run,
