@@ -31,7 +31,8 @@ What is kept, by these figures (docs/notes/2026-12-22-link-representation.md has
   cut the CPU per tick, and together most: at K = 4, 26.6 CPU ms per tick against 31.1 (relay
   off), 30.9 (acks from all) and 33.6 (neither); at K = 16, 104 against 143, 124 and 141. The
   relay needs peers: with one robot it only adds a hop (K = 1: 8.9 against 7.9 ms, 93 against 106
-  ticks/s), so it runs from 2 robots on (`scenarios.cmd_up.RELAY_MIN_ROBOTS`). Batched inference
+  ticks/s), breaks even with two (16.5 against 16.7 ms) and saves from four, so it runs from 2
+  robots on (`scenarios.cmd_up.RELAY_MIN_ROBOTS`). Batched inference
   cannot be used: it changes the commands in the last bits and e2e (d) needs them identical.
 - **real time: acks from every party + each robot's own truth + one batched actor pass.** The
   clock waits for no ack in real time, but counts lost ticks from them; the relay would wait for

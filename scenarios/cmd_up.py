@@ -54,10 +54,9 @@ from twin.scenario import Scenario, ScenarioError, load_scenario, resolve_scenar
 
 DEFAULT_PORT = 7447
 # The truth relay saves K x (K + M) - (2K + M) deliveries a tick but adds a hop through the
-# launcher's Python to every robot's peer wait: against no relay, K = 4 -5..0 % ticks/s, K = 8
-# +10 %, K = 16 (warehouse) +28..37 % (docs/notes/2026-12-22-live-tick.md). So it starts at
-# 8 robots.
-RELAY_MIN_ROBOTS = 8
+# launcher to every robot's peer wait: it breaks even at 2 robots, saves from 4 on, and with one
+# robot, which has no peers, it only costs (benchmarks/bench_protocol.py).
+RELAY_MIN_ROBOTS = 2
 REPO = Path(__file__).resolve().parent.parent
 
 

@@ -228,7 +228,7 @@ def test_the_truth_relay_sends_each_tick_once_complete_or_late_and_late_truths_a
     assert tick == 1 and [t.robot_id for t in truths] == ["r1"] and relay.late == 1
 
 
-def test_darwin_up_has_the_children_read_the_relay_from_eight_robots_in_lockstep():
+def test_darwin_up_has_the_children_read_the_relay_whenever_robots_have_peers_in_lockstep():
     from scenarios.cmd_up import RELAY_MIN_ROBOTS, UpConfig, child_settings, relays_truth, resolve
 
     def flagged(cfg: UpConfig) -> set[str]:
@@ -243,7 +243,8 @@ def test_darwin_up_has_the_children_read_the_relay_from_eight_robots_in_lockstep
     many = UpConfig(scenario="s2", robots=RELAY_MIN_ROBOTS, sink=False)
     assert flagged(few) == set() and not relays_truth(few, resolve(few)[0])
     assert flagged(many) == {"world", "ap", "robot"}  # the edge never reads truth
-    forced = UpConfig(scenario="s2", robots=2, sink=False, truth_relay=True)
+    assert RELAY_MIN_ROBOTS == 2  # one robot has no peers to relay to
+    forced = UpConfig(scenario="s2", robots=1, sink=False, truth_relay=True)
     assert flagged(forced) == {"world", "ap", "robot"}
     real_time = UpConfig(scenario="s2", robots=RELAY_MIN_ROBOTS, sink=False, rtf=1.0)
     assert flagged(real_time) == set()  # the clock relays in lockstep only

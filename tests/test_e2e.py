@@ -357,11 +357,11 @@ def test_c_with_the_shipped_policy_the_robot_then_reaches_its_target_without_col
 # (d) ------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("k, relay", [(1, None), (2, None), (2, True)])
+@pytest.mark.parametrize("k, relay", [(1, None), (2, None), (2, False)])
 def test_d_lockstep_processes_reproduce_the_in_process_env_exactly(tmp_path, tiny_policy, k, relay):
     """K = 2 also checks that each robot's sensing sees the other robot where the env has it, once
-    from every robot's own truth and once through the clock's truth relay (`--truth-relay`, on by
-    default from 8 robots).
+    through the clock's truth relay (`--truth-relay`, on by default from 2 robots) and once from
+    every robot's own truth.
 
     K = 2 runs on the scenario's own seed: with `--seed N` and extra robots, robot_agent places
     the extra robots from N while the edge, APs, keeper and sink place them from the file's seed
@@ -387,7 +387,7 @@ def test_d_lockstep_processes_reproduce_the_in_process_env_exactly(tmp_path, tin
     )
     assert run.result.exit_code == 0, _explain(run)
     assert run.summary["lost_ticks"] == {}, run.summary["lost_ticks"]
-    if relay:
+    if k > 1 and relay is not False:  # relayed
         assert run.summary["clock"]["truth_relay"] == {"partial": 0, "late": 0, "duplicates": 0}
     sc = with_robot_count(load_scenario("s2"), k)
     rids = [r.id for r in sc.robots]
