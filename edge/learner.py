@@ -5,7 +5,7 @@ file the edge serves.
 
     cfg = LearnerConfig(algo="td3", seed=0)                 # validated at construction (ValueError)
     lr = make_learner(lambda: DarwinEnv(scenario), cfg)      # env, env factory, or DarwinParallelEnv
-    lr.learn(20_000, eval_every=2_500, checkpoint="runs/s2.ckpt", policy_out="runs/s2.pt")
+    lr.learn(40_000, eval_every=2_500, checkpoint="runs/s2.ckpt", policy_out="runs/s2.pt")
     lr.evaluate(trials=20, seed=1000)                        # the `darwin eval` summary (dict)
     policy = lr.export_policy(meta)                          # edge.policy.Policy (the serving actor)
     lr.write_policy("runs/s2.pt", meta)                      # what `darwin up` / the edge load
@@ -14,8 +14,8 @@ file the edge serves.
 
 - `LearnerConfig` (frozen): algo ddpg | td3 | sac, net_arch, lr, batch_size, buffer_size,
   learning_starts, train_max_steps (the trial cap while training: 400, not Sec. 5.2's 2,000, see
-  docs/notes/2026-12-22-learner.md), noise (Gaussian sigma in action units; 0 =
-  none, TD3's default in stable-baselines3), gamma, tau, reward_scale, device auto | cpu | cuda,
+  docs/notes/2026-12-22-learner.md), noise (Gaussian exploration sigma in action
+  units, 0.1; 0 = none, TD3's default in stable-baselines3), gamma, tau, reward_scale, device auto | cpu | cuda,
   seed. `LearnerConfig.paper_ddpg()` is Sec. 5.2's DDPG: 3 x 500 ReLU, Adam 1e-4.
 - `Learner.learn(steps, ...)` runs `steps` more env steps (robot-steps), evaluates every
   `eval_every` steps on held-out trials (seed `eval_seed`, the scenario's starts, targets spread
@@ -76,8 +76,10 @@ LEARNER_FORMAT = "darwin-learner/1"
 @dataclass(frozen=True)
 class LearnerConfig:
     """How one learner is built. Defaults: stable-baselines3's TD3 (lr 1e-3, batch 256, warm-up
-    100, no action noise besides TD3's target smoothing, policy delay 2) with [256, 256] nets and
-    training trials capped at 400 steps: what learned S1-S4 from scratch (docs/module3.md)."""
+    100, policy delay 2, target smoothing 0.2) with [256, 256] nets, Gaussian exploration noise
+    0.1 and training trials capped at 400 steps: what learned S1-S4 from scratch for 3 of 3 seeds
+    (docs/module3.md). Without the noise a deterministic actor that settles on turning in place
+    never tries anything else (docs/notes/2026-12-22-seeds.md)."""
 
     algo: str = "td3"
     net_arch: tuple[int, ...] = (256, 256)
@@ -86,7 +88,7 @@ class LearnerConfig:
     buffer_size: int = 200_000
     learning_starts: int = 100
     train_max_steps: int = 400
-    noise: float = 0.0  # Gaussian exploration sigma in action units (ddpg / td3; sac ignores it)
+    noise: float = 0.1  # Gaussian exploration sigma in action units (ddpg / td3; sac ignores it)
     gamma: float = 0.99
     tau: float = 0.005
     reward_scale: float = 1.0  # the critic learns Q of reward x scale (the env's reward is unchanged)
@@ -285,7 +287,7 @@ class Learner:
         steps: int,
         *,
         eval_every: int = 2_500,
-        eval_trials: int = 20,
+        eval_trials: int = 40,
         eval_seed: int = 500,
         eval_max_steps: int | None = 400,
         patience: int | None = None,

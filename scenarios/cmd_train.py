@@ -26,7 +26,7 @@ from scenarios.experiments.common import ArgError, check_range, fail, versions
 
 # env steps per algorithm (robot-steps, all robots counted) that reach >= 95 % on S1-S4 from
 # scratch with the defaults (docs/module3.md, "Learner"); --patience usually stops well before
-DEFAULT_STEPS = {"td3": 20_000, "sac": 30_000, "ddpg": 60_000}
+DEFAULT_STEPS = {"td3": 40_000, "sac": 30_000, "ddpg": 60_000}
 
 
 def add_env_args(p: argparse.ArgumentParser, strategy_default: str) -> None:
@@ -81,10 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=None, help="minibatch (256)")
     p.add_argument("--learning-starts", type=int, default=None, help="random warm-up steps (100)")
     p.add_argument("--train-max-steps", type=int, default=None, help="step cap of a training trial (400)")
-    p.add_argument("--noise", type=float, default=None, help="Gaussian exploration sigma (td3 0, ddpg 0.1)")
+    p.add_argument("--noise", type=float, default=None, help="exploration sigma (0.1; not sac)")
     p.add_argument("--reward-scale", type=float, default=None, help="critic reward scale (1.0)")
     p.add_argument("--eval-every", type=int, default=2500, help="env steps between evaluations")
-    p.add_argument("--eval-trials", type=int, default=20, help="held-out trials per evaluation")
+    p.add_argument("--eval-trials", type=int, default=40, help="held-out trials per evaluation")
     p.add_argument(
         "--patience", type=int, default=2, help="stop this many evaluations after a 100 %% best (0: never)"
     )
