@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.robots is not None:
             sc = with_robot_count(sc, args.robots)
         if args.policy is None:
-            from edge.service import default_policy_path
+            from edge.records import default_policy_path  # torch-free: a bad flag fails fast
 
             policy_path = default_policy_path(sc)
             if policy_path is None:

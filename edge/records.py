@@ -189,3 +189,13 @@ class TickOutput:
     tick: int
     publish: list[tuple[str, _Msg]] = field(default_factory=list)
     served: list[str] = field(default_factory=list)  # robots a command was sent to
+
+
+def default_policy_path(scenario: Scenario, repo: Path | None = None) -> Path | None:
+    """The shipped policy: scenarios/policies/<scenario>.pt or <scenario>_best.pt, else S2's."""
+    base = (repo or Path(__file__).resolve().parent.parent) / "scenarios" / "policies"
+    for name in dict.fromkeys((scenario.name.lower(), "s2")):
+        for p in (base / f"{name}.pt", base / f"{name}_best.pt"):
+            if p.is_file():
+                return p
+    return None

@@ -24,13 +24,18 @@ from typing import Any
 
 from edge.core import EdgeCore
 from edge.policy import Policy
-from edge.records import DEFAULT_TICK_TIMEOUT_S, EdgeConfigError, EdgeSettings, Published
+from edge.records import (
+    DEFAULT_TICK_TIMEOUT_S,
+    EdgeConfigError,
+    EdgeSettings,
+    Published,
+    default_policy_path,
+)
 from edge.serving import goto_target
 from proto import keys
 from proto.codec import ProtoError, decode
 from proto.messages import Clock, EdgeEvent, LinkBatch, Uplink
 from proto.stamp import Freshness
-from twin.scenario import Scenario
 
 __all__ = [
     "DEFAULT_TICK_TIMEOUT_S",
@@ -62,16 +67,6 @@ def load_policy(path: Path | None) -> Policy | None:
         return Policy.load(path)
     except CheckpointError as exc:
         raise EdgeConfigError(f"cannot load policy: {exc}") from None
-
-
-def default_policy_path(scenario: Scenario, repo: Path | None = None) -> Path | None:
-    """The shipped policy: scenarios/policies/<scenario>.pt or <scenario>_best.pt, else S2's."""
-    base = (repo or Path(__file__).resolve().parent.parent) / "scenarios" / "policies"
-    for name in dict.fromkeys((scenario.name.lower(), "s2")):
-        for p in (base / f"{name}.pt", base / f"{name}_best.pt"):
-            if p.is_file():
-                return p
-    return None
 
 
 class EdgeService:

@@ -162,13 +162,15 @@ def test_a_bad_endpoint_flag_is_one_line_and_exit_2(capsys):
         UpConfig(listen="here")
 
 
-def test_the_edge_refuses_a_bad_setting_before_it_imports_torch():
+@pytest.mark.parametrize("policy", [["--policy", "none"], []], ids=["no-policy", "shipped-policy"])
+def test_the_edge_refuses_a_bad_setting_before_it_imports_torch(policy: list[str]):
     import subprocess
     import sys
 
+    # without --policy the edge looks up the shipped checkpoint first: that lookup is torch-free too
     code = (
         "import sys; from edge.__main__ import main; "
-        "rc = main(['--policy', 'none', '--tick-timeout', '0']); print(rc, 'torch' in sys.modules)"
+        f"rc = main({policy + ['--tick-timeout', '0']!r}); print(rc, 'torch' in sys.modules)"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.stdout.split() == ["2", "False"], done.stderr
