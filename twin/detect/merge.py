@@ -3,27 +3,11 @@
 Two implementations of one rule, kept by measurement: `_merge_boxes_sweep` in plain Python below
 48 pieces, `_merge_boxes_numpy` from 48 on (2 pieces: one direct test). They give the same groups
 on every input (tests/test_detect_golden.py::test_merge_boxes_matches_all_pairs, and the benchmark
-checks every call), so which one runs changes no output, only the cost. Measured with
-`benchmarks/bench_detect.py --part paths` (two runs, load average 8-11 on 2 shared cores) on the
-425 merges that the golden record's 309 frames make, us per call (each call's fastest of 5):
-
-| pieces | calls | sweep | numpy |
-|---|---|---|---|
-| 2 | 172 | 3.4-3.9 | 29-39 |
-| 3-4 | 54 | 5.5-6.5 | 119-158 |
-| 5-8 | 24 | 13-15 | 131-164 |
-| 9-16 | 25 | 49-54 | 162-228 |
-| 17-32 | 50 | 147-174 | 180-248 |
-| 33-47 | 15 | 382-419 | 207-277 |
-| 48-99 | 19 | 2,460-4,050 | 360-510 |
-| 100-199 | 50 | 18,900-28,200 | 1,030-1,850 |
-| 200-399 | 16 | 41,900-60,500 | 3,240-6,130 |
-
-Per golden frame (mean fused frame 0.93-1.27 ms): merges cost 0.41-0.70 ms as shipped, 0.46-0.78
-ms with numpy alone, 5.4-8.0 ms with the sweep alone (the noisy camera rows of 3 cm noise break
-into hundreds of pieces). Along the fig9 trajectory (1 cm noise, few pieces) the fused frame takes
-313-336 us as shipped, 331-355 us with numpy from 3 pieces on (+6 %) and the same with the sweep
-alone. Neither alone is within 5 % of the switch on both frame sets, so both stay.
+checks every call), so which one runs changes no output, only the cost.
+`benchmarks/bench_detect.py --part paths` times both on every merge of the golden record's frames:
+the sweep is cheaper below about 48 pieces, numpy far cheaper above (hundreds of pieces come from
+noisy camera rows), and neither alone is within 5 % of the switch on both the golden and the fig9
+frames, so both stay (figures: docs/notes/2026-12-22-detect-package.md).
 """
 
 from __future__ import annotations
