@@ -50,9 +50,12 @@ def truth(st: Stamper, tick: int, x_m: float, **kw) -> RobotTruth:
     return RobotTruth(h=st.header(tick, "truth"), **base)
 
 
-def link(st: Stamper, tick: int, snr_db: float, outage: bool, ap_id: str = "ap1") -> LinkBatch:
+def link(
+    st: Stamper, tick: int, snr_db: float, outage: bool, ap_id: str = "ap1", associated: bool | None = None
+) -> LinkBatch:
     entry = LinkEntry(
-        robot_id="r0", snr_db=snr_db, associated=ap_id == "ap1", outage=outage, in_handover=False,
+        robot_id="r0", snr_db=snr_db, associated=ap_id == "ap1" if associated is None else associated,
+        outage=outage, in_handover=False,
         until_tick=tick,
     )  # fmt: skip
     return LinkBatch(h=st.header(tick, "links"), ap_id=ap_id, links=[entry])
@@ -110,8 +113,9 @@ def recording(s2, tmp_path_factory):
                 stopped_by_watchdog=t in (2, 3),
             )  # fmt: skip
         )
-        lg.log(link(st["ap1"], t, 20.0 - t, outage=t == 3))
-        lg.log(link(st["ap2"], t, 5.0 + t, outage=False, ap_id="ap2"))
+        # the radio is on ap1 until tick 3, on ap2 from 4 (the truth's ap_id; each AP echoes it)
+        lg.log(link(st["ap1"], t, 20.0 - t, outage=t == 3, associated=t < 4))
+        lg.log(link(st["ap2"], t, 5.0 + t, outage=False, ap_id="ap2", associated=t >= 4))
         lg.log(uplink(st["r0"], t, ranges if t < 5 else np.full(360, 3.5), depth))
     lg.log(
         Command(
@@ -157,8 +161,9 @@ def test_link_outage_flag_and_snr_per_ap(recording):
     assert rows["links/r0/outage"].series() == {1: 0.0, 2: 0.0, 3: 1.0, 4: 0.0, 5: 0.0}
     assert rows["links/r0/snr/ap1"].series() == pytest.approx({t: 20.0 - t for t in range(1, 6)})
     assert rows["links/r0/snr/ap2"].series() == pytest.approx({t: 5.0 + t for t in range(1, 6)})
-    # ap2 is the scenario's second AP: the edge's choice, from the commands of ticks 2 and 5
-    assert rows["links/r0/assoc"].series() == {2: 2.0, 5: 2.0}
+    # the association is the radio's, from its APs' entries: ap1 (1) to tick 3, ap2 (2) from 4,
+    # although the edge asked for ap2 in its command of tick 2
+    assert rows["links/r0/assoc"].series() == {1: 1.0, 2: 1.0, 3: 1.0, 4: 2.0, 5: 2.0}
     assert rows["links/r0/cmd"].at(2, "Scalars:scalars") == pytest.approx([0.2, -0.1])
     # The gate's drops are a running count per robot, not 1 text line per frame.
     assert rows["links/r0/dropped"].values["Scalars:scalars"] == [[1.0], [2.0]]

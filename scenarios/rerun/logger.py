@@ -334,8 +334,6 @@ class VizLogger:
             self.rec.log(path, rr.SeriesLines(names=["lv_mps", "av_radps"]), static=True)
             self._cmd_named.add(rid)
         self._scalar(path, [msg.lv_mps, msg.av_radps])
-        # the edge's choice of AP travels in every command, and only there
-        self._scalar(link_path(rid, "assoc"), float(self.scene.ap_index(msg.ap_id)))
         if msg.stop:
             self.rec.log(LOG_EVENTS, rr.TextLog(f"{rid}: stop command for tick {msg.for_tick}", level="WARN"))
         if msg.reward is not None:  # last: it moves the time cursor to the reward's tick
@@ -347,6 +345,9 @@ class VizLogger:
             rid = e.robot_id
             self._scalar(link_path(rid, "snr", msg.ap_id), e.snr_db)
             if e.associated:
+                # the association is the radio's (RobotTruth.ap_id, echoed by its AP's entry), not
+                # the edge's request (Command.ap_id): a switch lost in an outage, or a roam, shows
+                self._scalar(link_path(rid, "assoc"), float(self.scene.ap_index(msg.ap_id)))
                 self._scalar(link_path(rid, "outage"), 1.0 if e.outage else 0.0)
                 self._scalar(link_path(rid, "handover"), 1.0 if e.in_handover else 0.0)
                 fs.assoc_links += 1
