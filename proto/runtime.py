@@ -82,10 +82,18 @@ def write_credentials(path: Path, creds: Credentials, users: list[str] | None = 
     path.parent.mkdir(parents=True, exist_ok=True)
     chosen = {u: creds.users[u] for u in (users if users is not None else sorted(creds.users))}
     text = json.dumps({"run": creds.run, "users": chosen}, indent=1) + "\n"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".cred")  # mkstemp: 0600
+    return write_atomic(path, text)  # mkstemp makes the file 0600 from the start
+
+
+def write_atomic(path: Path, text: str) -> Path:
+    """Write `text` to a temporary file (mode 0600) in `path`'s folder, fsync it, then rename it
+    over `path`: a reader sees the old file or the whole new one, never half of it."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -290,17 +298,7 @@ def write_run_config(path: Path, run: str, roles: dict[str, dict[str, Any]]) -> 
     path = Path(path).resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps({"darwin_run_config": RUN_CONFIG_VERSION, "run": run, "roles": roles}, indent=2)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomic(path, text + "\n")
 
 
 def load_run_config(path: Path, role: str) -> dict[str, Any]:
