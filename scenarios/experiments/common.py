@@ -50,12 +50,17 @@ def versions() -> dict[str, Any]:
 # several seeds, then evaluate the best actor; report the training trials beside the evaluation.
 
 DEFAULT_SEEDS = (0, 1, 2)
-# TD3's defaults reached 20/20 on S2 after 10k env steps from scratch (docs/module3.md); the
-# experiments train each configuration for at most this many, evaluating every EVAL_EVERY and
-# stopping at the first evaluation with 100 % success and no collision (the best actor is kept).
-DEFAULT_STEPS = 10_000
+# Each configuration trains the way `darwin train` does (TD3, exploration noise 0.1), for at most
+# DEFAULT_STEPS env steps, with a selection evaluation every EVAL_EVERY on SELECT_TRIALS held-out
+# trials; it stops PATIENCE evaluations after the first 100 % with no collision, and the best actor
+# is kept. 40 selection trials, not 10 or 20: a policy of true success 0.85 passes 40/40 with
+# probability 0.15 %, 20/20 with 3.9 %, 10/10 with 20 % (docs/module3.md, "Learner"). The budget
+# is half of darwin train's 40,000 so that a 3-seed table fits an afternoon on two cores; the
+# seed sweep reached its first >= 95 % by 20,000 in 9 of 12 runs.
+DEFAULT_STEPS = 20_000
 EVAL_EVERY = 2_500
-SELECT_TRIALS = 10  # held-out trials of each selection evaluation during training
+SELECT_TRIALS = 40  # held-out trials of each selection evaluation during training
+PATIENCE = 1  # evaluations after the first 100 % best before training stops
 SPREAD_EVAL_TRIALS = 20  # after training: from the scenario's start to targets spread over the floor
 PAPER_RUN_TRIALS = 3  # after training: the paper's one run (scenario start -> target), noise seeds
 SELECT_MAX_STEPS = 800  # cap of a selection trial (edge.learner's default)
@@ -178,6 +183,8 @@ def _trial_recorder() -> Any:
 
 def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
     """What a trained configuration is: the resolved env (not the flags), the learner budget, the seed."""
+    from edge.learner import LearnerConfig
+
     return {
         "scenario": core.scenario.name,
         "layout": [
@@ -197,8 +204,11 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "steps": budget.steps,
         "eval_every": budget.eval_every,
         "eval_trials": budget.eval_trials,
+        "select_trials": SELECT_TRIALS,
+        "patience": PATIENCE,
+        "noise": LearnerConfig().noise,
         "seed": int(seed),
-        "version": 1,
+        "version": 2,
     }
 
 
@@ -262,7 +272,7 @@ def run_config(
         eval_trials=SELECT_TRIALS,
         eval_seed=500,
         eval_max_steps=SELECT_MAX_STEPS,
-        patience=0,
+        patience=PATIENCE,
     )
     train_s = time.perf_counter() - t0
     policy = learner.export_policy(best=True)
