@@ -290,6 +290,7 @@ def test_planner_goes_around_a_shelf_and_pursuit_follows_it() -> None:
         (["nope"], "unknown experiment 'nope'"),
         (["table5", "--steps", "-1"], "--steps -1 out of range"),
         (["table6", "--seeds", "-3"], "need distinct seeds >= 0"),
+        (["fig11", "--scenario", "nope", "--quick"], "nope: no such scenario file"),
     ],
 )
 def test_experiments_refuse_bad_input(

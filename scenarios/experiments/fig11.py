@@ -1,5 +1,8 @@
 """`darwin experiment fig11`: the bars of Fig. 11a on S2, with learned policies.
 
+`--scenario s4` runs the same bars on another floor (S4 is the other floor with dead zones, where
+the learned AP choice is checked too).
+
 Each configuration is trained from scratch by RL (edge.learner, TD3 by default) for every seed,
 then evaluated: closest vs best AP (paper: best takes 43% fewer steps), omega = 2 (paper: 12% more
 steps than omega = 1), kappa = 2 (paper: 11% more steps than kappa = 1), and the learned (joint) AP
@@ -39,20 +42,22 @@ PAPER_RELATIVE = [("best", "closest", -43.0), ("best_omega2", "best", 12.0), ("b
 def main(argv: list[str]) -> int:
     p = experiment_parser("darwin experiment fig11", __doc__ or "")
     p.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS), help="which bars")
+    p.add_argument("--scenario", default="s2", help="the floor (default s2, the paper's Fig. 11a)")
     args = p.parse_args(argv)
     budget = resolve_budget(args)
     from twin.scenario import load_scenario
 
-    sc = load_scenario("s2")
+    sc = load_scenario(args.scenario)  # an unknown name: one line naming it (cmd_experiment)
     grid = {name: (sc, {"assoc_control": args.assoc_control, **CONFIGS[name]}) for name in args.configs}
     results = run_grid(grid, budget)
-    text, rel = report(results, budget)
+    text, rel = report(results, budget, sc.name)
     print(text)
     write_text(args.json, text)
     write_json(
         args.json,
         {
             "experiment": "fig11",
+            "scenario": sc.name,
             "budget": budget.__dict__,
             "assoc_control": args.assoc_control,
             "results": results,
@@ -60,11 +65,11 @@ def main(argv: list[str]) -> int:
         },
     )
     if args.plot:
-        plot(results, args.plot)
+        plot(results, args.plot, sc.name)
     return 0
 
 
-def report(results: dict[str, Any], budget: Any) -> tuple[str, list[dict[str, Any]]]:
+def report(results: dict[str, Any], budget: Any, scenario: str = "S2") -> tuple[str, list[dict[str, Any]]]:
     rows = []
     for name, r in results.items():
         st = r["stats"]
@@ -82,7 +87,7 @@ def report(results: dict[str, Any], budget: Any) -> tuple[str, list[dict[str, An
             ]
         )
     lines = [
-        f"Fig. 11a (S2), learned policies ({budget.algo}, <= {budget.steps} env steps each, seeds "
+        f"Fig. 11a ({scenario}), learned policies ({budget.algo}, <= {budget.steps} env steps each, seeds "
         f"{list(budget.seeds)}; mean ± std over seeds; eval: {budget.eval_trials} spread targets, "
         "paper run: the scenario's start -> target)",
         text_table(
@@ -119,7 +124,7 @@ def report(results: dict[str, Any], budget: Any) -> tuple[str, list[dict[str, An
     return "\n".join(lines), rel
 
 
-def plot(results: dict[str, Any], path: str) -> None:
+def plot(results: dict[str, Any], path: str, scenario: str = "S2") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -152,7 +157,7 @@ def plot(results: dict[str, Any], path: str) -> None:
         ax.set_ylabel("average steps")
         ax.set_title(title, fontsize=10)
     fig.suptitle(
-        "Fig. 11a on S2: AP strategy and reward weights (bars: mean, whiskers: min-max over seeds)",
+        f"Fig. 11a on {scenario}: AP strategy and reward weights (bars: mean, whiskers: min-max over seeds)",
         fontsize=10,
     )
     fig.tight_layout()
