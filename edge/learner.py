@@ -70,6 +70,7 @@ from edge.learner_sb3 import (  # noqa: F401 - the stable-baselines3 side, re-ex
 from edge.policy import Policy
 
 ALGOS = ("ddpg", "td3", "sac")
+NOISE_KINDS = ("normal", "ou")
 LEARNER_FORMAT = "darwin-learner/1"
 
 
@@ -88,7 +89,13 @@ class LearnerConfig:
     buffer_size: int = 200_000
     learning_starts: int = 100
     train_max_steps: int = 400
-    noise: float = 0.1  # Gaussian exploration sigma in action units (ddpg / td3; sac ignores it)
+    noise: float = 0.1  # exploration sigma in action units (ddpg / td3; sac ignores it)
+    # The exploration noise's process (ddpg / td3): "normal", independent Gaussian draws each step;
+    # "ou", Ornstein-Uhlenbeck (DDPG's, Lillicrap et al. 2016: x += theta (0 - x) + sigma N(0, 1)
+    # per step, reset with each trial), whose draws stay correlated for about 1 / theta steps, so
+    # a robot parked at a shelf turns for long enough to get free.
+    noise_kind: str = "normal"
+    ou_theta: float = 0.15
     gamma: float = 0.99
     tau: float = 0.005
     reward_scale: float = 1.0  # the critic learns Q of reward x scale (the env's reward is unchanged)
@@ -99,6 +106,8 @@ class LearnerConfig:
         object.__setattr__(self, "net_arch", tuple(int(h) for h in self.net_arch))
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algo {self.algo!r}; allowed: {', '.join(ALGOS)}")
+        if self.noise_kind not in NOISE_KINDS:
+            raise ValueError(f"unknown noise_kind {self.noise_kind!r}; allowed: {', '.join(NOISE_KINDS)}")
         if self.device not in DEVICES:
             raise ValueError(f"unknown device {self.device!r}; allowed: {', '.join(DEVICES)}")
         if not self.net_arch or any(h < 1 or h > 100_000 for h in self.net_arch):
@@ -110,6 +119,7 @@ class LearnerConfig:
             ("learning_starts", self.learning_starts, 0, 100_000_000),
             ("train_max_steps", self.train_max_steps, 1, 10_000_000),
             ("noise", self.noise, 0.0, 2.0),
+            ("ou_theta", self.ou_theta, 1e-3, 1.0),
             ("gamma", self.gamma, 0.0, 1.0),
             ("tau", self.tau, 1e-6, 1.0),
             ("reward_scale", self.reward_scale, 1e-6, 1e6),
@@ -134,7 +144,9 @@ class LearnerConfig:
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> LearnerConfig:
         known = set(cls.__dataclass_fields__)
-        return cls(**{k: v for k, v in dict(d).items() if k in known})
+        # checkpoints from before noise_kind explored with Gaussian noise: resume them so
+        d = {"noise_kind": "normal", **dict(d)}
+        return cls(**{k: v for k, v in d.items() if k in known})
 
 
 # -- the learner -----------------------------------------------------------------------------------
@@ -499,7 +511,7 @@ def fine_tune(
     `learner.export_policy(best=True)` is the candidate."""
     pol = policy if isinstance(policy, Policy) else Policy.load(policy)
     hidden = tuple(m.out_features for m in pol.actor.net if isinstance(m, torch.nn.Linear))[:-1]
-    base = cfg or LearnerConfig(net_arch=hidden, learning_starts=500, noise=0.1)
+    base = cfg or LearnerConfig(net_arch=hidden, learning_starts=500, noise=0.1, noise_kind="normal")
     if base.net_arch != hidden:
         base = replace(base, net_arch=hidden)
     lr = Learner(env, base, warm_with_actor=True)

@@ -180,7 +180,7 @@ def _algo_class(algo: str, warm_with_actor: bool = False) -> type:
 
 
 def _build_model(vec_env: Any, cfg: LearnerConfig, warm_with_actor: bool = False) -> Any:
-    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
     device = resolve_device(cfg.device)
     n_act = int(vec_env.action_space.shape[0])
@@ -197,7 +197,14 @@ def _build_model(vec_env: Any, cfg: LearnerConfig, warm_with_actor: bool = False
         verbose=0,
     )
     if cfg.algo in ("ddpg", "td3") and cfg.noise > 0:
-        kw["action_noise"] = NormalActionNoise(np.zeros(n_act), np.full(n_act, cfg.noise))
+        mu, sigma = np.zeros(n_act), np.full(n_act, cfg.noise)
+        # stable-baselines3 keeps one process per VecEnv entry (one per robot) and resets it when
+        # that entry's trial ends; dt 1: theta and sigma are per control step
+        kw["action_noise"] = (
+            OrnsteinUhlenbeckActionNoise(mu, sigma, theta=cfg.ou_theta, dt=1.0)
+            if cfg.noise_kind == "ou"
+            else NormalActionNoise(mu, sigma)
+        )
     return _algo_class(cfg.algo, warm_with_actor)("MlpPolicy", vec_env, **kw)
 
 

@@ -113,7 +113,11 @@ class RetrainSettings:
     # gave 5 of 5 (benchmarks/bench_retrain.py). A policy that drives is adjusted, not relearnt.
     critic_warmup_updates: int = 1_000
     actor_lr_scale: float = 0.1
-    noise: float = 0.1  # Gaussian exploration sigma, action units
+    noise: float = 0.1  # exploration sigma, action units
+    # Gaussian, not darwin train's Ornstein-Uhlenbeck: the guard and time-to-swap were measured
+    # with it (benchmarks/bench_retrain.py), and a fine-tune from a policy that drives needs small
+    # independent perturbations, not the long turns that free a learner parked at a shelf.
+    noise_kind: str = "normal"
     chunk_steps: int = 250  # a candidate is scored every this many env steps
     stop_when_perfect: bool = True  # end early once a candidate arrives from every anchor
     local_share: float = 0.75  # training trials from an anchor to the robot's target (else random)
@@ -362,6 +366,7 @@ class Retrainer:
             learning_starts=st.warmup_steps,
             train_max_steps=job.max_steps or st.train_max_steps,
             noise=st.noise,
+            noise_kind=st.noise_kind,
             device="cpu",
             seed=(self.seed + max(job.tick, 0)) % 2**32,
         )

@@ -82,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--learning-starts", type=int, default=None, help="random warm-up steps (100)")
     p.add_argument("--train-max-steps", type=int, default=None, help="step cap of a training trial (400)")
     p.add_argument("--noise", type=float, default=None, help="exploration sigma (0.1; not sac)")
+    p.add_argument(
+        "--noise-kind", default=None, help="exploration process: ou (correlated) | normal (not sac)"
+    )
     p.add_argument("--reward-scale", type=float, default=None, help="critic reward scale (1.0)")
     p.add_argument("--eval-every", type=int, default=2500, help="env steps between evaluations")
     p.add_argument("--eval-trials", type=int, default=40, help="held-out trials per evaluation")
@@ -108,6 +111,7 @@ def learner_config(args: argparse.Namespace) -> Any:
         ("learning_starts", "learning_starts"),
         ("train_max_steps", "train_max_steps"),
         ("noise", "noise"),
+        ("noise_kind", "noise_kind"),
         ("reward_scale", "reward_scale"),
     ):
         v = getattr(args, flag)

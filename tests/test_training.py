@@ -108,6 +108,8 @@ def test_parallel_robots_train_as_one_vec_env() -> None:
         ({"batch_size": 0}, "batch_size must be in"),
         ({"gamma": 1.5}, "gamma must be in"),
         ({"noise": -0.1}, "noise must be in"),
+        ({"noise_kind": "pink"}, "unknown noise_kind 'pink'"),
+        ({"ou_theta": 0.0}, "ou_theta must be in"),
         ({"train_max_steps": 0}, "train_max_steps must be in"),
         ({"seed": -1}, "seed must be in"),
     ],
@@ -115,6 +117,28 @@ def test_parallel_robots_train_as_one_vec_env() -> None:
 def test_learner_config_refuses_bad_values(change: dict, cause: str) -> None:
     with pytest.raises(ValueError, match=cause.replace("(", r"\(")):
         LearnerConfig(**change)
+
+
+@pytest.mark.parametrize(("kind", "lag1"), [("ou", 1.0 - 0.15), ("normal", 0.0)])
+def test_exploration_noise_is_the_named_process(empty_s2, kind: str, lag1: float) -> None:
+    """Ornstein-Uhlenbeck noise is correlated step to step (x' = (1 - theta) x + sigma N(0, 1):
+    lag-1 autocorrelation 1 - theta, stationary std sigma / sqrt(1 - (1 - theta)^2)); Gaussian
+    noise is not. Both have the configured sigma's scale and are drawn per action dimension."""
+    cfg = LearnerConfig(noise_kind=kind, noise=0.1, ou_theta=0.15, seed=0)
+    noise = make_learner(empty_s2, cfg).model.action_noise
+    np.random.seed(0)  # stable-baselines3's noise draws from numpy's global generator
+    x = np.stack([noise() for _ in range(20_000)])  # (steps, action dims)
+    assert x.shape[1] == 2 + 2  # lv, av and S2's two AP outputs
+    r1 = np.mean([np.corrcoef(x[:-1, j], x[1:, j])[0, 1] for j in range(x.shape[1])])
+    assert abs(r1 - lag1) < 0.03, r1
+    std = 0.1 / np.sqrt(1.0 - (1.0 - 0.15) ** 2) if kind == "ou" else 0.1
+    assert abs(x.std() / std - 1.0) < 0.1, x.std()
+
+
+def test_checkpoints_from_before_noise_kind_resume_with_gaussian_noise() -> None:
+    old = {k: v for k, v in LearnerConfig(noise_kind="ou").to_json().items() if k != "noise_kind"}
+    assert LearnerConfig.from_json(old).noise_kind == "normal"
+    assert LearnerConfig.from_json(LearnerConfig(noise_kind="ou").to_json()).noise_kind == "ou"
 
 
 def test_paper_ddpg_is_sec_5_2() -> None:
@@ -244,6 +268,7 @@ def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) 
         (["--scenario", "s2", "--threads", "0"], "--threads 0 out of range"),
         (["--scenario", "s2", "--net-arch", "3,x"], "--net-arch '3,x'"),
         (["--scenario", "s2", "--lr", "-1"], "lr must be in"),
+        (["--scenario", "s2", "--noise-kind", "pink"], "unknown noise_kind 'pink'"),
         (["--scenario", "s2", "--resume", "--out", "/nonexistent/x.ckpt"], "does not exist"),
         (["--scenario", "nope"], "nope"),
     ],

@@ -207,6 +207,7 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "select_trials": SELECT_TRIALS,
         "patience": PATIENCE,
         "noise": LearnerConfig().noise,
+        "noise_kind": LearnerConfig().noise_kind,
         "seed": int(seed),
         "version": 2,
     }
