@@ -77,10 +77,12 @@ LEARNER_FORMAT = "darwin-learner/1"
 @dataclass(frozen=True)
 class LearnerConfig:
     """How one learner is built. Defaults: stable-baselines3's TD3 (lr 1e-3, batch 256, warm-up
-    100, policy delay 2, target smoothing 0.2) with [256, 256] nets, Gaussian exploration noise
-    0.1 and training trials capped at 400 steps: what learned S1-S4 from scratch for 3 of 3 seeds
-    (docs/module3.md). Without the noise a deterministic actor that settles on turning in place
-    never tries anything else (docs/notes/2026-12-22-seeds.md)."""
+    100, policy delay 2, target smoothing 0.2) with [256, 256] nets, Ornstein-Uhlenbeck
+    exploration noise (sigma 0.1, theta 0.15) and training trials capped at 400 steps
+    (docs/module3.md, "Learner"). Without noise a deterministic actor that settles on turning in
+    place never tries anything else (docs/notes/2026-12-22-seeds.md); with independent Gaussian
+    noise one parked at a shelf, its forward proposal zeroed by the safety stop, rarely turns for
+    long enough to get free (docs/notes/2026-12-22-ou-noise.md)."""
 
     algo: str = "td3"
     net_arch: tuple[int, ...] = (256, 256)
@@ -94,7 +96,7 @@ class LearnerConfig:
     # "ou", Ornstein-Uhlenbeck (DDPG's, Lillicrap et al. 2016: x += theta (0 - x) + sigma N(0, 1)
     # per step, reset with each trial), whose draws stay correlated for about 1 / theta steps, so
     # a robot parked at a shelf turns for long enough to get free.
-    noise_kind: str = "normal"
+    noise_kind: str = "ou"
     ou_theta: float = 0.15
     gamma: float = 0.99
     tau: float = 0.005

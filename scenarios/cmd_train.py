@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train-max-steps", type=int, default=None, help="step cap of a training trial (400)")
     p.add_argument("--noise", type=float, default=None, help="exploration sigma (0.1; not sac)")
     p.add_argument(
-        "--noise-kind", default=None, help="exploration process: ou (correlated) | normal (not sac)"
+        "--noise-kind", default=None, help="exploration process: ou (default, correlated) | normal (not sac)"
     )
     p.add_argument("--reward-scale", type=float, default=None, help="critic reward scale (1.0)")
     p.add_argument("--eval-every", type=int, default=2500, help="env steps between evaluations")
