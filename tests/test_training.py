@@ -53,9 +53,9 @@ def _trials(env: DarwinEnv, n: int, seed: int) -> list[dict]:
 # trials, random starts and targets, some too far to reach in 100 steps), 3,500 env steps of a
 # 64 x 64 net. A seed passes when its trained actor's return on 10 fixed trials beats its own
 # untrained actor's by a fifth of the untrained return's size; the test needs K of the N seeds.
-# Measured with the default exploration noise 0.1 at 3,500 steps, seeds 0 / 1 / 2: untrained
-# -2,626 / -2,245 / -2,602, trained -412 / -1,898 / -1,289 (gains 84 %, 15 %, 50 %: seeds 0 and 2
-# pass); at 2,000 steps 30 %, 15 %, 60 %. About 30 s per seed on a core.
+# Measured with the default exploration noise (Ornstein-Uhlenbeck, sigma 0.1) at 3,500 steps,
+# seeds 0 / 1 / 2: untrained -2,626 / -2,245 / -2,602, trained -233 / -1,898 / -1,869 (gains 91 %,
+# 15 %, 28 %: seeds 0 and 2 pass); at 2,000 steps 63 %, 15 %, 27 %. About 30 s per seed on a core.
 K_OF_N = (2, 3)
 LEARN_STEPS = 3_500
 
