@@ -16,7 +16,8 @@ file the edge serves.
   learning_starts, train_max_steps (the trial cap while training: 400, not Sec. 5.2's 2,000, see
   docs/notes/2026-12-22-learner.md), noise (exploration sigma in action units, 0.1; 0 = none,
   TD3's default in stable-baselines3), noise_kind (ou | normal) and ou_theta, gamma, tau,
-  reward_scale, device auto | cpu | cuda, seed. `LearnerConfig.paper_ddpg()` is Sec. 5.2's DDPG: 3 x 500 ReLU, Adam 1e-4.
+  reward_scale, device auto | cpu | cuda, seed. `LearnerConfig.paper_ddpg()` is Sec. 5.2's DDPG:
+  3 x 500 ReLU, Adam 1e-4.
 - `Learner.learn(steps, ...)` runs `steps` more env steps (robot-steps), evaluates every
   `eval_every` steps on held-out trials (seed `eval_seed`, the scenario's starts, targets spread
   over the floor), keeps the best actor by (success, -collisions, -mean steps), saves the
@@ -135,7 +136,8 @@ class LearnerConfig:
 
     @classmethod
     def paper_ddpg(cls, **changes: Any) -> LearnerConfig:
-        """Sec. 5.2's DDPG: 3 x 500 ReLU, Adam 1e-4 (TurtleBot3 DDPG code), exploration noise 0.1 (OU by default)."""
+        """Sec. 5.2's DDPG: 3 x 500 ReLU, Adam 1e-4 (TurtleBot3 DDPG code), exploration noise 0.1
+        (OU unless `noise_kind` says otherwise)."""
         return cls(**{"algo": "ddpg", "net_arch": (500, 500, 500), "lr": 1e-4, "noise": 0.1, **changes})
 
     def to_json(self) -> dict[str, Any]:

@@ -50,13 +50,14 @@ def versions() -> dict[str, Any]:
 # several seeds, then evaluate the best actor; report the training trials beside the evaluation.
 
 DEFAULT_SEEDS = (0, 1, 2)
-# Each configuration trains the way `darwin train` does (TD3, exploration noise 0.1), for at most
+# Each configuration trains the way `darwin train` does (TD3, OU exploration noise 0.1), for at most
 # DEFAULT_STEPS env steps, with a selection evaluation every EVAL_EVERY on SELECT_TRIALS held-out
 # trials; it stops PATIENCE evaluations after the first 100 % with no collision, and the best actor
 # is kept. 40 selection trials, not 10 or 20: a policy of true success 0.85 passes 40/40 with
 # probability 0.15 %, 20/20 with 3.9 %, 10/10 with 20 % (docs/module3.md, "Learner"). The budget
-# is half of darwin train's 40,000 so that a 3-seed table fits an afternoon on two cores; the
-# seed sweep reached its first >= 95 % by 20,000 in 9 of 12 runs.
+# is half of darwin train's 40,000, so that a 3-seed fig11 (15 runs) fits about an hour on two
+# cores; the OU seed sweep reached its first >= 95 % by 20,000 in 11 of 12 runs
+# (docs/notes/2026-12-22-ou-noise.md).
 DEFAULT_STEPS = 20_000
 EVAL_EVERY = 2_500
 SELECT_TRIALS = 40  # held-out trials of each selection evaluation during training
