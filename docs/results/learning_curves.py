@@ -1,7 +1,7 @@
 """Learning curves of `darwin train` runs: success and return against env steps, mean and band
 (min..max) over seeds, one column per scenario; plus a JSON and a text table.
 
-    python docs/results/learning_curves.py --runs docs/results/train_runs/noise0.1-40k --algo td3 --scenarios s1,s2,s3,s4 \
+    python docs/results/learning_curves.py --runs docs/results/train_runs/ou-40k --algo td3 --scenarios s1,s2,s3,s4 \
         --seeds 0,1,2 --out docs/results/learning_curves --oracle docs/results/oracle20.json
 
 Reads `<runs>/<scenario>-<algo>-seed<S>.ckpt.evals.jsonl` (one JSON line per evaluation, written by

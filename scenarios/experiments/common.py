@@ -54,7 +54,7 @@ DEFAULT_SEEDS = (0, 1, 2)
 # DEFAULT_STEPS env steps, with a selection evaluation every EVAL_EVERY on SELECT_TRIALS held-out
 # trials; it stops PATIENCE evaluations after the first 100 % with no collision, and the best actor
 # is kept. 40 selection trials, not 10 or 20: a policy of true success 0.85 passes 40/40 with
-# probability 0.15 %, 20/20 with 3.9 %, 10/10 with 20 % (docs/module3.md, "Learner"). The budget
+# probability 0.15 %, 20/20 with 3.9 %, 10/10 with 20 % (docs/notes/2026-12-22-noise-sweep.md). The budget
 # is half of darwin train's 40,000, so that a 3-seed fig11 (15 runs) fits about an hour on two
 # cores; the OU seed sweep reached its first >= 95 % by 20,000 in 11 of 12 runs
 # (docs/notes/2026-12-22-ou-noise.md).
@@ -186,6 +186,7 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
     """What a trained configuration is: the resolved env (not the flags), the learner budget, the seed."""
     from edge.learner import LearnerConfig
 
+    learner = LearnerConfig()  # the exploration run_config trains with (LearnerConfig's defaults)
     return {
         "scenario": core.scenario.name,
         "layout": [
@@ -207,8 +208,8 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "eval_trials": budget.eval_trials,
         "select_trials": SELECT_TRIALS,
         "patience": PATIENCE,
-        "noise": LearnerConfig().noise,
-        "noise_kind": LearnerConfig().noise_kind,
+        "noise": learner.noise,
+        "noise_kind": learner.noise_kind,
         "seed": int(seed),
         "version": 2,
     }
