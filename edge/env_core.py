@@ -162,6 +162,28 @@ class DarwinParallelEnv:
         x, y = self._spawn_cells[rng.integers(len(self._spawn_cells))]
         return Point2D(float(x), float(y))
 
+    def sample_spread(self, n: int, seed: int, away_from: list[tuple[float, float]] = ()) -> list[Point2D]:
+        """`n` points of free floor spread evenly over it: farthest-point sampling of the free cells
+        at least MIN_START_TARGET_M from `away_from`, from a first cell drawn with `seed`. Each next
+        point is the free cell farthest from those chosen, so corners and wall edges are covered
+        as well as the middle (random draws leave the corners out of most 40-target sets)."""
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        cells = self._spawn_cells
+        ok = np.ones(len(cells), dtype=bool)
+        for ax, ay in away_from:
+            ok &= np.hypot(cells[:, 0] - ax, cells[:, 1] - ay) >= MIN_START_TARGET_M
+        pool = cells[ok] if ok.any() else cells
+        rng = np.random.default_rng(seed)
+        i = int(rng.integers(len(pool)))
+        out = [pool[i]]
+        gap = np.hypot(pool[:, 0] - pool[i, 0], pool[:, 1] - pool[i, 1])
+        while len(out) < n:
+            i = int(np.argmax(gap))
+            out.append(pool[i])
+            gap = np.minimum(gap, np.hypot(pool[:, 0] - pool[i, 0], pool[:, 1] - pool[i, 1]))
+        return [Point2D(float(x), float(y)) for x, y in out]
+
     def _initial_ap(self, start: Pose2D) -> int:
         if self.config.initial_ap == "best":
             return boot_ap_index(self.radio.mean_snr_db(start.x_m, start.y_m))

@@ -22,7 +22,7 @@ from edge.learner import LearnerConfig, fine_tune, load_learner, make_learner
 from edge.policy import Policy
 from edge.training import evaluate
 from scenarios import cmd_eval, cmd_train
-from twin.scenario import Pose2D, load_scenario
+from twin.scenario import Pose2D, load_scenario, with_robot_count
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--net-arch", "32,32", "--eval-trials", "1", "--batch-size", "32", "--learning-starts", "50"]
@@ -83,6 +83,50 @@ def test_td3_learns_from_scratch_on_a_small_floor_for_k_of_n_seeds(empty_s2) -> 
         if passed >= K_OF_N[0]:
             break  # K seeds passed: the rest cannot change the verdict
     assert passed >= K_OF_N[0], results
+
+
+def _covering_radius_m(core, points, start) -> float:
+    """The farthest any eligible free cell (not beside the start) lies from its nearest point."""
+    cells = np.asarray(core._spawn_cells, float)
+    cells = cells[np.hypot(cells[:, 0] - start.x_m, cells[:, 1] - start.y_m) >= 0.8]
+    pts = np.array([(p.x_m, p.y_m) for p in points])
+    return float(
+        np.hypot(cells[:, None, 0] - pts[None, :, 0], cells[:, None, 1] - pts[None, :, 1]).min(1).max()
+    )
+
+
+def test_selection_targets_cover_the_floor_better_than_random_draws() -> None:
+    from edge.env_config import MIN_START_TARGET_M
+    from edge.training import eval_targets, spread_targets
+
+    env = DarwinEnv(load_scenario("s2"))
+    core = env.core
+    start = core.scenario.robots[0].start
+    spread = [o["targets"]["r0"] for o in spread_targets(core, 40, seed=500)]
+    assert spread == [o["targets"]["r0"] for o in spread_targets(core, 40, seed=500)]  # reproducible
+    assert len({(p.x_m, p.y_m) for p in spread}) == 40
+    for p in spread:
+        assert np.hypot(p.x_m - start.x_m, p.y_m - start.y_m) >= MIN_START_TARGET_M
+        assert core.scenario.map.contains(p.x_m, p.y_m, 0.3)
+    # Farthest-point sampling leaves no part of the floor far from a target: every eligible free
+    # cell is within 0.4 m of one (0.36 m measured), where 40 random draws leave gaps of 0.51 to
+    # 1.35 m over seeds 0-29 (0.58-0.71 m at the three seeds here), mostly in the corners.
+    random_m = [
+        _covering_radius_m(core, [o["targets"]["r0"] for o in eval_targets(core, 40, seed)], start)
+        for seed in (500, 1000, 7)
+    ]
+    assert _covering_radius_m(core, spread, start) < 0.4 < 0.5 < min(random_m), random_m
+    with pytest.raises(ValueError, match="n must be >= 1"):
+        core.sample_spread(0, seed=1)
+
+
+def test_selection_targets_differ_per_robot_within_a_trial() -> None:
+    from edge.training import spread_targets
+
+    core = DarwinParallelEnv(with_robot_count(load_scenario("s2"), 3))
+    for o in spread_targets(core, 9, seed=3):
+        assert set(o["targets"]) == {"r0", "r1", "r2"}
+        assert len({(t.x_m, t.y_m) for t in o["targets"].values()}) == 3
 
 
 def test_parallel_robots_train_as_one_vec_env() -> None:
