@@ -2,7 +2,9 @@
 
     darwin eval --scenario s2 --policy scenarios/policies/s2_best.pt --trials 20 --json out.json
 
-Each trial starts from the scenario's start pose with a target spread over the free floor (seeded).
+Each trial starts from the scenario's start pose with a target on the free floor: drawn at random
+(seeded, the default), or with `--targets spread` spread evenly over the floor as training's
+selection trials are (corners and wall edges included, a stricter test).
 Prints a short table and writes JSON: success rate, collisions, average steps, average reward,
 share of time on each AP, outage ratio, handovers per trial.
 """
@@ -26,6 +28,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=5)
     p.add_argument("--seed", type=int, default=1000, help="seed of the evaluation targets")
     add_env_args(p, strategy_default="the policy's")
+    p.add_argument(
+        "--targets",
+        default="random",
+        help="random (default: drawn with --seed) | spread (evenly over the floor, corners and wall "
+        "edges included: what darwin train selects its best actor on)",
+    )
     p.add_argument("--fixed-target", action="store_true", help="use the scenario's own target every trial")
     p.add_argument("--json", default=None, help="write the result here")
     p.add_argument(
@@ -71,11 +79,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     check_range("--omega", args.omega, 0.0, 100.0)
     check_range("--kappa", args.kappa, 0.0, 100.0)
     check_range("--outage-db", args.outage_db, -50.0, 100.0)
+    from edge.learner import TARGET_SETS
+
+    if args.targets not in TARGET_SETS:
+        raise ArgError(f"--targets {args.targets!r} is not one of {', '.join(TARGET_SETS)}")
+    if args.fixed_target and args.targets != "random":
+        raise ArgError("--fixed-target and --targets spread both name the targets: give one")
     from twin.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     from edge.policy import Policy
-    from edge.training import evaluate, make_env, set_torch_threads
+    from edge.training import evaluate, make_env, set_torch_threads, spread_targets
 
     set_torch_threads(1)
     policy = Policy.load(args.policy)
@@ -98,12 +112,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     opts = None
     if args.fixed_target:
         opts = [{"random_starts": False, "random_targets": False}] * args.trials
+    elif args.targets == "spread":
+        opts = spread_targets(env.core, args.trials, args.seed)
     res = evaluate(policy, env, args.trials, seed=args.seed, options_list=opts)
     res["config"] = {
         "scenario": scenario.name,
         "policy": str(args.policy),
         "trials": args.trials,
         "seed": args.seed,
+        "targets": "fixed" if args.fixed_target else args.targets,
         "strategy": env.core.strategy,
         "omega": env.core.omega,
         "kappa": env.core.kappa,

@@ -20,7 +20,7 @@ from edge.ddpg import CheckpointError
 from edge.env import DarwinEnv, DarwinParallelEnv, EnvConfig
 from edge.learner import LearnerConfig, fine_tune, load_learner, make_learner
 from edge.policy import Policy
-from edge.training import evaluate
+from edge.training import evaluate, make_env
 from scenarios import cmd_eval, cmd_train
 from twin.scenario import Pose2D, load_scenario, with_robot_count
 
@@ -333,6 +333,46 @@ def test_cuda_without_a_gpu_is_one_line_exit_2(capsys: pytest.CaptureFixture[str
 def test_eval_refuses_a_missing_policy(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cmd_eval.main(["--scenario", "s2", "--policy", str(tmp_path / "none.pt")]) == 2
     assert "no such checkpoint" in capsys.readouterr().err
+
+
+def test_eval_on_spread_targets_scores_selection_trials(tmp_path: Path) -> None:
+    from edge.training import spread_targets
+
+    policy = ROOT / "scenarios" / "policies" / "s2.pt"
+    out = tmp_path / "e.json"
+    argv = ["--scenario", "s2", "--policy", str(policy), "--trials", "3", "--seed", "500"]
+    assert cmd_eval.main([*argv, "--targets", "spread", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["config"]["targets"] == "spread"
+    # the same trials, built here, give the same steps: the CLI ran spread_targets' trials
+    pol = Policy.load(policy)
+    m = pol.meta
+    env = make_env(
+        load_scenario("s2"),
+        strategy=pol.strategy,
+        omega=m.get("omega"),
+        kappa=m.get("kappa"),
+        outage_db=m.get("outage_db"),
+        initial_ap=res["config"]["initial_ap"],
+        assoc_control=res["config"]["assoc_control"],
+        ap_rule=pol.ap_rule,
+    )
+    again = evaluate(pol, env, 3, seed=500, options_list=spread_targets(env.core, 3, 500))
+    assert [t["steps"] for t in res["trials"]] == [t["steps"] for t in again["trials"]]
+
+
+@pytest.mark.parametrize(
+    ("extra", "cause"),
+    [
+        (["--targets", "grid"], "--targets 'grid' is not one of random, spread"),
+        (["--targets", "spread", "--fixed-target"], "--fixed-target and --targets spread"),
+    ],
+)
+def test_eval_refuses_bad_targets(extra: list[str], cause: str, capsys: pytest.CaptureFixture[str]) -> None:
+    policy = str(ROOT / "scenarios" / "policies" / "s2.pt")
+    assert cmd_eval.main(["--scenario", "s2", "--policy", policy, *extra]) == 2
+    err = capsys.readouterr().err
+    assert cause in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_planner_goes_around_a_shelf_and_pursuit_follows_it() -> None:
