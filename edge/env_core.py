@@ -162,7 +162,7 @@ class DarwinParallelEnv:
         x, y = self._spawn_cells[rng.integers(len(self._spawn_cells))]
         return Point2D(float(x), float(y))
 
-    def sample_spread(self, n: int, seed: int, away_from: list[tuple[float, float]] = ()) -> list[Point2D]:
+    def sample_cover(self, n: int, seed: int, away_from: list[tuple[float, float]] = ()) -> list[Point2D]:
         """`n` points of free floor spread evenly over it: farthest-point sampling of the free cells
         at least MIN_START_TARGET_M from `away_from`, from a first cell drawn with `seed`. Each next
         point is the free cell farthest from those chosen, so corners and wall edges are covered

@@ -7,7 +7,7 @@ file the edge serves.
     lr = make_learner(lambda: DarwinEnv(scenario), cfg)      # env, env factory, or DarwinParallelEnv
     lr.learn(40_000, eval_every=2_500, checkpoint="runs/s2.ckpt", policy_out="runs/s2.pt")
     lr.evaluate(trials=20, seed=1000)                        # the `darwin eval` summary (dict)
-    lr.evaluate(trials=40, seed=500, targets="spread")       # what selection scores
+    lr.evaluate(trials=40, seed=500, targets="cover")       # what selection scores
     policy = lr.export_policy(meta)                          # edge.policy.Policy (the serving actor)
     lr.write_policy("runs/s2.pt", meta)                      # what `darwin up` / the edge load
     lr.save("runs/s2.ckpt"); lr = load_learner("runs/s2.ckpt", env_factory)   # atomic; resumable
@@ -20,9 +20,9 @@ file the edge serves.
   reward_scale, device auto | cpu | cuda, seed. `LearnerConfig.paper_ddpg()` is Sec. 5.2's DDPG:
   3 x 500 ReLU, Adam 1e-4.
 - `Learner.learn(steps, ...)` runs `steps` more env steps (robot-steps), evaluates every
-  `eval_every` steps on held-out trials (seed `eval_seed`, the scenario's starts, targets spread
-  evenly over the floor by `edge.training.spread_targets`, corners and wall edges included), keeps the best actor by (success, -collisions, -mean steps), saves the
-  resumable checkpoint atomically after each evaluation and writes the best actor to `policy_out`.
+  `eval_every` steps on held-out trials (seed `eval_seed`, the scenario's starts, targets that
+  cover the floor evenly: `edge.training.cover_targets`, corners and wall edges included), keeps
+  the best actor by (success, -collisions, -mean steps), saves the resumable checkpoint atomically after each evaluation and writes the best actor to `policy_out`.
   `stop_event` (threading.Event) ends it between steps; `progress=True` shows a tqdm bar from the
   resumed position; `on_eval(row)` sees each evaluation.
 - The served policy is always `edge.policy.Policy` (format darwin-ddpg/1: the actor as
@@ -73,8 +73,8 @@ from edge.policy import Policy
 
 ALGOS = ("ddpg", "td3", "sac")
 NOISE_KINDS = ("normal", "ou")
-# Learner.evaluate's target sets: eval_targets (darwin eval) | spread_targets (selection)
-TARGET_SETS = ("random", "spread")
+# Learner.evaluate's target sets: eval_targets (darwin eval) | cover_targets (selection)
+TARGET_SETS = ("random", "cover")
 LEARNER_FORMAT = "darwin-learner/1"
 
 
@@ -279,11 +279,11 @@ class Learner:
     ) -> dict[str, Any]:
         """`edge.training.evaluate` of the serving policy (deterministic) on `trials` trials from
         the scenario's starts to targets over the floor (seed `seed`; `darwin eval` uses 1000):
-        `targets` "random" draws them as `darwin eval` does (`eval_targets`), "spread" spreads
-        them evenly (`spread_targets`, what selection uses). Runs on a separate env (built by the
+        `targets` "random" draws them as `darwin eval` does (`eval_targets`), "cover" spreads
+        them evenly over it (`cover_targets`, what selection uses). Runs on a separate env (built by the
         factory) so that training's trial goes on; `max_steps` caps each trial (default: the
         env's). Returns {"summary", "trials"}."""
-        from edge.training import eval_targets, evaluate, spread_targets
+        from edge.training import cover_targets, eval_targets, evaluate
 
         if targets not in TARGET_SETS:
             raise ValueError(f"targets must be one of {', '.join(TARGET_SETS)}, got {targets!r}")
@@ -294,7 +294,7 @@ class Learner:
         if max_steps is not None:
             core.max_steps = int(max_steps)
         try:
-            make = spread_targets if targets == "spread" else eval_targets
+            make = cover_targets if targets == "cover" else eval_targets
             opts = make(core, trials, seed)
             return evaluate(self.export_policy(best=best), ev, trials, seed=seed, options_list=opts)
         finally:
@@ -352,7 +352,7 @@ class Learner:
 
         def do_eval() -> bool:
             me.state.wall_s = wall0 + time.perf_counter() - t0
-            res = me.evaluate(eval_trials, eval_seed, max_steps=eval_max_steps, targets="spread")["summary"]
+            res = me.evaluate(eval_trials, eval_seed, max_steps=eval_max_steps, targets="cover")["summary"]
             row = {
                 "env_steps": me.env_steps,
                 "updates": me.updates,

@@ -2,7 +2,7 @@
 
 Training is `edge.learner` (stable-baselines3). Here: `run_trial` (one trial of every robot under
 an action function; one shared actor acts for each robot), `evaluate` / `eval_targets` /
-`spread_targets` / `summarise` (what `darwin eval` prints) and `make_env`. The A* planner is `edge.planner`.
+`cover_targets` / `summarise` (what `darwin eval` prints) and `make_env`. The A* planner is `edge.planner`.
 """
 
 from __future__ import annotations
@@ -125,15 +125,15 @@ def eval_targets(core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dict
     return out
 
 
-def spread_targets(core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dict[str, Any]]:
+def cover_targets(core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dict[str, Any]]:
     """Selection trials: each robot from its scenario start to one of `n_trials` targets spread
-    evenly over the free floor (`sample_spread`, farthest-point sampling; robot j of K takes the
+    evenly over the free floor (`sample_cover`, farthest-point sampling; robot j of K takes the
     list shifted by j x n / K). Training selects its best actor on these: a policy that parks
     beside a wall or in a corner fails here, where a random 40-target set often has no such target
-    (docs/notes/2026-12-22-spread-selection.md)."""
+    (docs/notes/2026-12-22-cover-selection.md)."""
     starts = {r.id: r.start for r in core.scenario.robots if r.id in core.possible_agents}
     away = [(st.x_m, st.y_m) for st in starts.values()]
-    points = core.sample_spread(n_trials, seed, away)
+    points = core.sample_cover(n_trials, seed, away)
     out = []
     for k in range(n_trials):
         targets = {rid: points[(k + j * n_trials // len(starts)) % n_trials] for j, rid in enumerate(starts)}

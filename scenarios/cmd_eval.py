@@ -3,7 +3,7 @@
     darwin eval --scenario s2 --policy scenarios/policies/s2_best.pt --trials 20 --json out.json
 
 Each trial starts from the scenario's start pose with a target on the free floor: drawn at random
-(seeded, the default), or with `--targets spread` spread evenly over the floor as training's
+(seeded, the default), or with `--targets cover` spread evenly over the floor as training's
 selection trials are (corners and wall edges included, a stricter test).
 Prints a short table and writes JSON: success rate, collisions, average steps, average reward,
 share of time on each AP, outage ratio, handovers per trial.
@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--targets",
         default="random",
-        help="random (default: drawn with --seed) | spread (evenly over the floor, corners and wall "
+        help="random (default: drawn with --seed) | cover (spread evenly over the floor, corners and wall "
         "edges included: what darwin train selects its best actor on)",
     )
     p.add_argument("--fixed-target", action="store_true", help="use the scenario's own target every trial")
@@ -84,12 +84,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.targets not in TARGET_SETS:
         raise ArgError(f"--targets {args.targets!r} is not one of {', '.join(TARGET_SETS)}")
     if args.fixed_target and args.targets != "random":
-        raise ArgError("--fixed-target and --targets spread both name the targets: give one")
+        raise ArgError("--fixed-target and --targets cover both name the targets: give one")
     from twin.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     from edge.policy import Policy
-    from edge.training import evaluate, make_env, set_torch_threads, spread_targets
+    from edge.training import cover_targets, evaluate, make_env, set_torch_threads
 
     set_torch_threads(1)
     policy = Policy.load(args.policy)
@@ -112,8 +112,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     opts = None
     if args.fixed_target:
         opts = [{"random_starts": False, "random_targets": False}] * args.trials
-    elif args.targets == "spread":
-        opts = spread_targets(env.core, args.trials, args.seed)
+    elif args.targets == "cover":
+        opts = cover_targets(env.core, args.trials, args.seed)
     res = evaluate(policy, env, args.trials, seed=args.seed, options_list=opts)
     res["config"] = {
         "scenario": scenario.name,

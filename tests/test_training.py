@@ -97,13 +97,13 @@ def _covering_radius_m(core, points, start) -> float:
 
 def test_selection_targets_cover_the_floor_better_than_random_draws() -> None:
     from edge.env_config import MIN_START_TARGET_M
-    from edge.training import eval_targets, spread_targets
+    from edge.training import cover_targets, eval_targets
 
     env = DarwinEnv(load_scenario("s2"))
     core = env.core
     start = core.scenario.robots[0].start
-    spread = [o["targets"]["r0"] for o in spread_targets(core, 40, seed=500)]
-    assert spread == [o["targets"]["r0"] for o in spread_targets(core, 40, seed=500)]  # reproducible
+    spread = [o["targets"]["r0"] for o in cover_targets(core, 40, seed=500)]
+    assert spread == [o["targets"]["r0"] for o in cover_targets(core, 40, seed=500)]  # reproducible
     assert len({(p.x_m, p.y_m) for p in spread}) == 40
     for p in spread:
         assert np.hypot(p.x_m - start.x_m, p.y_m - start.y_m) >= MIN_START_TARGET_M
@@ -117,14 +117,14 @@ def test_selection_targets_cover_the_floor_better_than_random_draws() -> None:
     ]
     assert _covering_radius_m(core, spread, start) < 0.4 < 0.5 < min(random_m), random_m
     with pytest.raises(ValueError, match="n must be >= 1"):
-        core.sample_spread(0, seed=1)
+        core.sample_cover(0, seed=1)
 
 
 def test_selection_targets_differ_per_robot_within_a_trial() -> None:
-    from edge.training import spread_targets
+    from edge.training import cover_targets
 
     core = DarwinParallelEnv(with_robot_count(load_scenario("s2"), 3))
-    for o in spread_targets(core, 9, seed=3):
+    for o in cover_targets(core, 9, seed=3):
         assert set(o["targets"]) == {"r0", "r1", "r2"}
         assert len({(t.x_m, t.y_m) for t in o["targets"].values()}) == 3
 
@@ -335,16 +335,16 @@ def test_eval_refuses_a_missing_policy(tmp_path: Path, capsys: pytest.CaptureFix
     assert "no such checkpoint" in capsys.readouterr().err
 
 
-def test_eval_on_spread_targets_scores_selection_trials(tmp_path: Path) -> None:
-    from edge.training import spread_targets
+def test_eval_on_cover_targets_scores_selection_trials(tmp_path: Path) -> None:
+    from edge.training import cover_targets
 
     policy = ROOT / "scenarios" / "policies" / "s2.pt"
     out = tmp_path / "e.json"
     argv = ["--scenario", "s2", "--policy", str(policy), "--trials", "3", "--seed", "500"]
-    assert cmd_eval.main([*argv, "--targets", "spread", "--json", str(out)]) == 0
+    assert cmd_eval.main([*argv, "--targets", "cover", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert res["config"]["targets"] == "spread"
-    # the same trials, built here, give the same steps: the CLI ran spread_targets' trials
+    assert res["config"]["targets"] == "cover"
+    # the same trials, built here, give the same steps: the CLI ran cover_targets' trials
     pol = Policy.load(policy)
     m = pol.meta
     env = make_env(
@@ -357,15 +357,15 @@ def test_eval_on_spread_targets_scores_selection_trials(tmp_path: Path) -> None:
         assoc_control=res["config"]["assoc_control"],
         ap_rule=pol.ap_rule,
     )
-    again = evaluate(pol, env, 3, seed=500, options_list=spread_targets(env.core, 3, 500))
+    again = evaluate(pol, env, 3, seed=500, options_list=cover_targets(env.core, 3, 500))
     assert [t["steps"] for t in res["trials"]] == [t["steps"] for t in again["trials"]]
 
 
 @pytest.mark.parametrize(
     ("extra", "cause"),
     [
-        (["--targets", "grid"], "--targets 'grid' is not one of random, spread"),
-        (["--targets", "spread", "--fixed-target"], "--fixed-target and --targets spread"),
+        (["--targets", "grid"], "--targets 'grid' is not one of random, cover"),
+        (["--targets", "cover", "--fixed-target"], "--fixed-target and --targets cover"),
     ],
 )
 def test_eval_refuses_bad_targets(extra: list[str], cause: str, capsys: pytest.CaptureFixture[str]) -> None:

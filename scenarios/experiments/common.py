@@ -207,7 +207,7 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "eval_every": budget.eval_every,
         "eval_trials": budget.eval_trials,
         "select_trials": SELECT_TRIALS,
-        "select_targets": "spread",  # edge.training.spread_targets (version 3; 2 drew them at random)
+        "select_targets": "cover",  # edge.training.cover_targets (version 3; 2 drew them at random)
         "patience": PATIENCE,
         "noise": learner.noise,
         "noise_kind": learner.noise_kind,
