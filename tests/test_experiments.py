@@ -116,6 +116,24 @@ def test_fig11_reports_each_claim_against_the_paper():
     assert "best_kappa2 vs best (paper +11%): training trials does NOT reproduce" in text
 
 
+def test_fig11_checks_the_learned_ap_target_per_seed():
+    def run(seed: int, outage: float, steps: float) -> dict:
+        ev = {"outage_ratio": outage, "avg_steps": steps, "handovers_per_trial": 2.0, "success_rate": 1.0}
+        return {"key": {"seed": seed}, "eval": ev}
+
+    results = {
+        "best": {"stats": stats(avg_steps=100.0), "runs": [run(0, 0.10, 100.0), run(1, 0.10, 100.0)]},
+        # seed 0 meets both (outage equal, steps 1.1 x); seed 1 has less outage but 1.2 x the steps
+        "learned": {"stats": stats(avg_steps=115.0), "runs": [run(0, 0.10, 110.0), run(1, 0.05, 120.0)]},
+    }
+    text, _ = fig11.report(results, SimpleNamespace(algo="td3", steps=1, seeds=(0, 1), eval_trials=1))
+    lvb = fig11.learned_vs_best(results)
+    assert (lvb["meets"], lvb["of"]) == (1, 2)
+    assert [(e["outage_ok"], e["steps_ok"]) for e in lvb["seeds"]] == [(True, True), (True, False)]
+    assert "met on 1 of 2 seeds" in text and "steps 120.0 vs 100.0 (miss)" in text
+    assert fig11.learned_vs_best({"best": results["best"]}) is None
+
+
 def test_table6_outage_claim_needs_growth_with_lambda():
     b = SimpleNamespace(algo="td3", steps=1, seeds=(0,))
     grows = {

@@ -37,6 +37,38 @@ CONFIGS = {
 }
 # (config, reference, paper's relative change in steps of config vs reference, %)
 PAPER_RELATIVE = [("best", "closest", -43.0), ("best_omega2", "best", 12.0), ("best_kappa2", "best", 11.0)]
+# The learned AP choice's target (Sec. 4.3: the joint choice should cost no outage and few steps):
+# outage ratio <= best-SNR's and mean steps <= this factor x best-SNR's, on the same eval trials.
+LEARNED_STEPS_FACTOR = 1.1
+
+
+def learned_vs_best(results: dict[str, Any]) -> dict[str, Any] | None:
+    """Per seed, whether the learned AP choice meets its target against best-SNR on the eval
+    trials (both trained with that seed); None unless both bars ran."""
+    if "learned" not in results or "best" not in results:
+        return None
+    best = {r["key"]["seed"]: r["eval"] for r in results["best"].get("runs", [])}
+    seeds = []
+    for r in results["learned"].get("runs", []):
+        seed, le = r["key"]["seed"], r["eval"]
+        be = best.get(seed)
+        if be is None:
+            continue
+        outage_ok = le["outage_ratio"] <= be["outage_ratio"]
+        steps_ok = le["avg_steps"] <= LEARNED_STEPS_FACTOR * be["avg_steps"]
+        seeds.append(
+            {
+                "seed": seed,
+                "outage": [le["outage_ratio"], be["outage_ratio"]],
+                "steps": [le["avg_steps"], be["avg_steps"]],
+                "handovers": [le.get("handovers_per_trial"), be.get("handovers_per_trial")],
+                "success": [le["success_rate"], be["success_rate"]],
+                "outage_ok": outage_ok,
+                "steps_ok": steps_ok,
+                "meets": outage_ok and steps_ok,
+            }
+        )
+    return {"seeds": seeds, "meets": sum(s["meets"] for s in seeds), "of": len(seeds)}
 
 
 def main(argv: list[str]) -> int:
@@ -62,6 +94,7 @@ def main(argv: list[str]) -> int:
             "assoc_control": args.assoc_control,
             "results": results,
             "relative": rel,
+            "learned_vs_best": learned_vs_best(results),
         },
     )
     if args.plot:
@@ -120,6 +153,19 @@ def report(results: dict[str, Any], budget: Any, scenario: str = "S2") -> tuple[
             f"evaluation, spread targets {verdict(entry['eval_pct'], paper)}; evaluation, the paper's run "
             f"{verdict(entry['eval_paper_run_pct'], paper)}"
         )
+    lvb = learned_vs_best(results)
+    if lvb is not None:
+        lines.append(
+            f"learned AP vs best (target: outage <= best's, steps <= {LEARNED_STEPS_FACTOR} x best's): "
+            f"met on {lvb['meets']} of {lvb['of']} seeds"
+        )
+        for e in lvb["seeds"]:
+            lines.append(
+                f"  seed {e['seed']}: outage {e['outage'][0]:.3f} vs {e['outage'][1]:.3f} "
+                f"({'ok' if e['outage_ok'] else 'miss'}), steps {e['steps'][0]:.1f} vs {e['steps'][1]:.1f} "
+                f"({'ok' if e['steps_ok'] else 'miss'}), handovers {e['handovers'][0]:.2f} vs "
+                f"{e['handovers'][1]:.2f}, success {e['success'][0]:.2f} vs {e['success'][1]:.2f}"
+            )
     lines.append(REASONS)
     return "\n".join(lines), rel
 
