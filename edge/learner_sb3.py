@@ -224,8 +224,14 @@ def _target_actor_linears(model: Any, algo: str) -> list[torch.nn.Linear]:
 
 
 def actor_from_model(model: Any, algo: str, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> Actor:
-    """The model's deterministic actor as the edge's `edge.ddpg.Actor` (fp32, CPU)."""
-    actor = Actor(obs_dim, act_dim, hidden)
+    """The model's deterministic actor as the edge's `edge.ddpg.Actor` (fp32, CPU).
+
+    The copy is built under a forked RNG: a new Linear layer draws its initial weights from
+    torch's global generator, which TD3's target smoothing and SAC's sampling also draw from. So
+    without the fork, each evaluation, and each new best actor kept, would shift the training that
+    follows, and the same seed would train differently under another selection set or cadence."""
+    with torch.random.fork_rng(devices=[]):
+        actor = Actor(obs_dim, act_dim, hidden)
     dst = [m for m in actor.net if isinstance(m, torch.nn.Linear)]
     src = _actor_linears(model, algo)
     if len(src) != len(dst):

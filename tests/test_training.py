@@ -129,6 +129,19 @@ def test_selection_targets_differ_per_robot_within_a_trial() -> None:
         assert len({(t.x_m, t.y_m) for t in o["targets"].values()}) == 3
 
 
+def test_evaluations_do_not_change_what_a_seed_trains(empty_s2) -> None:
+    # Selection evaluates and copies actors between updates; none of that may draw from the RNG
+    # training draws from, or the same seed trains differently under another selection set.
+    cfg = LearnerConfig(net_arch=(16, 16), batch_size=16, learning_starts=50, train_max_steps=40, seed=3)
+    plain = make_learner(empty_s2, cfg)  # seeds torch's and numpy's global generators
+    plain.learn(300, eval_every=0)
+    judged = make_learner(empty_s2, cfg)  # seeds them again: both learners start from one state
+    judged.learn(300, eval_every=100, eval_trials=2, eval_max_steps=20)
+    assert len(judged.state.evals) == 3 and judged.state.best_actor is not None
+    a, b = plain.export_policy().actor.state_dict(), judged.export_policy().actor.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_parallel_robots_train_as_one_vec_env() -> None:
     core = DarwinParallelEnv(load_scenario("s2"), robot_ids=["r0", "r1", "r2"])
     learner = make_learner(
