@@ -22,7 +22,8 @@ file the edge serves.
 - `Learner.learn(steps, ...)` runs `steps` more env steps (robot-steps), evaluates every
   `eval_every` steps on held-out trials (seed `eval_seed`, the scenario's starts, targets that
   cover the floor evenly: `edge.training.cover_targets`, corners and wall edges included), keeps
-  the best actor by (success, -collisions, -mean steps), saves the resumable checkpoint atomically after each evaluation and writes the best actor to `policy_out`.
+  the best actor by (success, -collisions, -mean steps), saves the resumable checkpoint
+  atomically after each evaluation and writes the best actor to `policy_out`.
   `stop_event` (threading.Event) ends it between steps; `progress=True` shows a tqdm bar from the
   resumed position; `on_eval(row)` sees each evaluation.
 - The served policy is always `edge.policy.Policy` (format darwin-ddpg/1: the actor as
@@ -73,8 +74,6 @@ from edge.policy import Policy
 
 ALGOS = ("ddpg", "td3", "sac")
 NOISE_KINDS = ("normal", "ou")
-# Learner.evaluate's target sets: eval_targets (darwin eval) | cover_targets (selection)
-TARGET_SETS = ("random", "cover")
 LEARNER_FORMAT = "darwin-learner/1"
 
 
@@ -280,13 +279,10 @@ class Learner:
         """`edge.training.evaluate` of the serving policy (deterministic) on `trials` trials from
         the scenario's starts to targets over the floor (seed `seed`; `darwin eval` uses 1000):
         `targets` "random" draws them as `darwin eval` does (`eval_targets`), "cover" spreads
-        them evenly over it (`cover_targets`, what selection uses). Runs on a separate env (built by the
-        factory) so that training's trial goes on; `max_steps` caps each trial (default: the
-        env's). Returns {"summary", "trials"}."""
-        from edge.training import cover_targets, eval_targets, evaluate
-
-        if targets not in TARGET_SETS:
-            raise ValueError(f"targets must be one of {', '.join(TARGET_SETS)}, got {targets!r}")
+        them evenly over it (`cover_targets`, what selection uses). Runs on a separate env (built
+        by the factory) so that training's trial goes on; `max_steps` caps each trial (default:
+        the env's). Returns {"summary", "trials"}."""
+        from edge.training import evaluate, target_trials
 
         ev = env or self._evaluation_env()
         core = _core(ev)
@@ -294,8 +290,7 @@ class Learner:
         if max_steps is not None:
             core.max_steps = int(max_steps)
         try:
-            make = cover_targets if targets == "cover" else eval_targets
-            opts = make(core, trials, seed)
+            opts = target_trials(targets, core, trials, seed)
             return evaluate(self.export_policy(best=best), ev, trials, seed=seed, options_list=opts)
         finally:
             core.max_steps = old

@@ -141,6 +141,17 @@ def cover_targets(core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dic
     return out
 
 
+# The evaluation target sets by name: `darwin eval --targets`, `Learner.evaluate(targets=...)`
+TARGET_SETS = {"random": eval_targets, "cover": cover_targets}
+
+
+def target_trials(kind: str, core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dict[str, Any]]:
+    """The trials of target set `kind` ("random": `eval_targets`, "cover": `cover_targets`)."""
+    if kind not in TARGET_SETS:
+        raise ValueError(f"targets must be one of {', '.join(TARGET_SETS)}, got {kind!r}")
+    return TARGET_SETS[kind](core, n_trials, seed)
+
+
 def evaluate(
     policy: Policy | ActFn,
     env: DarwinEnv | DarwinParallelEnv,

@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     check_range("--omega", args.omega, 0.0, 100.0)
     check_range("--kappa", args.kappa, 0.0, 100.0)
     check_range("--outage-db", args.outage_db, -50.0, 100.0)
-    from edge.learner import TARGET_SETS
+    from edge.training import TARGET_SETS
 
     if args.targets not in TARGET_SETS:
         raise ArgError(f"--targets {args.targets!r} is not one of {', '.join(TARGET_SETS)}")
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     scenario = load_scenario(args.scenario)
     from edge.policy import Policy
-    from edge.training import cover_targets, evaluate, make_env, set_torch_threads
+    from edge.training import evaluate, make_env, set_torch_threads, target_trials
 
     set_torch_threads(1)
     policy = Policy.load(args.policy)
@@ -112,8 +112,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     opts = None
     if args.fixed_target:
         opts = [{"random_starts": False, "random_targets": False}] * args.trials
-    elif args.targets == "cover":
-        opts = cover_targets(env.core, args.trials, args.seed)
+    elif args.targets != "random":
+        opts = target_trials(args.targets, env.core, args.trials, args.seed)
     res = evaluate(policy, env, args.trials, seed=args.seed, options_list=opts)
     res["config"] = {
         "scenario": scenario.name,
