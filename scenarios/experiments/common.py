@@ -55,10 +55,10 @@ DEFAULT_SEEDS = (0, 1, 2)
 # trials; it stops PATIENCE evaluations after the first 100 % with no collision, and the best actor
 # is kept. 40 selection trials, not 10 or 20: a policy of true success 0.85 passes 40/40 with
 # probability 0.15 %, 20/20 with 3.9 %, 10/10 with 20 % (docs/notes/2026-12-22-noise-sweep.md). The budget
-# is half of darwin train's 40,000, so that a 3-seed fig11 (15 runs) fits about an hour on two
-# cores; the OU seed sweep reached its first >= 95 % by 20,000 in 11 of 12 runs
-# (docs/notes/2026-12-22-ou-noise.md).
-DEFAULT_STEPS = 20_000
+# is darwin train's 40,000: at 20,000 the learned AP choice read 0.87 success on S2 and 1.00 at
+# 40,000 (docs/notes/2026-12-22-cover-selection.md), and a configuration that reaches 100 % early
+# stops there, so the larger cap costs only the configurations that need it.
+DEFAULT_STEPS = 40_000
 EVAL_EVERY = 2_500
 SELECT_TRIALS = 40  # held-out trials of each selection evaluation during training
 PATIENCE = 1  # evaluations after the first 100 % best before training stops
@@ -207,12 +207,14 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "eval_every": budget.eval_every,
         "eval_trials": budget.eval_trials,
         "select_trials": SELECT_TRIALS,
-        "select_targets": "cover",  # edge.training.cover_targets (version 3; 2 drew them at random)
+        "select_targets": "cover",  # edge.training.cover_targets (version 2 drew them at random)
         "patience": PATIENCE,
         "noise": learner.noise,
         "noise_kind": learner.noise_kind,
         "seed": int(seed),
-        "version": 3,
+        # 4: actor copies stopped drawing from training's RNG (3944eb4), so a seed trains another
+        # trajectory than under 3; 3: cover selection targets; 2: random ones
+        "version": 4,
     }
 
 
