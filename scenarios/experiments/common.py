@@ -55,10 +55,12 @@ DEFAULT_SEEDS = (0, 1, 2)
 # trials; it stops PATIENCE evaluations after the first 100 % with no collision, and the best actor
 # is kept. 40 selection trials, not 10 or 20: a policy of true success 0.85 passes 40/40 with
 # probability 0.15 %, 20/20 with 3.9 %, 10/10 with 20 % (docs/notes/2026-12-22-noise-sweep.md). The budget
-# is darwin train's 40,000: at 20,000 the learned AP choice read 0.87 success on S2 and 1.00 at
-# 40,000 (docs/notes/2026-12-22-cover-selection.md), and a configuration that reaches 100 % early
-# stops there, so the larger cap costs only the configurations that need it.
-DEFAULT_STEPS = 40_000
+# is 60,000, above darwin train's 40,000: the joint action (M AP outputs besides lv, av) learns
+# slower, and with cover selection 2 of 6 learned-AP runs on S2 and S4 had not reached 95 % at 40,000
+# (docs/notes/2026-12-22-cover-selection.md), so their comparison with best-SNR measured an unfinished
+# policy. A configuration that reaches 100 % early stops there, so the cap costs only the
+# configurations that need it.
+DEFAULT_STEPS = 60_000
 EVAL_EVERY = 2_500
 SELECT_TRIALS = 40  # held-out trials of each selection evaluation during training
 PATIENCE = 1  # evaluations after the first 100 % best before training stops
