@@ -363,15 +363,32 @@ def parse_with_config(
     return parser.parse_args(argv)
 
 
+def _given_dests(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
+    """The settings `argv` names, matched as argparse matches them: an exact option, `--opt=v`, or
+    a unique prefix (`--conn X` is `--connect X`, argparse's abbreviation), so the file's `connect`
+    is replaced, not appended to. An ambiguous prefix names nothing here; the real parse rejects it."""
+    options = {o: a.dest for a in parser._actions for o in a.option_strings}
+    given = set()
+    for tok in argv:
+        if tok == "--":
+            break
+        if not tok.startswith("-"):
+            continue
+        name = tok.split("=", 1)[0]
+        if name in options:
+            given.add(options[name])
+        elif tok.startswith("--") and parser.allow_abbrev:
+            matches = {d for o, d in options.items() if o.startswith("--") and o.startswith(name)}
+            if len(matches) == 1:
+                given |= matches
+    return given
+
+
 def _apply_config(
     parser: argparse.ArgumentParser, values: dict[str, Any], argv: list[str], where: str
 ) -> None:
     actions = {a.dest: a for a in parser._actions if a.option_strings and a.dest not in ("help", "config")}
-    given = {
-        a.dest
-        for a in actions.values()
-        if any(tok == o or tok.startswith(o + "=") for tok in argv for o in a.option_strings)
-    }
+    given = _given_dests(parser, argv)
     for group in parser._mutually_exclusive_groups:  # `--viewer` given: the file's `headless` goes too
         dests = {a.dest for a in group._group_actions}
         if dests & given:

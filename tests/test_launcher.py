@@ -189,6 +189,10 @@ def test_a_child_reads_its_section_and_its_own_flags_override_it(tmp_path):
     argv = ["--config", str(path), "--robot", "r0", "--rtf", "3", "--connect", "tcp/b:2"]
     args = runtime.parse_with_config(build_parser(), argv, "robot")
     assert args.rtf == 3.0 and args.connect == ["tcp/b:2"]  # replaced, not appended to
+    # argparse's abbreviations name the same settings: the file's list is replaced here too
+    argv = ["--config", str(path), "--robot", "r0", "--rt=4", "--conn", "tcp/c:3"]
+    args = runtime.parse_with_config(build_parser(), argv, "robot")
+    assert args.rtf == 4.0 and args.connect == ["tcp/c:3"]
 
 
 def test_every_child_reads_the_section_darwin_up_writes_for_it(tmp_path):
