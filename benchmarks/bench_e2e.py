@@ -189,6 +189,9 @@ def live_run(
         listen=endpoint,
         run_id=f"bench{os.getpid()}k{k}{'rt' if rtf else ''}",
         log_dir=tmp / f"logs_k{k}",
+        # not runs/<run-id>/: the benchmark leaves nothing in the checkout
+        run_config=tmp / f"k{k}.run.json",
+        credentials=tmp / f"k{k}.credentials.json",
         edge_args=("--no-retrain",),
         stop_when_done=False,
         grace_s=5.0,
@@ -291,7 +294,9 @@ def null_party_ticks_per_s(scenario: str, k: int, steps: int, tmp: Path) -> floa
     endpoint = f"tcp/127.0.0.1:{runtime.free_tcp_port()}"
     run_id = f"null{os.getpid()}k{k}"
     cfg = UpConfig(scenario=scenario, robots=k, steps=steps, sink=False, listen=endpoint, run_id=run_id,
-                   log_dir=tmp / f"null_logs_k{k}", stop_when_done=False)  # fmt: skip
+                   log_dir=tmp / f"null_logs_k{k}", run_config=tmp / f"null_k{k}.run.json",
+                   credentials=tmp / f"null_k{k}.credentials.json",
+                   stop_when_done=False)  # fmt: skip
     sc, path = resolve(cfg)
     specs = [s if s.role == "world" else ChildSpec(s.role, s.ident, (sys.executable, str(script), s.role, s.ident,
              run_id, endpoint)) for s in build_specs(cfg, sc, run_id)]  # fmt: skip

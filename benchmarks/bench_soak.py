@@ -255,6 +255,8 @@ def run_half(args, fuzz: bool, tmp: Path) -> dict:
         scenario=args.scenario, robots=args.robots, rtf=1.0, steps=steps, stop_when_done=False,
         policy=args.policy, run_id=run_id, listen=f"tcp/127.0.0.1:{runtime.free_tcp_port()}",
         summary=tmp / f"{run_id}.json", log_dir=tmp / f"{run_id}_logs", grace_s=5.0,
+        # not runs/<run-id>/: the benchmark leaves nothing in the checkout
+        run_config=tmp / f"{run_id}.run.json", credentials=tmp / f"{run_id}.credentials.json",
     )  # fmt: skip
     sc, _ = resolve(cfg)
     soak = Soak(args.minutes, fuzz, args.fuzz_rate)
