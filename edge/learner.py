@@ -101,6 +101,11 @@ class LearnerConfig:
     # a robot parked at a shelf turns for long enough to get free.
     noise_kind: str = "ou"
     ou_theta: float = 0.15
+    # The sigma of the M AP outputs (ddpg / td3) when it differs from `noise`; None: `noise`. The
+    # learned strategy's rule (edge.policy.HandoverRule) moves an AP's SNR by 10 dB per unit of
+    # output against a 2 dB hysteresis, so noise 0.1 on these outputs (OU std 0.19, 2.7 dB between
+    # two APs) triggers handovers the actor did not choose, each a 2-tick blind link
+    ap_noise: float | None = None
     gamma: float = 0.99
     tau: float = 0.005
     reward_scale: float = 1.0  # the critic learns Q of reward x scale (the env's reward is unchanged)
@@ -129,7 +134,7 @@ class LearnerConfig:
             ("tau", self.tau, 1e-6, 1.0),
             ("reward_scale", self.reward_scale, 1e-6, 1e6),
             ("seed", self.seed, 0, 2**32 - 1),
-        )
+        ) + ((("ap_noise", self.ap_noise, 0.0, 2.0),) if self.ap_noise is not None else ())
         for name, v, lo, hi in checks:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"{name} must be a finite number, got {v!r}")

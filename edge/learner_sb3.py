@@ -196,8 +196,11 @@ def _build_model(vec_env: Any, cfg: LearnerConfig, warm_with_actor: bool = False
         device=device,
         verbose=0,
     )
-    if cfg.algo in ("ddpg", "td3") and cfg.noise > 0:
-        mu, sigma = np.zeros(n_act), np.full(n_act, cfg.noise)
+    sigma = np.full(n_act, cfg.noise)
+    if cfg.ap_noise is not None:
+        sigma[2:] = cfg.ap_noise  # the action is [lv, av, ap_1 .. ap_M] (edge.policy)
+    if cfg.algo in ("ddpg", "td3") and sigma.max() > 0:
+        mu = np.zeros(n_act)
         # stable-baselines3 keeps one process per VecEnv entry (one per robot) and resets it when
         # that entry's trial ends; dt 1: theta and sigma are per control step
         kw["action_noise"] = (

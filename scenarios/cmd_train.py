@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--noise-kind", default=None, help="exploration process: ou (default, correlated) | normal (not sac)"
     )
+    p.add_argument(
+        "--ap-noise", type=float, default=None, help="exploration sigma of the AP outputs (default: --noise)"
+    )
     p.add_argument("--reward-scale", type=float, default=None, help="critic reward scale (1.0)")
     p.add_argument("--eval-every", type=int, default=2500, help="env steps between evaluations")
     p.add_argument("--eval-trials", type=int, default=40, help="held-out trials per evaluation")
@@ -112,6 +115,7 @@ def learner_config(args: argparse.Namespace) -> Any:
         ("train_max_steps", "train_max_steps"),
         ("noise", "noise"),
         ("noise_kind", "noise_kind"),
+        ("ap_noise", "ap_noise"),
         ("reward_scale", "reward_scale"),
     ):
         v = getattr(args, flag)

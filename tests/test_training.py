@@ -167,6 +167,7 @@ def test_parallel_robots_train_as_one_vec_env() -> None:
         ({"noise": -0.1}, "noise must be in"),
         ({"noise_kind": "pink"}, "unknown noise_kind 'pink'"),
         ({"ou_theta": 0.0}, "ou_theta must be in"),
+        ({"ap_noise": 2.5}, "ap_noise must be in"),
         ({"train_max_steps": 0}, "train_max_steps must be in"),
         ({"seed": -1}, "seed must be in"),
     ],
@@ -190,6 +191,16 @@ def test_exploration_noise_is_the_named_process(empty_s2, kind: str, lag1: float
     assert abs(r1 - lag1) < 0.03, r1
     std = 0.1 / np.sqrt(1.0 - (1.0 - 0.15) ** 2) if kind == "ou" else 0.1
     assert abs(x.std() / std - 1.0) < 0.1, x.std()
+
+
+def test_ap_noise_sets_the_sigma_of_the_ap_outputs_only(empty_s2) -> None:
+    """`ap_noise` is the exploration sigma of the M AP outputs; lv and av keep `noise`."""
+    cfg = LearnerConfig(noise_kind="normal", noise=0.1, ap_noise=0.02, seed=0)
+    noise = make_learner(empty_s2, cfg).model.action_noise
+    np.random.seed(0)
+    std = np.stack([noise() for _ in range(20_000)]).std(axis=0)  # lv, av, ap1, ap2
+    assert np.allclose(std, [0.1, 0.1, 0.02, 0.02], rtol=0.05), std
+    assert LearnerConfig.from_json(cfg.to_json()).ap_noise == 0.02  # a checkpoint resumes with it
 
 
 def test_checkpoints_from_before_noise_kind_resume_with_gaussian_noise() -> None:

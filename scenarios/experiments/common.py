@@ -213,6 +213,7 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "patience": PATIENCE,
         "noise": learner.noise,
         "noise_kind": learner.noise_kind,
+        "ap_noise": learner.ap_noise,
         "seed": int(seed),
         # 4: actor copies stopped drawing from training's RNG (3944eb4), so a seed trains another
         # trajectory than under 3; 3: cover selection targets; 2: random ones
