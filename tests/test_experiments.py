@@ -62,6 +62,8 @@ def test_the_same_resolved_configuration_is_one_cache_entry_across_experiments(t
     other = common.config_key(make_env(sc, **fig11.CONFIGS["best_omega2"]).core, b, 0)
     assert other != keys[0] and other["omega"] == 2.0
     assert common.config_key(make_env(sc, strategy="best").core, b, 1) != keys[0]  # the seed
+    quiet_ap = common.config_key(make_env(sc, strategy="best").core, budget(tmp_path, ap_noise=0.02), 0)
+    assert quiet_ap != keys[0] and quiet_ap["ap_noise"] == 0.02 and keys[0]["ap_noise"] is None
 
 
 def test_run_config_records_training_trials_evaluates_and_reuses_its_cache(tmp_path, monkeypatch):
@@ -91,6 +93,9 @@ def test_budget_flags_are_checked_and_quick_is_small():
         common.resolve_budget(p.parse_args(["--algo", "ppo"]))
     with pytest.raises(common.ArgError, match="--seeds"):
         common.resolve_budget(p.parse_args(["--seeds", "1", "1"]))
+    with pytest.raises(common.ArgError, match="--ap-noise"):
+        common.resolve_budget(p.parse_args(["--ap-noise", "3"]))
+    assert common.resolve_budget(p.parse_args(["--ap-noise", "0.02"])).ap_noise == 0.02
 
 
 def stats(**means):

@@ -93,6 +93,12 @@ def experiment_parser(prog: str, description: str) -> Any:
         "--eval-trials", type=int, default=SPREAD_EVAL_TRIALS, help="evaluation trials to spread targets"
     )
     p.add_argument("--algo", default="td3", help="ddpg | td3 | sac (edge.learner; default td3)")
+    p.add_argument(
+        "--ap-noise",
+        type=float,
+        default=None,
+        help="exploration sigma of the AP outputs (edge.learner's ap_noise; default: the learner's noise)",
+    )
     p.add_argument("--quick", action="store_true", help="a small version: 1 seed, 2,000 steps, 3 evaluations")
     p.add_argument(
         "--assoc-control",
@@ -117,6 +123,7 @@ class Budget:
     eval_trials: int
     algo: str
     cache: str | None
+    ap_noise: float | None = None  # LearnerConfig.ap_noise (None: the same sigma as lv and av)
 
 
 def resolve_budget(args: Any) -> Budget:
@@ -134,7 +141,8 @@ def resolve_budget(args: Any) -> Budget:
     if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
         raise ArgError(f"--seeds {list(args.seeds)}: need distinct seeds >= 0")
     cache = None if str(args.cache).lower() == "none" else str(args.cache)
-    return Budget(seeds, steps, min(args.eval_every, steps), n_eval, args.algo, cache)
+    check_range("--ap-noise", args.ap_noise, 0.0, 2.0)
+    return Budget(seeds, steps, min(args.eval_every, steps), n_eval, args.algo, cache, args.ap_noise)
 
 
 def add_step(s: Any, reward: float, truncated: bool, info: dict[str, Any]) -> None:
@@ -213,7 +221,7 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "patience": PATIENCE,
         "noise": learner.noise,
         "noise_kind": learner.noise_kind,
-        "ap_noise": learner.ap_noise,
+        "ap_noise": budget.ap_noise,
         "seed": int(seed),
         # 4: actor copies stopped drawing from training's RNG (3944eb4), so a seed trains another
         # trajectory than under 3; 3: cover selection targets; 2: random ones
@@ -274,7 +282,8 @@ def run_config(
         return e
 
     t0 = time.perf_counter()
-    learner = make_learner(factory, LearnerConfig(algo=budget.algo, seed=int(seed), device="cpu"))
+    cfg = LearnerConfig(algo=budget.algo, seed=int(seed), device="cpu", ap_noise=budget.ap_noise)
+    learner = make_learner(factory, cfg)
     evals = learner.learn(
         budget.steps,
         eval_every=budget.eval_every,
