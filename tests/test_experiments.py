@@ -82,7 +82,21 @@ def test_run_config_records_training_trials_evaluates_and_reuses_its_cache(tmp_p
 
     monkeypatch.setattr(edge.learner, "make_learner", no_training)
     again = common.run_config(sc, b, 0, strategy="best", max_steps=60, log=lambda *_: None)
-    assert again["eval"] == res["eval"]
+    assert again["eval"] == res["eval"] and res["eval_best_snr"] is None
+    monkeypatch.undo()
+    # a learned configuration is also evaluated with best-SNR's AP choice, on the same trials
+    import edge.training
+
+    calls, real = [], edge.training.evaluate
+
+    def spy(policy, env, n, seed=0, **kw):
+        calls.append((env.core.strategy, n, seed, "options_list" in kw))
+        return real(policy, env, n, seed=seed, **kw)
+
+    monkeypatch.setattr(edge.training, "evaluate", spy)
+    learned = common.run_config(sc, b, 0, strategy="learned", max_steps=60, log=lambda *_: None)
+    assert learned["eval_best_snr"]["trials"] == learned["eval"]["trials"] == 1
+    assert calls[-1] == ("best", 1, 1000, False) and ("learned", 1, 1000, False) in calls
 
 
 def test_budget_flags_are_checked_and_quick_is_small():
@@ -131,11 +145,14 @@ def test_fig11_checks_the_learned_ap_target_per_seed():
         # seed 0 meets both (outage equal, steps 1.1 x); seed 1 has less outage but 1.2 x the steps
         "learned": {"stats": stats(avg_steps=115.0), "runs": [run(0, 0.10, 110.0), run(1, 0.05, 120.0)]},
     }
+    results["learned"]["runs"][0]["eval_best_snr"] = {"outage_ratio": 0.14}  # the same actor, best-SNR
     text, _ = fig11.report(results, SimpleNamespace(algo="td3", steps=1, seeds=(0, 1), eval_trials=1))
     lvb = fig11.learned_vs_best(results)
     assert (lvb["meets"], lvb["of"]) == (1, 2)
     assert [(e["outage_ok"], e["steps_ok"]) for e in lvb["seeds"]] == [(True, True), (True, False)]
     assert "met on 1 of 2 seeds" in text and "steps 120.0 vs 100.0 (miss)" in text
+    assert [e["same_actor_outage"] for e in lvb["seeds"]] == [[0.10, 0.14], None]
+    assert "the learned actor with best-SNR's choice: outage 0.140" in text
     assert fig11.learned_vs_best({"best": results["best"]}) is None
 
 

@@ -54,12 +54,16 @@ def learned_vs_best(results: dict[str, Any]) -> dict[str, Any] | None:
         be = best.get(seed)
         if be is None:
             continue
+        own = r.get("eval_best_snr")  # the learned actor with best-SNR's choice (absent before it)
         outage_ok = le["outage_ratio"] <= be["outage_ratio"]
         steps_ok = le["avg_steps"] <= LEARNED_STEPS_FACTOR * be["avg_steps"]
         seeds.append(
             {
                 "seed": seed,
                 "outage": [le["outage_ratio"], be["outage_ratio"]],
+                # [learned actor, its own AP choice; the same actor, best-SNR's choice]: the AP
+                # choice's part of the outage difference; the rest is where the actors drive
+                "same_actor_outage": [le["outage_ratio"], own["outage_ratio"]] if own else None,
                 "steps": [le["avg_steps"], be["avg_steps"]],
                 "handovers": [le.get("handovers_per_trial"), be.get("handovers_per_trial")],
                 "success": [le["success_rate"], be["success_rate"]],
@@ -165,6 +169,11 @@ def report(results: dict[str, Any], budget: Any, scenario: str = "S2") -> tuple[
                 f"({'ok' if e['outage_ok'] else 'miss'}), steps {e['steps'][0]:.1f} vs {e['steps'][1]:.1f} "
                 f"({'ok' if e['steps_ok'] else 'miss'}), handovers {e['handovers'][0]:.2f} vs "
                 f"{e['handovers'][1]:.2f}, success {e['success'][0]:.2f} vs {e['success'][1]:.2f}"
+                + (
+                    f"; the learned actor with best-SNR's choice: outage {e['same_actor_outage'][1]:.3f}"
+                    if e.get("same_actor_outage")
+                    else ""
+                )
             )
     lines.append(REASONS)
     return "\n".join(lines), rel
