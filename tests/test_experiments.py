@@ -153,6 +153,9 @@ def test_fig11_checks_the_learned_ap_target_per_seed():
     assert "met on 1 of 2 seeds" in text and "steps 120.0 vs 100.0 (miss)" in text
     assert [e["same_actor_outage"] for e in lvb["seeds"]] == [[0.10, 0.14], None]
     assert "the learned actor with best-SNR's choice: outage 0.140" in text
+    # the means over both seeds: outage 0.075 vs 0.10, steps 115 vs 100 (> 110): not met
+    assert lvb["mean"]["outage"] == pytest.approx([0.075, 0.10]) and not lvb["mean"]["steps_ok"]
+    assert "mean over those seeds: outage 0.075 vs 0.100 (ok), steps 115.0 vs 100.0 (miss): not met" in text
     assert fig11.learned_vs_best({"best": results["best"]}) is None
 
 

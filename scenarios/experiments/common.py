@@ -318,7 +318,9 @@ def run_config(
     if eval_env.core.strategy == "learned":
         # the same actor with best-SNR's AP choice on the same trials: the learned choice's own
         # part of the outage, apart from where the actor drives (fig11's learned_vs_best)
-        best_env = make_env(scenario, eval_layout, **{**env_kw, "max_steps": EVAL_MAX_STEPS, "strategy": "best"})
+        best_env = make_env(
+            scenario, eval_layout, **{**env_kw, "max_steps": EVAL_MAX_STEPS, "strategy": "best"}
+        )
         out["eval_best_snr"] = evaluate(policy, best_env, budget.eval_trials, seed=1000)["summary"]
     if cached is not None:
         cached.parent.mkdir(parents=True, exist_ok=True)

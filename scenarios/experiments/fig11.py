@@ -42,9 +42,23 @@ PAPER_RELATIVE = [("best", "closest", -43.0), ("best_omega2", "best", 12.0), ("b
 LEARNED_STEPS_FACTOR = 1.1
 
 
+def _target(outage: list[float], steps: list[float]) -> dict[str, Any]:
+    """The target on [learned, best] outage and steps."""
+    outage_ok = outage[0] <= outage[1]
+    steps_ok = steps[0] <= LEARNED_STEPS_FACTOR * steps[1]
+    return {
+        "outage": outage,
+        "steps": steps,
+        "outage_ok": outage_ok,
+        "steps_ok": steps_ok,
+        "meets": outage_ok and steps_ok,
+    }
+
+
 def learned_vs_best(results: dict[str, Any]) -> dict[str, Any] | None:
     """Per seed, whether the learned AP choice meets its target against best-SNR on the eval
-    trials (both trained with that seed); None unless both bars ran."""
+    trials (both trained with that seed), and the same on the means over those seeds; None
+    unless both bars ran."""
     if "learned" not in results or "best" not in results:
         return None
     best = {r["key"]["seed"]: r["eval"] for r in results["best"].get("runs", [])}
@@ -55,24 +69,23 @@ def learned_vs_best(results: dict[str, Any]) -> dict[str, Any] | None:
         if be is None:
             continue
         own = r.get("eval_best_snr")  # the learned actor with best-SNR's choice (absent before it)
-        outage_ok = le["outage_ratio"] <= be["outage_ratio"]
-        steps_ok = le["avg_steps"] <= LEARNED_STEPS_FACTOR * be["avg_steps"]
         seeds.append(
             {
                 "seed": seed,
-                "outage": [le["outage_ratio"], be["outage_ratio"]],
+                **_target([le["outage_ratio"], be["outage_ratio"]], [le["avg_steps"], be["avg_steps"]]),
                 # [learned actor, its own AP choice; the same actor, best-SNR's choice]: the AP
                 # choice's part of the outage difference; the rest is where the actors drive
                 "same_actor_outage": [le["outage_ratio"], own["outage_ratio"]] if own else None,
-                "steps": [le["avg_steps"], be["avg_steps"]],
                 "handovers": [le.get("handovers_per_trial"), be.get("handovers_per_trial")],
                 "success": [le["success_rate"], be["success_rate"]],
-                "outage_ok": outage_ok,
-                "steps_ok": steps_ok,
-                "meets": outage_ok and steps_ok,
             }
         )
-    return {"seeds": seeds, "meets": sum(s["meets"] for s in seeds), "of": len(seeds)}
+    mean = None
+    if seeds:
+        n = len(seeds)
+        avg = [[sum(e[k][i] for e in seeds) / n for i in (0, 1)] for k in ("outage", "steps")]
+        mean = _target(avg[0], avg[1])  # both seed-to-seed noisy: the means over the same seeds
+    return {"seeds": seeds, "meets": sum(s["meets"] for s in seeds), "of": len(seeds), "mean": mean}
 
 
 def main(argv: list[str]) -> int:
@@ -163,6 +176,13 @@ def report(results: dict[str, Any], budget: Any, scenario: str = "S2") -> tuple[
             f"learned AP vs best (target: outage <= best's, steps <= {LEARNED_STEPS_FACTOR} x best's): "
             f"met on {lvb['meets']} of {lvb['of']} seeds"
         )
+        m = lvb["mean"]
+        if m is not None:
+            lines.append(
+                f"  mean over those seeds: outage {m['outage'][0]:.3f} vs {m['outage'][1]:.3f} "
+                f"({'ok' if m['outage_ok'] else 'miss'}), steps {m['steps'][0]:.1f} vs {m['steps'][1]:.1f} "
+                f"({'ok' if m['steps_ok'] else 'miss'}): {'met' if m['meets'] else 'not met'}"
+            )
         for e in lvb["seeds"]:
             lines.append(
                 f"  seed {e['seed']}: outage {e['outage'][0]:.3f} vs {e['outage'][1]:.3f} "
