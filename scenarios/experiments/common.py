@@ -67,6 +67,7 @@ PATIENCE = 1  # evaluations after the first 100 % best before training stops
 SPREAD_EVAL_TRIALS = 20  # after training: from the scenario's start to targets spread over the floor
 PAPER_RUN_TRIALS = 3  # after training: the paper's one run (scenario start -> target), noise seeds
 SELECT_MAX_STEPS = 800  # cap of a selection trial (edge.learner's default)
+EVAL_SEED = 1000  # the evaluation's trials, as darwin eval draws them
 EVAL_MAX_STEPS = 800  # cap of an evaluation trial (4x the longest S1-S4 route at full speed)
 CACHE_DIR = "runs/experiments-cache"
 
@@ -295,9 +296,16 @@ def run_config(
     train_s = time.perf_counter() - t0
     policy = learner.export_policy(best=True)
     eval_env = make_env(scenario, eval_layout, **{**env_kw, "max_steps": EVAL_MAX_STEPS})
-    spread = evaluate(policy, eval_env, budget.eval_trials, seed=1000)
+    spread = evaluate(policy, eval_env, budget.eval_trials, seed=EVAL_SEED)
     opts = [{"random_starts": False, "random_targets": False}] * PAPER_RUN_TRIALS
     paper = evaluate(policy, eval_env, PAPER_RUN_TRIALS, seed=seed + 10_000, options_list=opts)
+    best_snr = None
+    if eval_env.core.strategy == "learned":
+        # the same actor with best-SNR's AP choice on the same trials: the learned choice's own
+        # part of the outage, apart from where the actor drives (fig11's learned_vs_best)
+        kw = {**env_kw, "max_steps": EVAL_MAX_STEPS, "strategy": "best"}
+        best_env = make_env(scenario, eval_layout, **kw)
+        best_snr = evaluate(policy, best_env, budget.eval_trials, seed=EVAL_SEED)["summary"]
     trials = made[0].trials
     out = {
         "key": key,
@@ -311,17 +319,10 @@ def run_config(
         ],
         "eval": spread["summary"],
         "eval_paper_run": paper["summary"],
-        "eval_best_snr": None,
+        "eval_best_snr": best_snr,
         "train_s": train_s,
         "wall_s": time.perf_counter() - t0,
     }
-    if eval_env.core.strategy == "learned":
-        # the same actor with best-SNR's AP choice on the same trials: the learned choice's own
-        # part of the outage, apart from where the actor drives (fig11's learned_vs_best)
-        best_env = make_env(
-            scenario, eval_layout, **{**env_kw, "max_steps": EVAL_MAX_STEPS, "strategy": "best"}
-        )
-        out["eval_best_snr"] = evaluate(policy, best_env, budget.eval_trials, seed=1000)["summary"]
     if cached is not None:
         cached.parent.mkdir(parents=True, exist_ok=True)
         learner.write_policy(cached.with_suffix(".pt"))  # the best actor, as the edge loads it
