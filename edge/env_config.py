@@ -54,6 +54,10 @@ class EnvConfig:
     # per-AP SNR offsets with a handover hysteresis, from the AP the robot is on); None: the plain
     # argmax of the outputs, what policies trained before the rule used. closest / best ignore it.
     ap_rule: HandoverRule | None = HandoverRule()
+    # The serving AP, one-hot, at the end of the state (edge.state.build_state with_assoc); None ->
+    # with the learned strategy only, whose handover rule moves from the serving AP. A policy trained
+    # so is evaluated so whatever the strategy (policy meta "state_assoc").
+    state_assoc: bool | None = None
 
 
 @dataclass
@@ -110,6 +114,8 @@ def _configured(scenario: Scenario, layout: tuple[Box, ...] | None, cfg: EnvConf
         raise ValueError(f"unknown assoc_control {cfg.assoc_control!r}; allowed: ['robot', 'edge']")
     if cfg.ap_rule is not None and not isinstance(cfg.ap_rule, HandoverRule):
         raise ValueError(f"ap_rule must be an edge.policy.HandoverRule or None, got {cfg.ap_rule!r}")
+    if cfg.state_assoc is not None and not isinstance(cfg.state_assoc, bool):
+        raise ValueError(f"state_assoc must be true, false or None, got {cfg.state_assoc!r}")
     if cfg.initial_ap not in ("closest", "best"):
         raise ValueError(f"unknown initial_ap {cfg.initial_ap!r}; allowed: ['closest', 'best']")
     max_steps = sc.max_steps if cfg.max_steps is None else int(cfg.max_steps)

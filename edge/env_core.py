@@ -75,6 +75,9 @@ class DarwinParallelEnv:
         self.choice_weight = (
             self.ap_rule.choice_weight if self.ap_rule is not None and self.strategy == "learned" else 1.0
         )
+        # the serving AP in the state (edge.state, with_assoc): what the learned strategy's rule reads
+        sa = self.config.state_assoc
+        self.state_assoc = self.strategy == "learned" if sa is None else sa
         self.dt_s = sc.dt_s
         self.max_steps = sc.max_steps
         # the robot's command watchdog in ticks (robot_agent.core.RobotCore.watchdog_ticks)
@@ -85,7 +88,7 @@ class DarwinParallelEnv:
         self.lv_max_mps, self.av_max_radps = rm.lv_max_mps, rm.av_max_radps
         self.map_diagonal_m = math.hypot(sc.map.x_max_m - sc.map.x_min_m, sc.map.y_max_m - sc.map.y_min_m)
         self.ap_xy_m = np.array([[a.x_m, a.y_m] for a in sc.aps], dtype=np.float64)
-        lo, hi = state_bounds(self.n_aps)
+        lo, hi = state_bounds(self.n_aps, self.state_assoc)
         self._obs_space = gym.spaces.Box(lo, hi, dtype=np.float32)
         n_act = action_size(self.n_aps)
         self._act_space = gym.spaces.Box(
@@ -120,7 +123,7 @@ class DarwinParallelEnv:
 
     @property
     def obs_dim(self) -> int:
-        return state_size(self.n_aps)
+        return state_size(self.n_aps, self.state_assoc)
 
     @property
     def act_dim(self) -> int:
@@ -350,6 +353,8 @@ class DarwinParallelEnv:
             lv_max_mps=self.lv_max_mps,
             av_max_radps=self.av_max_radps,
             map_diagonal_m=self.map_diagonal_m,
+            with_assoc=self.state_assoc,
+            serving_ap=None if r.link is None else r.link.assoc,
         )
 
     def step(

@@ -176,6 +176,7 @@ def policy_meta(env: EnvLike) -> dict[str, Any]:
         "kappa": core.kappa,
         "outage_db": core.outage_db,
         "ap_rule": None if core.ap_rule is None else core.ap_rule.to_json(),  # edge.policy.HandoverRule
+        "state_assoc": core.state_assoc,  # the serving AP's one-hot ends the state (edge.state)
         "scenario": core.scenario.name,
         "dt_s": core.dt_s,
     }

@@ -40,7 +40,7 @@ import torch
 
 from edge.ddpg import Actor, CheckpointError, DdpgConfig, load_checkpoint, save_policy
 from edge.safety import SAFETY_DISTANCE_M, stop_needed
-from edge.state import build_state
+from edge.state import build_state, snr_slice, state_size
 from edge.strategies import STRATEGIES, ap_distances_m, choose_ap
 
 
@@ -188,6 +188,12 @@ class Policy:
             raise CheckpointError(
                 f"{path}: inconsistent checkpoint (strategy {strategy!r}, act_dim {cfg.act_dim})"
             )
+        with_assoc = meta.get("state_assoc", False)
+        if not isinstance(with_assoc, bool) or cfg.obs_dim != state_size(n_aps, with_assoc):
+            raise CheckpointError(
+                f"{path}: inconsistent checkpoint (obs_dim {cfg.obs_dim} for {n_aps} APs with "
+                f"state_assoc {with_assoc!r}; expected {state_size(n_aps, bool(with_assoc))})"
+            )
         actor = Actor(cfg.obs_dim, cfg.act_dim, cfg.hidden)
         try:
             actor.load_state_dict(ck["actor"])
@@ -217,6 +223,11 @@ class Policy:
     def obs_dim(self) -> int:
         return int(self.actor.net[0].in_features)
 
+    @property
+    def state_assoc(self) -> bool:
+        """The state ends with the serving AP's one-hot (edge.state, with_assoc)."""
+        return bool(self.meta.get("state_assoc", False))
+
     @torch.no_grad()
     def raw(self, obs: np.ndarray) -> np.ndarray:
         return self.actor(torch.as_tensor(np.asarray(obs, dtype=np.float32))).numpy()
@@ -240,7 +251,7 @@ class Policy:
         lv, av, logits = decode_action(self.raw(obs), self.lv_max_mps, self.av_max_radps)
         strat = strategy or self.strategy
         if snr_db is None:
-            snr_db = obs[-self.n_aps :]  # normalised SNR: the argmax is the same
+            snr_db = obs[snr_slice(self.n_aps)]  # normalised SNR: the argmax is the same
         if ap_dist_m is None:
             if strat == "closest":
                 raise ValueError("the closest strategy needs ap_dist_m")
@@ -367,6 +378,8 @@ def decide(
         lv_max_mps=policy.lv_max_mps,
         av_max_radps=policy.av_max_radps,
         map_diagonal_m=map_diagonal_m,
+        with_assoc=policy.state_assoc,
+        serving_ap=serving_ap,
     )
     if obs.shape != (policy.obs_dim,):
         raise ValueError(f"state has {obs.shape[0]} values; the policy expects {policy.obs_dim}")

@@ -336,7 +336,9 @@ class Retrainer:
         t_setup = time.perf_counter()
         sc = self.scenario
         rid = job.robot_id if job.robot_id in {r.id for r in sc.robots} else sc.robots[0].id
-        cfg = EnvConfig(strategy=self.strategy or serving.strategy, **self.env_overrides)
+        # the state the served actor reads (with or without the serving AP), whatever the strategy
+        kw = {"strategy": self.strategy or serving.strategy, "state_assoc": serving.state_assoc}
+        cfg = EnvConfig(**{**kw, **self.env_overrides})
         short = DarwinEnv(sc, tuple(job.layout), replace(cfg, max_steps=st.rollout_max_steps), robot_id=rid)
         self.last_setup_s = time.perf_counter() - t_setup
         spec = next(r for r in sc.robots if r.id == rid)

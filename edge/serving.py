@@ -60,7 +60,7 @@ def check_policy(settings: EdgeSettings, policy: Policy | None) -> None:
     sc = settings.scenario
     n_aps = len(sc.aps)
     if policy is not None:
-        want = state_size(n_aps)
+        want = state_size(n_aps, policy.state_assoc)
         if policy.obs_dim != want or policy.n_aps != n_aps:
             raise EdgeConfigError(
                 f"policy {settings.policy_path}: state size {policy.obs_dim} for {policy.n_aps} APs, "
@@ -163,6 +163,9 @@ class Module3:
                     lv_max_mps=self.lv_max_mps,
                     av_max_radps=self.av_max_radps,
                     map_diagonal_m=self.map_diagonal_m,
+                    # a policy trained with the serving AP in its state: the gate's view of it
+                    with_assoc=self.policy is not None and self.policy.state_assoc,
+                    serving_ap=self.ap_ids.index(res.ap_id) if res.ap_id in self.ap_ids else None,
                 )
             )
             rows.append((res, laser, snr, r))

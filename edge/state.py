@@ -15,6 +15,11 @@ Layout (float32, length 16 + 60 + 2 + 2 + M; 82 for M = 2 — see docs/module3.m
   [78]     previous executed lv / lv_max, in [0, 1]
   [79]     previous executed av / av_max, in [-1, 1]
   [80:80+M] SNR of each AP, snr_db / 25 clipped to [0, 1.5] (`edge.reward.snr_unit`)
+  [80+M:80+2M] only with `with_assoc` (the learned strategy's state): the serving AP, one-hot (all 0
+           while the edge does not know it). Not in Sec. 4.3.1: the learned strategy's handover rule
+           (edge.policy.HandoverRule) moves from the serving AP with a hysteresis, so the result of
+           the actor's AP outputs depends on an AP the paper's state does not show
+           (docs/notes/2026-12-25-assoc-state.md).
 
 Laser convention (twin.sensors): ray k points at yaw + k deg counter-clockwise, so ray 0 is straight
 ahead, rays 1..179 are on the left and rays 181..359 on the right.
@@ -52,17 +57,26 @@ IDX_PREV_AV = IDX_DIST + 3
 IDX_SNR = IDX_DIST + 4
 
 
-def state_size(n_aps: int) -> int:
-    return LASER_BINS + CAMERA_BINS + 4 + n_aps
+def state_size(n_aps: int, with_assoc: bool = False) -> int:
+    return LASER_BINS + CAMERA_BINS + 4 + n_aps * (2 if with_assoc else 1)
 
 
-def state_bounds(n_aps: int) -> tuple[np.ndarray, np.ndarray]:
+def snr_slice(n_aps: int) -> slice:
+    return slice(IDX_SNR, IDX_SNR + n_aps)
+
+
+def assoc_slice(n_aps: int) -> slice:
+    """Where the serving AP's one-hot sits in a `with_assoc` state."""
+    return slice(IDX_SNR + n_aps, IDX_SNR + 2 * n_aps)
+
+
+def state_bounds(n_aps: int, with_assoc: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Lower and upper bounds of every state entry (for the Gymnasium observation space)."""
-    lo = np.zeros(state_size(n_aps), dtype=np.float32)
-    hi = np.ones(state_size(n_aps), dtype=np.float32)
+    lo = np.zeros(state_size(n_aps, with_assoc), dtype=np.float32)
+    hi = np.ones(state_size(n_aps, with_assoc), dtype=np.float32)
     lo[IDX_HEADING] = -1.0
     lo[IDX_PREV_AV] = -1.0
-    hi[IDX_SNR:] = SNR_UNIT_MAX
+    hi[snr_slice(n_aps)] = SNR_UNIT_MAX
     return lo, hi
 
 
@@ -101,20 +115,22 @@ def pool_camera(depth_m: np.ndarray, bins: int = CAMERA_BINS) -> np.ndarray:
     return np.maximum.reduceat(row, _camera_starts(row.size, bins))
 
 
-# n_aps -> (norm, lo, hi) over the state's entries: 3.5 m, [0, 1] for laser and camera, 25 dB and
-# [0, 1.5] for the SNR (edge.reward.snr_unit), 1 and no bounds for the 4 entries set one by one
-_SCALES: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+# (n_aps, with_assoc) -> (norm, lo, hi) over the state's entries: 3.5 m, [0, 1] for laser and
+# camera, 25 dB and [0, 1.5] for the SNR (edge.reward.snr_unit), 1 and no bounds for the 4 entries
+# set one by one and the serving AP's one-hot
+_SCALES: dict[tuple[int, bool], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
-def _scales(n_aps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    sc = _SCALES.get(n_aps)
+def _scales(n_aps: int, with_assoc: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    sc = _SCALES.get((n_aps, with_assoc))
     if sc is None:
-        n = state_size(n_aps)
+        n = state_size(n_aps, with_assoc)
         norm, lo, hi = np.ones(n), np.full(n, -np.inf), np.full(n, np.inf)
         norm[SLICE_LASER], lo[SLICE_LASER], hi[SLICE_LASER] = LASER_NORM_M, 0.0, 1.0
         norm[SLICE_CAMERA], lo[SLICE_CAMERA], hi[SLICE_CAMERA] = CAMERA_NORM_M, 0.0, 1.0
-        norm[IDX_SNR:], lo[IDX_SNR:], hi[IDX_SNR:] = SNR_SCALE_DB, 0.0, SNR_UNIT_MAX
-        sc = _SCALES[n_aps] = (norm, lo, hi)
+        snr = snr_slice(n_aps)
+        norm[snr], lo[snr], hi[snr] = SNR_SCALE_DB, 0.0, SNR_UNIT_MAX
+        sc = _SCALES[(n_aps, with_assoc)] = (norm, lo, hi)
     return sc
 
 
@@ -143,8 +159,12 @@ def build_state(
     lv_max_mps: float,
     av_max_radps: float,
     map_diagonal_m: float,
+    with_assoc: bool = False,
+    serving_ap: int | None = None,
 ) -> np.ndarray:
-    """The Sec. 4.3.1 state vector (see the module docstring for the layout and normalisation)."""
+    """The Sec. 4.3.1 state vector (see the module docstring for the layout and normalisation);
+    `with_assoc` appends the serving AP `serving_ap` one-hot (None, or an index out of range: all 0,
+    the edge does not know the association)."""
     snr = np.asarray(snr_db, dtype=np.float64)
     if snr.ndim != 1:
         snr = snr.ravel()
@@ -154,7 +174,7 @@ def build_state(
     row = np.asarray(camera_m, dtype=np.float64)
     if row.ndim != 1 or row.size < CAMERA_BINS:
         raise ValueError(f"camera row must be 1-D with at least {CAMERA_BINS} columns, got shape {row.shape}")
-    norm, lo, hi = _scales(snr.size)
+    norm, lo, hi = _scales(snr.size, with_assoc)
     # One float64 vector with pool_laser, pool_camera, the 4 scalars and the SNR, divided by its
     # norms and clipped elementwise, cast to float32 once: the same values as np.clip(pool / 3.5,
     # 0, 1) and snr_unit(snr). The 4 scalars have norm 1 and bounds -inf / inf, which leave every
@@ -170,7 +190,12 @@ def build_state(
     v[IDX_HEADING] = heading_rad / math.pi
     v[IDX_PREV_LV] = min(max(prev_lv_mps / lv_max_mps, 0.0), 1.0)
     v[IDX_PREV_AV] = min(max(prev_av_radps / av_max_radps, -1.0), 1.0)
-    v[IDX_SNR:] = snr
+    v[IDX_SNR : IDX_SNR + snr.size] = snr
+    if with_assoc:
+        hot = v[IDX_SNR + snr.size :]
+        hot[:] = 0.0
+        if serving_ap is not None and 0 <= serving_ap < snr.size:
+            hot[serving_ap] = 1.0
     v /= norm
     np.maximum(v, lo, out=v)
     np.minimum(v, hi, out=v)

@@ -18,7 +18,6 @@ import torch
 from edge.env import DarwinEnv, DarwinParallelEnv, EnvConfig
 from edge.learner import policy_meta
 from edge.policy import Policy
-from edge.state import state_size
 from twin.scenario import Box, Point2D, Scenario
 
 ActFn = Callable[[np.ndarray], np.ndarray]  # (N, obs_dim) -> (N, act_dim) in [-1, 1]
@@ -40,7 +39,7 @@ def untrained_policy(
 ) -> Policy:
     """A freshly initialised policy for `env` (tests and benchmarks that need a policy file)."""
     core = _core(env)
-    return Policy.untrained(policy_meta(core), state_size(core.n_aps), hidden, seed)
+    return Policy.untrained(policy_meta(core), core.obs_dim, hidden, seed)
 
 
 @dataclass

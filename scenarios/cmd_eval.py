@@ -103,6 +103,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         initial_ap=args.initial_ap,
         assoc_control=args.assoc_control,
         ap_rule=policy.ap_rule,  # the learned strategy's handover rule it was trained with (None: argmax)
+        state_assoc=policy.state_assoc,  # the state the actor was trained on, whatever --strategy is
     )
     if env.observation_space.shape[0] != policy.obs_dim or env.core.n_aps != policy.n_aps:
         raise ArgError(

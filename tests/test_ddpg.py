@@ -13,10 +13,11 @@ from edge.ddpg import CheckpointError, load_checkpoint
 from edge.policy import Policy, decode_action, encode_action
 
 META = {"n_aps": 2, "lv_max_mps": 0.22, "av_max_radps": 2.84, "strategy": "learned"}
+OBS = 82  # edge.state.state_size(2): Policy.load refuses another size for 2 APs
 
 
 def _policy(seed: int = 0) -> Policy:
-    return Policy.untrained(META, obs_dim=6, hidden=(32, 32, 32), seed=seed)
+    return Policy.untrained(META, obs_dim=OBS, hidden=(32, 32, 32), seed=seed)
 
 
 def test_policy_file_round_trip(tmp_path: Path) -> None:
@@ -24,10 +25,10 @@ def test_policy_file_round_trip(tmp_path: Path) -> None:
     path = tmp_path / "a.pt"
     pol.save(path, seed=5)
     back = Policy.load(path)
-    obs = np.random.default_rng(1).normal(size=(5, 6)).astype(np.float32)
+    obs = np.random.default_rng(1).normal(size=(5, OBS)).astype(np.float32)
     np.testing.assert_array_equal(pol.raw(obs), back.raw(obs))
     assert back.meta == META and load_checkpoint(path)["config"] == {
-        "obs_dim": 6,
+        "obs_dim": OBS,
         "act_dim": 4,
         "hidden": [32, 32, 32],
         "seed": 5,
@@ -47,7 +48,7 @@ def test_file_of_the_old_hand_written_ddpg_still_loads(tmp_path: Path) -> None:
     ck["config"].update(actor_lr=1e-4, tau=0.005, bc_weight=0.0, update_dtype="auto", buffer_size=300_000)
     ck.update(critic={}, actor_target=ck["actor"], update_dtype="float32", demos=None)
     torch.save(ck, path)
-    obs = np.zeros((1, 6), np.float32)
+    obs = np.zeros((1, OBS), np.float32)
     np.testing.assert_array_equal(Policy.load(path).raw(obs), pol.raw(obs))
 
 
@@ -110,7 +111,7 @@ def test_policy_with_non_finite_weights_is_refused_naming_the_file(tmp_path: Pat
 def test_policy_with_wrong_shapes_is_refused_naming_the_file(tmp_path: Path) -> None:
     path = _policy_file(tmp_path)
     ck = torch.load(path, weights_only=True)
-    ck["actor"]["net.0.weight"] = torch.zeros(32, 7)  # obs_dim 6 in the config
+    ck["actor"]["net.0.weight"] = torch.zeros(32, OBS + 1)  # obs_dim OBS in the config
     torch.save(ck, path)
     with pytest.raises(CheckpointError, match=r"p\.pt: actor weights do not fit"):
         Policy.load(path)
@@ -118,6 +119,26 @@ def test_policy_with_wrong_shapes_is_refused_naming_the_file(tmp_path: Path) -> 
     torch.save(ck, path)
     with pytest.raises(CheckpointError, match=r"p\.pt"):
         Policy.load(path)
+
+
+def test_policy_whose_state_size_does_not_fit_its_meta_is_refused(tmp_path: Path) -> None:
+    """The state size follows n_aps and state_assoc (the serving AP's one-hot, edge.state): a file
+    whose actor reads another size names both."""
+    path = _policy_file(tmp_path)
+    ck = torch.load(path, weights_only=True)
+    ck["meta"]["state_assoc"] = True  # 84 values for 2 APs, the actor reads 82
+    torch.save(ck, path)
+    with pytest.raises(
+        CheckpointError, match=r"p\.pt: inconsistent checkpoint \(obs_dim 82 .* expected 84\)"
+    ):
+        Policy.load(path)
+    ck["meta"]["state_assoc"] = "yes"
+    torch.save(ck, path)
+    with pytest.raises(CheckpointError, match=r"state_assoc 'yes'"):
+        Policy.load(path)
+    with_assoc = Policy.untrained({**META, "state_assoc": True}, obs_dim=OBS + 2, hidden=(8,))
+    with_assoc.save(path)
+    assert Policy.load(path).state_assoc and Policy.load(path).obs_dim == OBS + 2
 
 
 def test_truncated_policy_is_refused_naming_the_file(tmp_path: Path) -> None:

@@ -111,8 +111,11 @@ class _FixedLearnedPolicy:
     def __init__(self, ap_rule) -> None:
         self.ap_rule = ap_rule
         self.strategy = "learned"
+        self.state_assoc = True  # trained with the serving AP in its state
+        self.states: list[np.ndarray] = []
 
     def raw(self, x: np.ndarray) -> np.ndarray:
+        self.states.extend(np.atleast_2d(x))
         return np.tile(np.array([1.0, 0.0, -1.0, 1.0]), (len(x), 1))
 
 
@@ -128,3 +131,9 @@ def test_the_live_edge_picks_the_ap_by_the_policy_s_handover_rule(with_rule, exp
     pub, _ = m3.decide(0, passing, [], hold=False)
     (cmd,) = [m for _, m in pub if isinstance(m, Command)]
     assert cmd.ap_id == expected_ap
+    # the state ends with the serving AP (the gate's ap1) one-hot, after the two SNR entries
+    from edge.state import assoc_slice, state_size
+
+    (state,) = m3.policy.states
+    assert state.shape == (state_size(2, with_assoc=True),)
+    assert state[assoc_slice(2)].tolist() == [1.0, 0.0]

@@ -173,13 +173,16 @@ def test_stream_contract_matches_a_manual_replay(s2) -> None:
 @pytest.mark.parametrize("strategy", ["best", "learned"])
 def test_env_and_edge_share_one_decision_path(s2, strategy: str) -> None:
     """`edge.policy.decide` (what the live edge calls) gives the command the env executes; for
-    learned through the policy's handover rule from the AP in use (edge.policy.HandoverRule)."""
+    learned through the policy's handover rule from the AP in use (edge.policy.HandoverRule), with
+    the serving AP in the state."""
     meta = {"n_aps": 2, "lv_max_mps": 0.22, "av_max_radps": 2.84, "strategy": strategy}
     meta["ap_rule"] = HandoverRule().to_json()
-    policy = Policy.untrained(meta, obs_dim=82, hidden=(16, 16), seed=3)
+    meta["state_assoc"] = strategy == "learned"
+    policy = Policy.untrained(meta, obs_dim=84 if strategy == "learned" else 82, hidden=(16, 16), seed=3)
     cfg = EnvConfig(outage_db=-50.0, strategy=strategy, ap_rule=HandoverRule())
     env = DarwinParallelEnv(s2, robot_ids=["r0"], config=cfg)
     obs, _ = env.reset(seed=4)
+    assert obs["r0"].shape == (policy.obs_dim,) and env.state_assoc == (strategy == "learned")
     decided = 0
     for _ in range(10):
         r = env.robot("r0")

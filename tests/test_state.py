@@ -15,6 +15,7 @@ from edge.state import (
     IDX_SNR,
     SLICE_CAMERA,
     SLICE_LASER,
+    assoc_slice,
     build_state,
     pool_camera,
     pool_laser,
@@ -45,6 +46,20 @@ def _state(**kw: object) -> np.ndarray:
 
 def test_size_for_two_aps() -> None:
     assert state_size(2) == 82 and _state().shape == (82,) and _state().dtype == np.float32
+
+
+def test_serving_ap_one_hot_ends_the_learned_strategy_s_state() -> None:
+    """with_assoc appends the serving AP one-hot after the M SNR entries; the first 80 + M values
+    are the Sec. 4.3.1 state unchanged; an unknown (None) or out-of-range AP reads all 0."""
+    plain = _state()
+    for serving, hot in ((0, [1.0, 0.0]), (1, [0.0, 1.0]), (None, [0.0, 0.0]), (5, [0.0, 0.0])):
+        s = _state(with_assoc=True, serving_ap=serving)
+        assert s.shape == (state_size(2, with_assoc=True),) == (84,)
+        np.testing.assert_array_equal(s[:82], plain)
+        assert s[assoc_slice(2)].tolist() == hot
+    lo, hi = state_bounds(2, with_assoc=True)
+    assert lo[assoc_slice(2)].tolist() == [0.0, 0.0] and hi[assoc_slice(2)].tolist() == [1.0, 1.0]
+    assert hi[IDX_SNR : IDX_SNR + 2].tolist() == [1.5, 1.5]
 
 
 def test_laser_sectors() -> None:
@@ -89,7 +104,7 @@ def test_normalisation() -> None:
     assert s[IDX_DIST] == pytest.approx(0.25)  # 1 m over a 4 m diagonal
     assert s[IDX_HEADING] == pytest.approx(-1.0)  # facing +y, target at -y: pi behind -> -1
     assert s[IDX_PREV_LV] == pytest.approx(0.5) and s[IDX_PREV_AV] == pytest.approx(-0.5)
-    np.testing.assert_allclose(s[IDX_SNR:], [0.5, 1.0])
+    np.testing.assert_allclose(s[IDX_SNR:], [0.5, 1.0])  # the last M values: one per AP
 
 
 def test_bounds_hold() -> None:

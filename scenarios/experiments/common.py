@@ -198,7 +198,7 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
     from edge.learner import LearnerConfig
 
     learner = LearnerConfig()  # the exploration run_config trains with (LearnerConfig's defaults)
-    return {
+    key = {
         "scenario": core.scenario.name,
         "layout": [
             [b.id, round(b.cx_m, 6), round(b.cy_m, 6), round(b.w_m, 6), round(b.h_m, 6)] for b in core.layout
@@ -211,7 +211,7 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "config": {
             k: v
             for k, v in asdict(core.config).items()
-            if k not in ("strategy", "omega", "kappa", "outage_db")
+            if k not in ("strategy", "omega", "kappa", "outage_db", "state_assoc")
         },
         "algo": budget.algo,
         "steps": budget.steps,
@@ -224,10 +224,15 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "noise_kind": learner.noise_kind,
         "ap_noise": budget.ap_noise,
         "seed": int(seed),
+        # 5 (the learned strategy only, whose state gained the serving AP): state_assoc below;
         # 4: actor copies stopped drawing from training's RNG (3944eb4), so a seed trains another
         # trajectory than under 3; 3: cover selection targets; 2: random ones
         "version": 4,
     }
+    if core.state_assoc:  # a key of its own; every other configuration keeps its version-4 key
+        key["state_assoc"] = True
+        key["version"] = 5
+    return key
 
 
 def run_config(
@@ -303,7 +308,12 @@ def run_config(
     if eval_env.core.strategy == "learned":
         # the same actor with best-SNR's AP choice on the same trials: the learned choice's own
         # part of the outage, apart from where the actor drives (fig11's learned_vs_best)
-        kw = {**env_kw, "max_steps": EVAL_MAX_STEPS, "strategy": "best"}
+        kw = {
+            **env_kw,
+            "max_steps": EVAL_MAX_STEPS,
+            "strategy": "best",
+            "state_assoc": eval_env.core.state_assoc,
+        }
         best_env = make_env(scenario, eval_layout, **kw)
         best_snr = evaluate(policy, best_env, budget.eval_trials, seed=EVAL_SEED)["summary"]
     trials = made[0].trials
