@@ -72,9 +72,9 @@ class DarwinParallelEnv:
         self.outage_db = sc.rf.outage_db
         self.ap_rule = self.config.ap_rule
         # the reward's AP-choice weight (edge.reward.reward_terms): the learned strategy's rule only
-        self.choice_weight = (
-            self.ap_rule.choice_weight if self.ap_rule is not None and self.strategy == "learned" else 1.0
-        )
+        learned_rule = self.ap_rule is not None and self.strategy == "learned"
+        self.choice_weight = self.ap_rule.choice_weight if learned_rule else 1.0
+        self.outage_weight = self.ap_rule.outage_weight if learned_rule else 0.0
         # the serving AP in the state (edge.state, with_assoc): what the learned strategy's rule reads
         sa = self.config.state_assoc
         self.state_assoc = self.strategy == "learned" if sa is None else sa
@@ -466,6 +466,8 @@ class DarwinParallelEnv:
                 omega=self.omega,
                 kappa=self.kappa,
                 choice_weight=self.choice_weight,
+                outage=bool(link.outage),
+                outage_weight=self.outage_weight,
             )
             r.steps = steps = r.steps + 1
             terminated = arrived or collided

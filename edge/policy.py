@@ -69,7 +69,11 @@ class HandoverRule:
 
     In training, `choice_weight` weighs the reward's part that the AP choice decides (the SNR lost
     against the strongest AP; edge.reward.reward_terms): at Eq. 6's weight 1 it is ~0.2 per step
-    against ~9 of progress, and the critic gave the AP outputs no usable gradient.
+    against ~9 of progress, and the critic gave the AP outputs no usable gradient. That part is
+    largest on the strongest AP, i.e. best-SNR is its optimum, so it cannot teach the one thing a
+    learned choice can do better: leave the serving AP *before* it falls below lambda (the robot
+    cannot be commanded in outage, so it stays there until its radio roams). `outage_weight` is a
+    penalty per step on an AP in outage (Eq. 12) that does (not in the paper; 0 turns it off).
     """
 
     offset_db: float = 10.0  # an AP output of +-1 moves that AP's SNR by +-10 dB
@@ -77,12 +81,17 @@ class HandoverRule:
     # Training: the weight of the reward's AP-choice part (edge.reward.reward_terms choice_weight);
     # the velocities' reward stays Eq. 6-10
     choice_weight: float = 10.0
+    # Training: the reward's penalty per step on an AP in outage (about a fifth of a full-speed
+    # step's progress, 9.2), so that a handover a few steps early on a slightly weaker AP
+    # (choice_weight x 0.08 a step for 2 dB) pays for the outage ticks it saves
+    outage_weight: float = 2.0
 
     def __post_init__(self) -> None:
         for name, v in (
             ("offset_db", self.offset_db),
             ("hysteresis_db", self.hysteresis_db),
             ("choice_weight", self.choice_weight),
+            ("outage_weight", self.outage_weight),
         ):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 100.0:  # NaN too
                 raise ValueError(f"handover rule: {name} must be a number in [0, 100], got {v!r}")
@@ -92,6 +101,7 @@ class HandoverRule:
             "offset_db": float(self.offset_db),
             "hysteresis_db": float(self.hysteresis_db),
             "choice_weight": float(self.choice_weight),
+            "outage_weight": float(self.outage_weight),
         }
 
     @classmethod
@@ -101,11 +111,16 @@ class HandoverRule:
         d = meta.get("ap_rule")
         if d is None:
             return None
-        keys = {"offset_db", "hysteresis_db", "choice_weight"}
+        keys = {"offset_db", "hysteresis_db", "choice_weight", "outage_weight"}
         if not isinstance(d, dict) or not {"offset_db", "hysteresis_db"} <= set(d) or not set(d) <= keys:
-            raise ValueError(f"ap_rule must be {{offset_db, hysteresis_db, choice_weight}}, got {d!r}")
-        # __post_init__ checks and names each value; a rule recorded without a weight trained at 1
-        return cls(d["offset_db"], d["hysteresis_db"], d.get("choice_weight", 1.0))
+            raise ValueError(
+                f"ap_rule must be {{offset_db, hysteresis_db, choice_weight, outage_weight}}, got {d!r}"
+            )
+        # __post_init__ checks and names each value; a rule recorded without a weight trained at 1,
+        # one recorded without an outage weight trained with none
+        return cls(
+            d["offset_db"], d["hysteresis_db"], d.get("choice_weight", 1.0), d.get("outage_weight", 0.0)
+        )
 
     def choose(self, ap_out: list[float], snr_db: list[float], serving: int, outage_db: float) -> int:
         """The AP for the next tick (pure; lists of M floats; `ap_out` already clipped to [-1, 1])."""

@@ -134,6 +134,8 @@ def reward_terms(
     omega: float,
     kappa: float,
     choice_weight: float = 1.0,
+    outage: bool = False,
+    outage_weight: float = 0.0,
 ) -> RewardTerms:
     """All of Eq. 6-10 for one robot and one step.
 
@@ -154,6 +156,9 @@ def reward_terms(
     handover costs what Eq. 10 says, and weighing it by w too taught the actor (which does not see
     its AP) to hold one AP everywhere. `network` and `total` include the term; the dB figures
     (`total_db`, the paper's scale) do not.
+
+    `outage_weight` (the learned strategy's too; 0 = Eq. 6) is a penalty per step on which the
+    allocated AP is in outage (`outage`, Eq. 12), in `network` and `total`, not in the dB figures.
     """
     nav = navigation_terms(prev_dist_m, dist_m, arrived, min_laser_m, laser_unit, lv_mps, av_radps)
     f_nv = float(sum(nav.values()))
@@ -164,6 +169,8 @@ def reward_terms(
     network = omega * (big_omega + phi)
     if choice_weight != 1.0:
         network += omega * (choice_weight - 1.0) * (big_omega - _snr_unit_scalar(float(max_snr_db)))
+    if outage and outage_weight:
+        network -= outage_weight
     # what RewardTerms(**nav, omega=..., ...) builds, without the frozen dataclass's per-field
     # object.__setattr__ (the env builds one per robot-step)
     nav["omega"] = big_omega

@@ -170,3 +170,16 @@ def test_only_the_learned_strategy_trains_with_the_choice_weight(s1) -> None:
     assert DarwinEnv(s1, config=EnvConfig(strategy="best")).core.choice_weight == 1.0
     # a rule recorded before the weight existed trained at weight 1
     assert HandoverRule.from_meta({"ap_rule": {"offset_db": 10.0, "hysteresis_db": 2.0}}).choice_weight == 1.0
+
+
+def test_only_the_learned_strategy_trains_with_the_outage_weight(s1) -> None:
+    learned = DarwinEnv(s1, config=EnvConfig(strategy="learned")).core
+    assert learned.outage_weight == HandoverRule().outage_weight > 0.0
+    assert DarwinEnv(s1, config=EnvConfig(strategy="best")).core.outage_weight == 0.0
+    assert DarwinEnv(s1, config=EnvConfig(strategy="learned", ap_rule=None)).core.outage_weight == 0.0
+    # a rule recorded before the outage weight existed trained without one; a bad one is named
+    rec = {"offset_db": 10.0, "hysteresis_db": 2.0, "choice_weight": 10.0}
+    assert HandoverRule.from_meta({"ap_rule": rec}).outage_weight == 0.0
+    assert HandoverRule.from_meta({"ap_rule": HandoverRule().to_json()}) == HandoverRule()
+    with pytest.raises(ValueError, match="outage_weight must be a number"):
+        HandoverRule.from_meta({"ap_rule": {**rec, "outage_weight": -1.0}})

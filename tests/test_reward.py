@@ -115,3 +115,17 @@ def test_the_choice_weight_scales_only_what_the_ap_choice_decides(
     assert heavy.nav == plain.nav and heavy.phi == plain.phi and heavy.total_db == plain.total_db
     if assoc_snr_db == 18.75:  # on the strongest AP the weight changes nothing, switch or not
         assert heavy.total == plain.total
+
+
+def test_the_outage_weight_is_a_penalty_per_step_in_outage_only() -> None:
+    """The learned strategy's outage penalty (edge.policy.HandoverRule.outage_weight): outage_weight
+    off the network term on a step whose allocated AP is in outage (Eq. 12), nothing otherwise; the
+    paper-scale dB figure is Eq. 6's either way."""
+    kw = {**NETWORK_CASE, "handover": False}
+    plain = reward_terms(**kw)
+    assert reward_terms(**kw, outage=True) == plain  # weight 0: Eq. 6
+    assert reward_terms(**kw, outage=False, outage_weight=2.0) == plain
+    hit = reward_terms(**kw, outage=True, outage_weight=2.0)
+    assert hit.network == pytest.approx(plain.network - 2.0)
+    assert hit.total == pytest.approx(plain.total - 2.0)
+    assert hit.nav == plain.nav and hit.total_db == plain.total_db

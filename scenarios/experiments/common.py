@@ -229,7 +229,12 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         # trajectory than under 3; 3: cover selection targets; 2: random ones
         "version": 4,
     }
-    if core.state_assoc:  # a key of its own; every other configuration keeps its version-4 key
+    rule = key["config"].get("ap_rule")
+    if core.strategy != "learned" and isinstance(rule, dict):
+        # closest / best ignore the handover rule: its fields added after version 4 stay out, so
+        # that their configurations keep their version-4 keys
+        rule.pop("outage_weight", None)
+    if core.state_assoc:  # a key of its own (version 5: the serving AP in the state)
         key["state_assoc"] = True
         key["version"] = 5
     return key
