@@ -190,10 +190,10 @@ def build_state(
     v[IDX_HEADING] = heading_rad / math.pi
     v[IDX_PREV_LV] = min(max(prev_lv_mps / lv_max_mps, 0.0), 1.0)
     v[IDX_PREV_AV] = min(max(prev_av_radps / av_max_radps, -1.0), 1.0)
-    v[IDX_SNR : IDX_SNR + snr.size] = snr
+    v[snr_slice(snr.size)] = snr
     if with_assoc:
-        hot = v[IDX_SNR + snr.size :]
-        hot[:] = 0.0
+        hot = v[assoc_slice(snr.size)]
+        hot[:] = 0.0  # v is np.empty
         if serving_ap is not None and 0 <= serving_ap < snr.size:
             hot[serving_ap] = 1.0
     v /= norm
