@@ -67,7 +67,9 @@ from edge.learner_sb3 import (  # noqa: F401 - the stable-baselines3 side, re-ex
     _TrainEnv,
     _vec_env,
     actor_from_model,
+    critic_state,
     load_actor_into_model,
+    load_critic_into_model,
     resolve_device,
 )
 from edge.policy import Policy
@@ -197,6 +199,9 @@ class LearnState:
     evals: list[dict[str, Any]] = field(default_factory=list)
     best: dict[str, Any] | None = None  # the best evaluation's summary (+ "env_steps")
     best_actor: dict[str, torch.Tensor] | None = None
+    # the critic when the best actor was kept: the policy file carries it, so that the live
+    # retrainer fine-tunes with the critic that trained the actor (edge.retrain)
+    best_critic: dict[str, torch.Tensor] | None = None
     wall_s: float = 0.0
 
 
@@ -224,6 +229,7 @@ class Learner:
         if _model is not None:
             self.model.set_env(self.vec_env)
         self.state = LearnState()
+        self.critic_source = "new"  # fine_tune: where its critic came from
         self._eval_env: EnvLike | None = None
 
     # -- counters ---------------------------------------------------------------------------------
@@ -258,15 +264,17 @@ class Learner:
             "trials": self._episodes(),
             "history": [],
         }
+        critic = critic_state(self.model)
         if best and self.state.best is not None:
             trained["env_steps"] = int(self.state.best.get("env_steps", self.env_steps))
+            critic = self.state.best_critic or critic
         save_policy(
             path,
             pol.actor,
             pol.meta,
             seed=self.cfg.seed,
             train_state=trained,
-            extra={"learner": self.cfg.to_json()},
+            extra={"learner": self.cfg.to_json(), "critic": critic},
         )
 
     def _episodes(self) -> int:
@@ -373,6 +381,7 @@ class Learner:
                     .state_dict()
                     .items()
                 }
+                me.state.best_critic = critic_state(me.model)
                 stale[0] = 0
             else:
                 stale[0] += 1
@@ -445,6 +454,7 @@ class Learner:
                 "buffer_full": bool(rb.full),
                 "state": {"evals": self.state.evals, "best": self.state.best, "wall_s": self.state.wall_s},
                 "best_actor": self.state.best_actor,
+                "best_critic": self.state.best_critic,
                 "meta": {**self.meta, **(meta or {})},
             },
             path,
@@ -483,6 +493,7 @@ def load_learner(path: str | Path, env: EnvLike | EnvFactory, **changes: Any) ->
             raise ValueError(f"cannot change {sorted(bad)} of a saved learner")
         cfg = replace(cfg, **changes)
         _check_finite(ck.get("best_actor") or {}, path)
+        _check_finite(ck.get("best_critic") or {}, path)
         lr = Learner(env, cfg)
         model = _algo_class(cfg.algo).load(
             io.BytesIO(ck["model_zip"]), env=lr.vec_env, device=resolve_device(cfg.device)
@@ -502,7 +513,11 @@ def load_learner(path: str | Path, env: EnvLike | EnvFactory, **changes: Any) ->
         raise CheckpointError(f"{path}: checkpoint does not fit ({type(exc).__name__}: {exc})") from None
     st = ck.get("state") or {}
     lr.state = LearnState(
-        list(st.get("evals", [])), st.get("best"), ck.get("best_actor"), float(st.get("wall_s", 0.0))
+        list(st.get("evals", [])),
+        st.get("best"),
+        ck.get("best_actor"),
+        ck.get("best_critic"),
+        float(st.get("wall_s", 0.0)),
     )
     return lr
 
@@ -534,6 +549,13 @@ def fine_tune(
     if lr.obs_dim != pol.obs_dim or lr.act_dim != int(pol.actor.net[-1].out_features):
         raise ValueError(f"policy expects {pol.obs_dim} state values; the env gives {lr.obs_dim}")
     load_actor_into_model(lr.model, base.algo, pol.actor)
+    # the critic that trained the actor, when the file has one of this algorithm's shape: a new
+    # critic fit on a few thousand twin transitions points the actor's gradient anywhere and the
+    # candidates fall apart within a few hundred updates (benchmarks/bench_retrain.py)
+    lr.critic_source = "new"
+    if pol.critic is not None:
+        why = load_critic_into_model(lr.model, pol.critic)
+        lr.critic_source = "policy file" if not why else f"new ({why})"
     lr.meta = {**lr.meta, **{k: v for k, v in pol.meta.items() if k not in lr.meta}}
     lr.learn(steps, **learn_kw)
     return lr

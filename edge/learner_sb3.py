@@ -247,6 +247,26 @@ def actor_from_model(model: Any, algo: str, obs_dim: int, act_dim: int, hidden: 
     return actor
 
 
+def critic_state(model: Any) -> dict[str, torch.Tensor]:
+    """A CPU copy of the model's critic weights (TD3's two Q nets, DDPG's one, SAC's two): what a
+    policy file keeps beside its actor so that fine-tuning starts from the critic that trained it."""
+    return {k: v.detach().cpu().clone() for k, v in model.critic.state_dict().items()}
+
+
+def load_critic_into_model(model: Any, state: dict[str, torch.Tensor]) -> str:
+    """Copy `state` (a `critic_state`) into the model's critic and target critic. Returns "" when
+    it was loaded, else why not (another algorithm's critic: other Q nets or shapes)."""
+    own = model.critic.state_dict()
+    if set(own) != set(state):
+        return f"critic has Q nets {sorted(own)[:2]}..., the policy file's {sorted(state)[:2]}..."
+    bad = [k for k in own if own[k].shape != state[k].shape]
+    if bad:
+        return f"critic shapes differ at {bad[0]}: {tuple(own[bad[0]].shape)} vs {tuple(state[bad[0]].shape)}"
+    for net in (model.critic, model.critic_target):
+        net.load_state_dict({k: v.to(own[k].device) for k, v in state.items()})
+    return ""
+
+
 def load_actor_into_model(model: Any, algo: str, actor: Actor) -> None:
     """Copy a serving actor's weights into the model's actor (and target actor)."""
     src = [m for m in actor.net if isinstance(m, torch.nn.Linear)]

@@ -182,6 +182,9 @@ class Policy:
     # the learned strategy's handover rule it was trained with (meta["ap_rule"]); None: a file from
     # before the rule, whose AP is the plain argmax of its outputs
     ap_rule: HandoverRule | None = None
+    # the critic that trained the actor (edge.learner_sb3.critic_state), when the file has one: what
+    # the live retrainer fine-tunes with (edge.learner.fine_tune). Not used to act.
+    critic: dict[str, torch.Tensor] | None = None
 
     @classmethod
     def load(cls, path: str | Path) -> Policy:
@@ -215,7 +218,7 @@ class Policy:
         except (RuntimeError, KeyError) as exc:
             raise CheckpointError(f"{path}: actor weights do not fit: {exc}") from None
         actor.eval()
-        return cls(actor, n_aps, lv_max, av_max, strategy, meta, ap_rule)
+        return cls(actor, n_aps, lv_max, av_max, strategy, meta, ap_rule, ck.get("critic"))
 
     @classmethod
     def untrained(cls, meta: dict[str, Any], obs_dim: int, hidden: tuple[int, ...], seed: int = 0) -> Policy:
@@ -232,7 +235,9 @@ class Policy:
 
     def save(self, path: str | Path, *, seed: int = 0) -> None:
         """Write this policy as a policy file (atomic; what `Policy.load` reads back)."""
-        save_policy(path, self.actor, self.meta, seed=seed)
+        save_policy(
+            path, self.actor, self.meta, seed=seed, extra={"critic": self.critic} if self.critic else None
+        )
 
     @property
     def obs_dim(self) -> int:

@@ -15,7 +15,9 @@ A job, in order:
    for `predict_steps`, a pose every `predict_every`. The robot's pose and these are the job's
    *anchors*.
 2. **RL in the twin** (`edge.learner.fine_tune`: TD3 by default, the actor and target actor start
-   from the serving policy, the critic is new). A twin env on the detected layout whose trials
+   from the serving policy, the critic and target critic from the critic the policy file keeps
+   beside it, the one that trained it; a file without one, or another algorithm's, gets a new
+   critic and `critic_from_policy` = 0 in the swap event). A twin env on the detected layout whose trials
    start, with probability `local_share`, at an anchor (jittered by up to `jitter_m` and
    `jitter_yaw_rad`) and go to the robot's target, otherwise from a random start to a random
    target on the twin's floor (so that the rest of the floor is not forgotten); trials are capped
@@ -375,6 +377,7 @@ class Retrainer:
         t = time.perf_counter()
         learner = fine_tune(serving, factory, 0, lcfg, eval_every=0)
         slow_actor(learner.model, st.critic_warmup_updates, st.actor_lr_scale)
+        values["critic_from_policy"] = float(learner.critic_source == "policy file")
         if st.planner_demos > 0 and anchors:
             values.update(planner_warm_start(short.core, learner, rid, anchors, target, st, rng, job.tick))
         values["learner_s"] = time.perf_counter() - t

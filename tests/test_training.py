@@ -226,14 +226,36 @@ def test_every_algo_exports_the_policy_the_edge_loads(tmp_path: Path, algo: str)
     with torch.no_grad():  # the file's actor is the model's deterministic action
         want, _ = learner.model.predict(obs, deterministic=True)
     np.testing.assert_allclose(pol.raw(obs), want, atol=1e-5)
-    tuned = fine_tune(
-        path,
-        lambda: DarwinEnv(load_scenario("s2")),
-        20,
-        LearnerConfig(algo=algo, net_arch=(16, 16), learning_starts=10, batch_size=8),
-        eval_every=0,
-    )
+    # the file carries the critic that trained the actor, and fine-tuning starts from it
+    want_q = learner.model.critic.state_dict()
+    assert pol.critic is not None and set(pol.critic) == set(want_q)
+    cfg = LearnerConfig(algo=algo, net_arch=(16, 16), learning_starts=10, batch_size=8)
+    fresh = fine_tune(path, lambda: DarwinEnv(load_scenario("s2")), 0, cfg, eval_every=0)
+    assert fresh.critic_source == "policy file"
+    for net in (fresh.model.critic, fresh.model.critic_target):
+        for k, v in net.state_dict().items():
+            torch.testing.assert_close(v, want_q[k])
+    tuned = fine_tune(path, lambda: DarwinEnv(load_scenario("s2")), 20, cfg, eval_every=0)
     assert tuned.env_steps == 20
+
+
+def test_fine_tune_starts_a_new_critic_when_the_files_does_not_fit(tmp_path: Path) -> None:
+    env = DarwinEnv(load_scenario("s2"))
+    learner = make_learner(
+        env, LearnerConfig(algo="ddpg", net_arch=(16, 16), learning_starts=10, batch_size=8)
+    )
+    learner.learn(20, eval_every=0)
+    path = tmp_path / "ddpg.pt"
+    learner.write_policy(path)
+    # DDPG has one Q net, TD3 two: the TD3 fine-tune says why it starts a new critic
+    td3 = LearnerConfig(algo="td3", net_arch=(16, 16), learning_starts=10, batch_size=8)
+    tuned = fine_tune(path, lambda: DarwinEnv(load_scenario("s2")), 0, td3, eval_every=0)
+    assert tuned.critic_source.startswith("new (critic has Q nets")
+    ck = torch.load(path, weights_only=True)
+    ck["critic"] = {k: torch.full_like(v, float("inf")) for k, v in ck["critic"].items()}
+    torch.save(ck, tmp_path / "inf.pt")
+    with pytest.raises(CheckpointError, match=r"inf\.pt: non-finite weights in critic\."):
+        Policy.load(tmp_path / "inf.pt")
 
 
 def test_learner_checkpoint_refuses_bad_files(tmp_path: Path) -> None:
