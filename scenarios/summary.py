@@ -120,6 +120,8 @@ class RunSummary:
         self.edge_counts: dict[str, int] = {}
         self.trigger_ticks: list[int] = []
         self.swap_ticks: list[int] = []
+        # swaps whose guard kept the serving weights (edge.retrain: a no-op swap, new_won = 0)
+        self.swaps_kept = 0
         self.errors: list[str] = []
         self.revisions: dict[int, tuple[int, str]] = {}  # revision -> (tick, cause)
         self.deaths: list[dict[str, Any]] = []
@@ -191,6 +193,7 @@ class RunSummary:
             self.trigger_ticks.append(e.h.tick)
         elif e.kind == "swap":
             self.swap_ticks.append(e.h.tick)
+            self.swaps_kept += int(bool(e.values) and e.values.get("new_won", 1.0) < 1.0)
         elif e.kind == "error":
             self.errors.append(f"tick {e.h.tick}: {e.text}"[:300])
 
@@ -259,6 +262,7 @@ class RunSummary:
                 "retrains": c.get("retrain_end", 0),
                 "retrain_starts": c.get("retrain_start", 0),
                 "swaps": c.get("swap", 0),
+                "swaps_kept_serving": self.swaps_kept,
                 "safety_stops": c.get("safety_stop", 0),
                 "errors": self.errors[:50],
                 "events": dict(sorted(c.items())),
@@ -308,7 +312,8 @@ class RunSummary:
                 )
         e = d["edge"]
         lines.append(
-            f"  edge: {e['triggers']} trigger(s), {e['retrains']} retrain(s), {e['swaps']} swap(s), "
+            f"  edge: {e['triggers']} trigger(s), {e['retrains']} retrain(s), {e['swaps']} swap(s) "
+            f"({e['swaps'] - e['swaps_kept_serving']} new policy, {e['swaps_kept_serving']} serving kept), "
             f"{e['safety_stops']} safety stop(s)"
         )
         for a in e["time_to_adapt"]:

@@ -473,8 +473,10 @@ def test_summary_outage_ratio_collisions_drops_and_time_to_adapt(tmp_path):
     box = [Obstacle(id="D", cx_m=1.0, cy_m=0.0, w_m=0.5, h_m=0.5)]
     s.feed(WorldLayout(h=_hdr(0, "world"), revision=1, obstacles=box, cause="scenario"))
     s.feed(WorldLayout(h=_hdr(50, "world"), revision=2, obstacles=box, cause="move D"))
-    for kind, tick in (("trigger", 40), ("trigger", 57), ("retrain_end", 75), ("swap", 30), ("swap", 80)):
+    for kind, tick in (("trigger", 40), ("trigger", 57), ("retrain_end", 75), ("swap", 30)):
         s.feed(EdgeEvent(h=_hdr(tick, "edge"), kind=kind))
+    # the guard kept the serving weights at tick 80: still a swap event (a no-op), counted apart
+    s.feed(EdgeEvent(h=_hdr(80, "edge"), kind="swap", values={"new_won": 0.0}))
     d = s.to_dict()
     r0 = d["robots"]["r0"]
     assert r0["outage_ratio"] == 0.3 and r0["outage_ticks"] == 3
@@ -482,7 +484,7 @@ def test_summary_outage_ratio_collisions_drops_and_time_to_adapt(tmp_path):
     assert r0["frames_dropped"] == 4 and r0["frames_dropped_by_reason"] == {"outage": 3, "stale_seq": 1}
     assert r0["frames_delayed"] == 1 and r0["share_per_ap"] == {"ap1": 1.0} and r0["handovers"] == 0
     e = d["edge"]
-    assert (e["triggers"], e["retrains"], e["swaps"]) == (2, 1, 2)
+    assert (e["triggers"], e["retrains"], e["swaps"], e["swaps_kept_serving"]) == (2, 1, 2, 1)
     (adapt,) = e["time_to_adapt"]
     assert (adapt["change_tick"], adapt["detect_tick"], adapt["swap_tick"]) == (50, 57, 80)
     assert adapt["detect_after_s"] == pytest.approx(0.7) and adapt["swap_after_s"] == pytest.approx(3.0)
@@ -496,6 +498,7 @@ def test_summary_outage_ratio_collisions_drops_and_time_to_adapt(tmp_path):
     assert "note: r9 was in outage on every tick (on ap1)" in s.table()
     table = s.table()
     assert "r0" in table and "30.0%" in table and "detected tick 57, swapped tick 80" in table
+    assert "2 swap(s) (1 new policy, 1 serving kept)" in table
 
 
 def test_up_names_the_endpoint_it_cannot_use(tmp_path):
