@@ -1,7 +1,7 @@
 """Time to swap of the live retrainer (edge.retrain) on this machine.
 
     .venv/bin/python benchmarks/bench_retrain.py [--policy scenarios/policies/s2.pt] [--budgets 500 2000]
-        [--repeats 1] [--seed 0]
+        [--repeats 1] [--seed 0] [--critics file new]
 
 The `darwin demo` situation, in-process: S2 with shelf D moved to (1.0, 0.6) (the demo's move, as
 the twin detects it), r0 where the trigger finds it (about (0.05, 0), heading east) going to
@@ -10,6 +10,8 @@ the edge runs it (warmed first, one torch thread), and the benchmark prints: the
 submit to a result in `poll()` (time to swap: the edge swaps between the next two ticks), its
 phases (env setup, prediction, candidate scoring, RL), env steps, updates, env steps per second,
 and the guard's verdict (arrivals of the new and the serving actor from the job's anchors).
+`--critics file new` runs each budget twice, fine-tuning from the critic the policy file keeps and
+from a new critic (the same file without it): the baseline the file's critic is measured against.
 The budget in env steps fixes what a job does; its wall time is what differs between machines
 (and with the machine's load, whose average is printed with each row). No timing is asserted anywhere.
 """
@@ -17,8 +19,10 @@ The budget in env steps fixes what a job does; its wall time is what differs bet
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -43,11 +47,19 @@ def main(argv: list[str] | None = None) -> int:
         help="where D is detected (default the demo's (1.0, 0.6); tests/test_e2e.py (c) moves it to (1.0, 0.0), across the path)",
     )
     p.add_argument("--no-early-stop", action="store_true", help="always spend the whole budget")
+    p.add_argument(
+        "--critics",
+        nargs="+",
+        choices=("file", "new"),
+        default=["file"],
+        help="fine-tune from the policy file's critic, a new one, or both side by side (default file)",
+    )
     p.add_argument("--critic-warmup", type=int, default=None, help="RetrainSettings.critic_warmup_updates")
     p.add_argument("--actor-lr-scale", type=float, default=None, help="RetrainSettings.actor_lr_scale")
     args = p.parse_args(argv)
     import torch
 
+    from edge.policy import Policy
     from edge.retrain import Retrainer, RetrainJob, RetrainSettings
     from twin.scenario import SHIPPED_DIR, Box, Point2D, Pose2D, load_scenario
 
@@ -69,48 +81,56 @@ def main(argv: list[str] | None = None) -> int:
         f"policy {policy}; S2 with D detected at ({args.d_at[0]}, {args.d_at[1]}); r0 at {AT_TRIGGER} -> (2, 0); cpus {os.cpu_count()}"
     )
     print(
-        f"{'budget':>7} {'swap s':>7} {'setup':>6} {'predict':>7} {'score':>6} {'RL s':>6} {'env steps':>9} "
-        f"{'updates':>7} {'steps/s':>7}  guard (new vs serving arrivals)      load"
+        f"{'critic':>6} {'budget':>7} {'swap s':>7} {'setup':>6} {'predict':>7} {'score':>6} {'RL s':>6} "
+        f"{'env steps':>9} {'updates':>7} {'steps/s':>7}  guard (new vs serving arrivals)      load"
     )
-    for budget in args.budgets:
-        for rep in range(args.repeats):
-            rt = Retrainer(sc, policy, seed=args.seed + rep, settings=settings)
-            rt.warm(block=True)  # the live edge warms its retrainer at start
-            job = RetrainJob(
-                "trigger",
-                100 + rep,
-                layout,
-                budget_steps=budget,
-                robot_id="r0",
-                start=Pose2D(*AT_TRIGGER),
-                target=Point2D(2.0, 0.0),
-            )
-            t0 = time.perf_counter()
-            try:
-                rt.submit(job)
-                rt.wait_idle(24 * 3600)
-                (res,) = rt.poll()
-            finally:
-                rt.close()
-            swap_s = time.perf_counter() - t0
-            if not res.ok:
-                print(f"{budget:>7} failed: {res.error}")
-                continue
-            g = res.guard
-            rl_s = g.get("train_s", 0.0)
+    tmp = tempfile.TemporaryDirectory()
+    files = {"file": policy}
+    if "new" in args.critics:  # the same policy without its critic: fine_tune starts a new one
+        bare = Policy.load(policy)
+        bare.critic = None
+        files["new"] = Path(tmp.name) / "no_critic.pt"
+        bare.save(files["new"])
+    for critic, budget, rep in itertools.product(args.critics, args.budgets, range(args.repeats)):
+        rt = Retrainer(sc, files[critic], seed=args.seed + rep, settings=settings)
+        rt.warm(block=True)  # the live edge warms its retrainer at start
+        job = RetrainJob(
+            "trigger",
+            100 + rep,
+            layout,
+            budget_steps=budget,
+            robot_id="r0",
+            start=Pose2D(*AT_TRIGGER),
+            target=Point2D(2.0, 0.0),
+        )
+        t0 = time.perf_counter()
+        try:
+            rt.submit(job)
+            rt.wait_idle(24 * 3600)
+            (res,) = rt.poll()
+        finally:
+            rt.close()
+        swap_s = time.perf_counter() - t0
+        if not res.ok:
+            print(f"{critic:>6} {budget:>7} failed: {res.error}")
+            continue
+        g = res.guard
+        rl_s = g.get("train_s", 0.0)
+        used = "file" if g.get("critic_from_policy") else "new"
+        print(
+            f"{used:>6} {budget:>7} {swap_s:>7.1f} {g.get('setup_s', 0):>6.2f} {g.get('predict_s', 0):>7.2f} "
+            f"{g.get('score_s', 0):>6.1f} {rl_s:>6.1f} {res.env_steps:>9} {res.updates:>7} "
+            f"{res.env_steps / max(rl_s, 1e-9):>7.0f}  {res.winner} ({g.get('new_arrived', 0):.0f} vs "
+            f"{g.get('current_arrived', 0):.0f} of {g.get('new_rollouts', 0):.0f})"
+            f"{'':>12}{os.getloadavg()[0]:.1f}"
+        )
+        for r in res.rows:  # each scored candidate: arrivals from the anchors, distance left
             print(
-                f"{budget:>7} {swap_s:>7.1f} {g.get('setup_s', 0):>6.2f} {g.get('predict_s', 0):>7.2f} "
-                f"{g.get('score_s', 0):>6.1f} {rl_s:>6.1f} {res.env_steps:>9} {res.updates:>7} "
-                f"{res.env_steps / max(rl_s, 1e-9):>7.0f}  {res.winner} ({g.get('new_arrived', 0):.0f} vs "
-                f"{g.get('current_arrived', 0):.0f} of {g.get('new_rollouts', 0):.0f})"
-                f"{'':>12}{os.getloadavg()[0]:.1f}"
+                f"{'':>16}candidate at {r['env_steps']} env steps ({r['updates']} updates): "
+                f"{r.get('arrived', 0):.0f}/{r.get('rollouts', 0):.0f} arrived, "
+                f"{r.get('collided', 0):.0f} collided, {r.get('left_m', 0):.2f} m left"
             )
-            for r in res.rows:  # each scored candidate: arrivals from the anchors, distance left
-                print(
-                    f"{'':>9}candidate at {r['env_steps']} env steps ({r['updates']} updates): "
-                    f"{r.get('arrived', 0):.0f}/{r.get('rollouts', 0):.0f} arrived, "
-                    f"{r.get('collided', 0):.0f} collided, {r.get('left_m', 0):.2f} m left"
-                )
+    tmp.cleanup()
     return 0
 
 

@@ -12,9 +12,10 @@ route, recording `runs/demo.rrd` and writing `runs/demo.json`, and prints the st
    safety distance: the policy trained on S2 drives into the stop; it has to learn to keep off D.
 3. **The twin detects it** (Module 1 from r0's laser and camera; Module 2 fires).
 4. **The retrainer fine-tunes the serving policy by RL in the detected twin** (`edge.retrain`,
-   a budget in env steps), compares it with the serving one in twin rollouts and swaps in
-   whichever the guard picks (the RL candidate unless it is worse).
-5. **r0 finishes its route on the policy the guard picked.**
+   a budget in env steps, from the actor and critic of the policy file), compares it with the
+   serving one in twin rollouts and swaps in the RL candidate unless it is worse. If the guard
+   keeps the serving policy, the summary says so and this step is missing.
+5. **r0 finishes its route on the new policy.**
 
 Why it does not depend on the machine's speed: the retraining takes a fixed number of env steps,
 but its wall time varies 3x between machines of this kind (AMX Xeon vs AVX2 EPYC) and with the
@@ -22,7 +23,7 @@ load. In real time the robot would drive on the old policy meanwhile, so on a fa
 swap lands before D and on a slow one r0 reaches its target (or D's safety stop) first, with
 "0 retrain(s), 0 swap(s)". So the demo runs the edge with
 `--hold-while-retraining`: from the trigger until the swap the edge holds every robot (lv = av =
-0), then r0 resumes on the policy the guard picked. Every step happens, in this order, on any machine; only the
+0), then r0 resumes on the new policy. Every step happens, in this order, on any machine; only the
 number of ticks r0 waits differs (printed). A longer route alone would not do it (a 2-core machine
 under load can take minutes), nor would lockstep (not real time).
 
@@ -290,12 +291,13 @@ class DemoStory:
             )
             if v.get("held_ticks"):
                 what += f" (r0 held {v['held_ticks']:.0f} ticks meanwhile)"
-            # The guard deciding is the step: it swaps in the RL-trained candidate only when that is
-            # not worse than the serving policy in twin rollouts, so "serving policy kept" is a
-            # retraining that ran and was judged, reported as such.
-            out.append(("retrainer + guard pick a policy", True, what))
+            # The story is a new policy (issue 13, item 8): the guard keeping the serving one (the
+            # RL candidate was worse in twin rollouts) is a retraining that ran, reported as
+            # such, but this step is then missing.
+            out.append(("retrainer swaps in a new policy", won, what))
         else:
-            out.append(("retrainer + guard pick a policy", False, "no retraining after the trigger finished"))
+            won = False
+            out.append(("retrainer swaps in a new policy", False, "no retraining after the trigger finished"))
         on_new = (
             self.reached_tick is not None
             and self.swap_tick is not None
@@ -303,14 +305,15 @@ class DemoStory:
         )
         if self.reached_tick is not None:
             what = f"reached at tick {self.reached_tick}" + (
-                f", {self.reached_tick - self.swap_tick} ticks on the policy the guard picked"
+                f", {self.reached_tick - self.swap_tick} ticks on the "
+                + ("new policy" if won else "serving policy the guard kept")
                 if on_new
                 else " before any swap"
             )
         else:
             what = f"not reached (last at {self.last_xy_m})"
         what += f"; {self.collisions} collision(s)"
-        out.append(("route finished after the swap", on_new and self.collisions == 0, what))
+        out.append(("route finished on the new policy", on_new and won and self.collisions == 0, what))
         return out
 
     def report(self, *, moved: bool = True) -> tuple[str, bool]:

@@ -321,7 +321,7 @@ def test_c_a_cli_move_is_detected_triggers_once_and_the_retrained_policy_is_swap
 def test_c_with_the_shipped_policy_the_robot_then_reaches_its_target_without_collision(tmp_path):
     # Opt-in (-m long), and failing today: it is the target, not a regression guard. D moves to
     # (1.0, 0.0), across r0's straight run to (2, 0). The shipped S2 policy (TD3 from scratch on
-    # S2's own layout: 1.00 success, 64.45 steps on 20 spread targets) has never seen a shelf on
+    # S2's own layout: 1.00 success, 63.5 steps on 20 spread targets) has never seen a shelf on
     # that line; in the twin it arrives 0 of 5 times from the trigger pose, the RL fine-tuning's
     # best candidate (1,250 env steps) 2 of 5, and more fine-tuning collapses to 0 of 5 by 1,500
     # steps (benchmarks/bench_retrain.py --d-at 1.0 0.0). The robot then does not reach its target

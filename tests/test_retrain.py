@@ -570,9 +570,9 @@ def test_the_demo_story_reads_each_step_from_the_run_messages():
     assert [done for _, done, _ in steps] == [True] * 5, steps
     assert "ticks 40-45" in steps[0][2] and "dropped 6" in steps[0][2]
     assert "2 tick(s) after the move" in steps[2][2] and "held 307 ticks" in steps[3][2]
-    assert "100 ticks on the policy the guard picked" in steps[4][2] and "new policy v1" in steps[3][2]
-    # the guard keeping the serving policy is a retraining that ran and was judged: step 4 is done
-    # and says so
+    assert "100 ticks on the new policy" in steps[4][2] and "new policy v1" in steps[3][2]
+    # the guard keeping the serving policy is a retraining that ran and was judged, said so, but
+    # the story's swap (and the route on the new policy) is then missing
     kept = DemoStory()
     for m in (
         WorldLayout(h=st.header(0, "world"), revision=1, obstacles=[]),
@@ -583,5 +583,7 @@ def test_the_demo_story_reads_each_step_from_the_run_messages():
         ev(20, "swap", values={"new_won": 0.0}),
     ):
         kept.feed(m)
-    (_, done, what) = kept.steps()[3]
-    assert done and "serving policy kept" in what, what
+    kept.feed(truth(30, 2.0, reached=True))
+    (_, done, what), (_, done5, what5) = kept.steps()[3:5]
+    assert not done and "serving policy kept" in what, what
+    assert not done5 and "on the serving policy the guard kept" in what5, what5
