@@ -34,7 +34,9 @@ A job, in order:
 4. **The guarded swap.** The best candidate and the serving actor are compared on the same
    rollouts; the candidate is handed back only when it is not worse: no fewer arrivals, no more
    collisions, and on a tie no more distance left to the target. Otherwise the job hands back the
-   serving weights (the swap is a no-op). `RetrainResult.guard` has both scores.
+   serving weights (the swap is a no-op). `RetrainResult.guard` has both scores. The retrainer's
+   copy of the serving policy keeps the critic that goes with the actor handed back (the job's,
+   when its candidate won), so a later job fine-tunes from the critic that trained what is served.
 
 The budget is in env steps, not seconds, so what a job does does not depend on the machine; its
 wall time does (benchmarks/bench_retrain.py prints it). Nothing here imports zenoh; the service
@@ -313,7 +315,7 @@ class Retrainer:
         try:
             serving = self._serving_policy()
             load_s = time.perf_counter() - t0
-            handed, out = self._train(job, serving)
+            handed, handed_critic, out = self._train(job, serving)
             out.guard["load_s"] = load_s
         except Exception as exc:  # noqa: BLE001 - a failed retrain must never take the edge down
             log.warning("retrain (%s at tick %d) failed: %s", job.cause, job.tick, exc)
@@ -323,16 +325,22 @@ class Retrainer:
         state = {k: v.detach().clone() for k, v in handed.state_dict().items()}
         self._serving = copy.deepcopy(self._serving)
         self._serving.actor.load_state_dict(state)
+        # the critic that trained the actor served now: the next job fine-tunes from it
+        self._serving.critic = handed_critic
         out.actor_state = state
         out.wall_s = time.perf_counter() - t0
         out.setup_s = self.last_setup_s
         return out
 
-    def _train(self, job: RetrainJob, serving: Any) -> tuple[torch.nn.Module, RetrainResult]:
-        """One job from `serving` (module docstring). Returns the actor to hand back and the result
-        (without weights and times)."""
+    def _train(
+        self, job: RetrainJob, serving: Any
+    ) -> tuple[torch.nn.Module, dict[str, torch.Tensor] | None, RetrainResult]:
+        """One job from `serving` (module docstring). Returns the actor to hand back, the critic
+        that goes with it (the job's when its candidate wins, else the serving one's) and the
+        result (without weights and times)."""
         from edge.env import DarwinEnv, EnvConfig
         from edge.learner import LearnerConfig, fine_tune
+        from edge.learner_sb3 import critic_state
 
         st = self.settings
         t_setup = time.perf_counter()
@@ -389,6 +397,7 @@ class Retrainer:
         current = score(serving_act)
         values["score_s"] = score0_s = time.perf_counter() - t
         best_actor: torch.nn.Module | None = None
+        best_critic: dict[str, torch.Tensor] | None = None
         best: dict[str, float] = {}
         rows: list[dict[str, Any]] = []
         t_train = time.perf_counter()
@@ -404,7 +413,7 @@ class Retrainer:
             values["score_s"] += time.perf_counter() - t
             rows.append({"env_steps": learner.env_steps, "updates": learner.updates, **s})
             if best_actor is None or (s and _score_key(s) > _score_key(best)):
-                best_actor, best = cand, s
+                best_actor, best, best_critic = cand, s, critic_state(learner.model)
             if st.stop_when_perfect and s and s["arrived"] == s["rollouts"] and s["collided"] == 0:
                 break
         values["train_s"] = time.perf_counter() - t_train - (values["score_s"] - score0_s)
@@ -413,13 +422,14 @@ class Retrainer:
         values["updates"] = float(learner.updates)
         winner = "new"
         handed: torch.nn.Module = best_actor if best_actor is not None else serving.actor
+        handed_critic = best_critic
         if best_actor is None:
-            winner = "current"  # stopped before any training
+            winner, handed_critic = "current", serving.critic  # stopped before any training
         elif st.guard and anchors:
             values.update({f"new_{k}": v for k, v in best.items()})
             values.update({f"current_{k}": v for k, v in current.items()})
             if not not_worse(best, current):
-                winner, handed = "current", serving.actor
+                winner, handed, handed_critic = "current", serving.actor, serving.critic
         values["new_won"] = float(winner == "new")
         values["serving_fp"] = _fingerprint(serving.actor)  # which weights were compared (logs, tests)
         values["handed_fp"] = _fingerprint(handed)
@@ -445,4 +455,4 @@ class Retrainer:
             guard=values,
         )
         learner.vec_env.close()
-        return handed, res
+        return handed, handed_critic, res

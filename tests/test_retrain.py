@@ -108,9 +108,12 @@ def test_rl_on_a_detected_layout_updates_the_weights_in_the_background_within_it
     # the result is a private copy: loading it changes a live policy exactly to those weights
     before.actor.load_state_dict(res.actor_state)
     assert np.array_equal(weights(before.actor.state_dict()), w1)
-    # and the next job starts from what the edge now serves
+    # and the next job starts from what the edge now serves, with the critic that trained it
     assert np.array_equal(weights(rt.serving_state()), w1)
     assert rt.poll() == []
+    assert before.critic is not None and res.guard["critic_from_policy"] == 1.0
+    assert set(rt._serving.critic) == set(before.critic)
+    assert not np.allclose(weights(rt._serving.critic), weights(before.critic))
 
 
 def test_the_first_updates_fit_the_critic_alone_and_leave_the_actor(s2, tiny_ckpt):
@@ -461,6 +464,8 @@ def test_the_guard_keeps_the_serving_actor_when_no_candidate_is_as_good(s2, tiny
     assert res.guard["current_arrived"] == 3.0 and res.guard["new_arrived"] == 2.0  # the best candidate
     assert np.array_equal(weights(res.actor_state), w0)
     assert np.array_equal(weights(rt.serving_state()), w0)
+    # the serving actor keeps its own critic, not the losing job's
+    assert np.array_equal(weights(rt._serving.critic), weights(Policy.load(tiny_ckpt).critic))
 
 
 def test_the_best_scored_candidate_is_handed_back_not_the_last(s2, tiny_ckpt, monkeypatch):
