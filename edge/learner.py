@@ -264,10 +264,13 @@ class Learner:
             "trials": self._episodes(),
             "history": [],
         }
-        critic = critic_state(self.model)
+        critic: dict[str, torch.Tensor] | None = critic_state(self.model)
         if best and self.state.best is not None:
             trained["env_steps"] = int(self.state.best.get("env_steps", self.env_steps))
-            critic = self.state.best_critic or critic
+        if best and self.state.best_actor is not None:
+            # the best actor's own critic; none from a checkpoint saved before critics were kept
+            # (the current critic belongs to another actor)
+            critic = self.state.best_critic
         save_policy(
             path,
             pol.actor,
