@@ -322,9 +322,11 @@ def test_c_with_the_shipped_policy_the_robot_then_reaches_its_target_without_col
     # Opt-in (-m long), and failing today: it is the target, not a regression guard. D moves to
     # (1.0, 0.0), across r0's straight run to (2, 0). The shipped S2 policy (TD3 from scratch on
     # S2's own layout: 1.00 success, 63.5 steps on 20 spread targets) has never seen a shelf on
-    # that line; in the twin it arrives 0 of 5 times from the trigger pose, the RL fine-tuning's
-    # best candidate (1,250 env steps) 2 of 5, and more fine-tuning collapses to 0 of 5 by 1,500
-    # steps (benchmarks/bench_retrain.py --d-at 1.0 0.0). The robot then does not reach its target
+    # that line; in the twin the earlier shipped policy arrived 0 of 5 times from the trigger pose,
+    # the RL fine-tuning's best candidate (1,250 env steps) 2 of 5, and more fine-tuning collapsed
+    # to 0 of 5 by 1,500 steps (benchmarks/bench_retrain.py --d-at 1.0 0.0). The policy shipped
+    # now arrives 2 of 5; fine-tuned from its file's critic, 2 of 5 at the first candidate and 0
+    # of 5 after it, so the guard keeps it (docs/notes/2026-12-25-retrain-critic.md). The robot then does not reach its target
     # within 900 ticks. What would fix it: a policy trained on randomised shelf layouts, so that
     # it steers by its laser, not by the floor it was trained on. The mechanics of a retrain and
     # swap are checked by the test above and by `darwin demo`
