@@ -75,6 +75,7 @@ class DarwinParallelEnv:
         learned_rule = self.ap_rule is not None and self.strategy == "learned"
         self.choice_weight = self.ap_rule.choice_weight if learned_rule else 1.0
         self.outage_weight = self.ap_rule.outage_weight if learned_rule else 0.0
+        self.handover_weight = self.ap_rule.handover_weight if learned_rule else 0.0
         # the serving AP in the state (edge.state, with_assoc): what the learned strategy's rule reads
         sa = self.config.state_assoc
         self.state_assoc = self.strategy == "learned" if sa is None else sa
@@ -468,6 +469,7 @@ class DarwinParallelEnv:
                 choice_weight=self.choice_weight,
                 outage=bool(link.outage),
                 outage_weight=self.outage_weight,
+                handover_weight=self.handover_weight,
             )
             r.steps = steps = r.steps + 1
             terminated = arrived or collided

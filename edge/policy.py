@@ -85,6 +85,13 @@ class HandoverRule:
     # step's progress, 9.2), so that a handover a few steps early on a slightly weaker AP
     # (choice_weight x 0.08 a step for 2 dB) pays for the outage ticks it saves
     outage_weight: float = 2.0
+    # Training: the reward's cost per handover the learned strategy makes, on top of Eq. 10's Phi
+    # (about 0.4 at kappa = 1). On S4 the learned choice ping-ponged between two APs 2.3 dB apart
+    # every 3 ticks (23 handovers in a trial that timed out): 3 ticks on the weaker AP cost
+    # choice_weight x 0.09 x 3 = 2.8, a handover only Phi. Off by default: at 5 it fixed S4's
+    # steps on seeds 0 and 2 but raised seed 0's outage (docs/notes/2026-12-25-handover-cost.md);
+    # S2 and S4 seed 1 are not measured with it yet.
+    handover_weight: float = 0.0
 
     def __post_init__(self) -> None:
         for name, v in (
@@ -92,6 +99,7 @@ class HandoverRule:
             ("hysteresis_db", self.hysteresis_db),
             ("choice_weight", self.choice_weight),
             ("outage_weight", self.outage_weight),
+            ("handover_weight", self.handover_weight),
         ):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 100.0:  # NaN too
                 raise ValueError(f"handover rule: {name} must be a number in [0, 100], got {v!r}")
@@ -102,6 +110,7 @@ class HandoverRule:
             "hysteresis_db": float(self.hysteresis_db),
             "choice_weight": float(self.choice_weight),
             "outage_weight": float(self.outage_weight),
+            "handover_weight": float(self.handover_weight),
         }
 
     @classmethod
@@ -111,7 +120,7 @@ class HandoverRule:
         d = meta.get("ap_rule")
         if d is None:
             return None
-        keys = {"offset_db", "hysteresis_db", "choice_weight", "outage_weight"}
+        keys = {"offset_db", "hysteresis_db", "choice_weight", "outage_weight", "handover_weight"}
         if not isinstance(d, dict) or not {"offset_db", "hysteresis_db"} <= set(d) or not set(d) <= keys:
             raise ValueError(
                 f"ap_rule must be {{offset_db, hysteresis_db, choice_weight, outage_weight}}, got {d!r}"
@@ -119,7 +128,11 @@ class HandoverRule:
         # __post_init__ checks and names each value; a rule recorded without a weight trained at 1,
         # one recorded without an outage weight trained with none
         return cls(
-            d["offset_db"], d["hysteresis_db"], d.get("choice_weight", 1.0), d.get("outage_weight", 0.0)
+            d["offset_db"],
+            d["hysteresis_db"],
+            d.get("choice_weight", 1.0),
+            d.get("outage_weight", 0.0),
+            d.get("handover_weight", 0.0),
         )
 
     def choose(self, ap_out: list[float], snr_db: list[float], serving: int, outage_db: float) -> int:

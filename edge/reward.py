@@ -136,6 +136,7 @@ def reward_terms(
     choice_weight: float = 1.0,
     outage: bool = False,
     outage_weight: float = 0.0,
+    handover_weight: float = 0.0,
 ) -> RewardTerms:
     """All of Eq. 6-10 for one robot and one step.
 
@@ -171,6 +172,8 @@ def reward_terms(
         network += omega * (choice_weight - 1.0) * (big_omega - _snr_unit_scalar(float(max_snr_db)))
     if outage and outage_weight:
         network -= outage_weight
+    if handover and handover_weight:
+        network -= handover_weight
     # what RewardTerms(**nav, omega=..., ...) builds, without the frozen dataclass's per-field
     # object.__setattr__ (the env builds one per robot-step)
     nav["omega"] = big_omega

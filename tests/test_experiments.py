@@ -221,3 +221,16 @@ def test_oracle_runs_from_its_cli_and_drives_close_to_its_bound(tmp_path):
             steps, bound = run["executed"]["steps"], run["bound_steps"]
             assert run["executed"]["arrived"], (r["scenario"], label)
             assert bound - 5 <= steps <= 1.2 * bound, (r["scenario"], label, run)
+
+
+def test_a_handover_weight_gets_a_key_of_its_own_and_off_keeps_the_old_one(tmp_path):
+    from edge.policy import HandoverRule
+    from edge.training import make_env
+
+    sc, b = load_scenario("s4"), budget(tmp_path)
+    off = common.config_key(make_env(sc, strategy="learned").core, b, 0)
+    on = common.config_key(
+        make_env(sc, strategy="learned", ap_rule=HandoverRule(handover_weight=5.0)).core, b, 0
+    )
+    assert "handover_weight" not in off["config"]["ap_rule"] and off["version"] == 5
+    assert on["config"]["ap_rule"]["handover_weight"] == 5.0 and on != off

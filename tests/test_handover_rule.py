@@ -183,3 +183,16 @@ def test_only_the_learned_strategy_trains_with_the_outage_weight(s1) -> None:
     assert HandoverRule.from_meta({"ap_rule": HandoverRule().to_json()}) == HandoverRule()
     with pytest.raises(ValueError, match="outage_weight must be a number"):
         HandoverRule.from_meta({"ap_rule": {**rec, "outage_weight": -1.0}})
+
+
+def test_only_the_learned_strategy_trains_with_the_handover_weight(s1) -> None:
+    assert HandoverRule().handover_weight == 0.0  # off by default (measured on S4 only)
+    rule = HandoverRule(handover_weight=5.0)
+    learned = DarwinEnv(s1, config=EnvConfig(strategy="learned", ap_rule=rule)).core
+    assert learned.handover_weight == 5.0
+    assert DarwinEnv(s1, config=EnvConfig(strategy="best", ap_rule=rule)).core.handover_weight == 0.0
+    # a rule recorded before the handover weight existed trained without one; a bad one is named
+    rec = {"offset_db": 10.0, "hysteresis_db": 2.0, "choice_weight": 10.0, "outage_weight": 2.0}
+    assert HandoverRule.from_meta({"ap_rule": rec}).handover_weight == 0.0
+    with pytest.raises(ValueError, match="handover_weight must be a number"):
+        HandoverRule.from_meta({"ap_rule": {**rec, "handover_weight": float("nan")}})

@@ -129,3 +129,17 @@ def test_the_outage_weight_is_a_penalty_per_step_in_outage_only() -> None:
     assert hit.network == pytest.approx(plain.network - 2.0)
     assert hit.total == pytest.approx(plain.total - 2.0)
     assert hit.nav == plain.nav and hit.total_db == plain.total_db
+
+
+def test_the_handover_weight_is_a_cost_per_handover_only() -> None:
+    """The learned strategy's handover cost (edge.policy.HandoverRule.handover_weight): off the
+    network term on a step whose AP differs from the previous step's, on top of Eq. 10's Phi;
+    the paper-scale dB figure is Eq. 6's either way."""
+    stay = {**NETWORK_CASE, "handover": False}
+    switch = {**NETWORK_CASE, "handover": True}
+    assert reward_terms(**stay, handover_weight=5.0) == reward_terms(**stay)
+    plain = reward_terms(**switch)
+    hit = reward_terms(**switch, handover_weight=5.0)
+    assert plain.phi < 0.0 and hit.phi == plain.phi  # Phi stays Eq. 10's
+    assert hit.network == pytest.approx(plain.network - 5.0)
+    assert hit.nav == plain.nav and hit.total_db == plain.total_db

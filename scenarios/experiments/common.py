@@ -230,10 +230,13 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "version": 4,
     }
     rule = key["config"].get("ap_rule")
+    if isinstance(rule, dict) and not rule.get("handover_weight"):
+        rule.pop("handover_weight", None)  # off: the keys of before it (learned: version 5)
     if core.strategy != "learned" and isinstance(rule, dict):
         # closest / best ignore the handover rule: its fields added after version 4 stay out, so
         # that their configurations keep their version-4 keys
         rule.pop("outage_weight", None)
+        rule.pop("handover_weight", None)
     if core.state_assoc:  # a key of its own (version 5: the serving AP in the state)
         key["state_assoc"] = True
         key["version"] = 5
