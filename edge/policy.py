@@ -123,7 +123,7 @@ class HandoverRule:
         keys = {"offset_db", "hysteresis_db", "choice_weight", "outage_weight", "handover_weight"}
         if not isinstance(d, dict) or not {"offset_db", "hysteresis_db"} <= set(d) or not set(d) <= keys:
             raise ValueError(
-                f"ap_rule must be {{offset_db, hysteresis_db, choice_weight, outage_weight}}, got {d!r}"
+                f"ap_rule must be {{{', '.join(sorted(keys))}}} (offset_db, hysteresis_db required), got {d!r}"
             )
         # __post_init__ checks and names each value; a rule recorded without a weight trained at 1,
         # one recorded without an outage weight trained with none
