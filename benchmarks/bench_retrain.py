@@ -46,6 +46,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar=("X", "Y"),
         help="where D is detected (default the demo's (1.0, 0.6); tests/test_e2e.py (c) moves it to (1.0, 0.0), across the path)",
     )
+    p.add_argument(
+        "--start",
+        type=float,
+        nargs=3,
+        default=AT_TRIGGER,
+        metavar=("X", "Y", "YAW"),
+        help=f"r0's pose when the trigger fires (default {AT_TRIGGER}; a demo run once had (0.11, 0.29, -0.07))",
+    )
     p.add_argument("--no-early-stop", action="store_true", help="always spend the whole budget")
     p.add_argument(
         "--critics",
@@ -78,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         over["actor_lr_scale"] = args.actor_lr_scale
     settings = RetrainSettings(**over)
     print(
-        f"policy {policy}; S2 with D detected at ({args.d_at[0]}, {args.d_at[1]}); r0 at {AT_TRIGGER} -> (2, 0); cpus {os.cpu_count()}"
+        f"policy {policy}; S2 with D detected at ({args.d_at[0]}, {args.d_at[1]}); r0 at {tuple(args.start)} -> (2, 0); cpus {os.cpu_count()}"
     )
     print(
         f"{'critic':>6} {'budget':>7} {'swap s':>7} {'setup':>6} {'predict':>7} {'score':>6} {'RL s':>6} "
@@ -100,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             layout,
             budget_steps=budget,
             robot_id="r0",
-            start=Pose2D(*AT_TRIGGER),
+            start=Pose2D(*args.start),
             target=Point2D(2.0, 0.0),
         )
         t0 = time.perf_counter()

@@ -223,6 +223,23 @@ def test_oracle_runs_from_its_cli_and_drives_close_to_its_bound(tmp_path):
             assert bound - 5 <= steps <= 1.2 * bound, (r["scenario"], label, run)
 
 
+def test_fig11_passes_the_handover_weight_to_the_learned_bar_only(tmp_path, monkeypatch):
+    from edge.policy import HandoverRule
+
+    seen = {}
+
+    def fake_grid(grid, budget):
+        seen.update(grid)
+        raise common.ArgError("stop here")  # the grid is all this test needs
+
+    monkeypatch.setattr(fig11, "run_grid", fake_grid)
+    argv = ["--configs", "best", "learned", "--handover-weight", "2", "--cache", str(tmp_path)]
+    with pytest.raises(common.ArgError, match="stop here"):
+        fig11.main(argv)
+    assert seen["learned"][1]["ap_rule"] == HandoverRule(handover_weight=2.0)
+    assert "ap_rule" not in seen["best"][1]  # closest / best ignore the rule
+
+
 def test_a_handover_weight_gets_a_key_of_its_own_and_off_keeps_the_old_one(tmp_path):
     from edge.policy import HandoverRule
     from edge.training import make_env

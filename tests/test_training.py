@@ -446,6 +446,7 @@ def test_planner_goes_around_a_shelf_and_pursuit_follows_it() -> None:
         (["table5", "--steps", "-1"], "--steps -1 out of range"),
         (["table6", "--seeds", "-3"], "need distinct seeds >= 0"),
         (["fig11", "--scenario", "nope", "--quick"], "nope: no such scenario file"),
+        (["fig11", "--handover-weight", "-1", "--quick"], "--handover-weight -1.0 out of range"),
     ],
 )
 def test_experiments_refuse_bad_input(

@@ -16,6 +16,7 @@ from typing import Any
 
 from scenarios.experiments.common import (
     REASONS,
+    check_range,
     experiment_parser,
     mean_of,
     ms,
@@ -92,12 +93,24 @@ def main(argv: list[str]) -> int:
     p = experiment_parser("darwin experiment fig11", __doc__ or "")
     p.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS), help="which bars")
     p.add_argument("--scenario", default="s2", help="the floor (default s2, the paper's Fig. 11a)")
+    p.add_argument(
+        "--handover-weight",
+        type=float,
+        default=None,
+        help="the learned bar's reward cost per handover (edge.policy.HandoverRule.handover_weight; "
+        "default the rule's)",
+    )
     args = p.parse_args(argv)
     budget = resolve_budget(args)
+    check_range("--handover-weight", args.handover_weight, 0.0, 100.0)
+    from edge.policy import HandoverRule
     from twin.scenario import load_scenario
 
     sc = load_scenario(args.scenario)  # an unknown name: one line naming it (cmd_experiment)
     grid = {name: (sc, {"assoc_control": args.assoc_control, **CONFIGS[name]}) for name in args.configs}
+    if args.handover_weight is not None and "learned" in grid:
+        # only the learned strategy's reward has the term (closest / best ignore the rule)
+        grid["learned"][1]["ap_rule"] = HandoverRule(handover_weight=args.handover_weight)
     results = run_grid(grid, budget)
     text, rel = report(results, budget, sc.name)
     print(text)
@@ -109,6 +122,7 @@ def main(argv: list[str]) -> int:
             "scenario": sc.name,
             "budget": budget.__dict__,
             "assoc_control": args.assoc_control,
+            "handover_weight": args.handover_weight,
             "results": results,
             "relative": rel,
             "learned_vs_best": learned_vs_best(results),
