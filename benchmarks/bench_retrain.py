@@ -64,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--critic-warmup", type=int, default=None, help="RetrainSettings.critic_warmup_updates")
     p.add_argument("--actor-lr-scale", type=float, default=None, help="RetrainSettings.actor_lr_scale")
+    p.add_argument("--attempts", type=int, default=None, help="RetrainSettings.attempts (fresh fine-tunes)")
     args = p.parse_args(argv)
     import torch
 
@@ -84,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
         over["critic_warmup_updates"] = args.critic_warmup
     if args.actor_lr_scale is not None:
         over["actor_lr_scale"] = args.actor_lr_scale
+    if args.attempts is not None:
+        over["attempts"] = args.attempts
     settings = RetrainSettings(**over)
     print(
         f"policy {policy}; S2 with D detected at ({args.d_at[0]}, {args.d_at[1]}); r0 at {tuple(args.start)} -> (2, 0); cpus {os.cpu_count()}"
@@ -129,12 +132,13 @@ def main(argv: list[str] | None = None) -> int:
             f"{used:>6} {budget:>7} {swap_s:>7.1f} {g.get('setup_s', 0):>6.2f} {g.get('predict_s', 0):>7.2f} "
             f"{g.get('score_s', 0):>6.1f} {rl_s:>6.1f} {res.env_steps:>9} {res.updates:>7} "
             f"{res.env_steps / max(rl_s, 1e-9):>7.0f}  {res.winner} ({g.get('new_arrived', 0):.0f} vs "
-            f"{g.get('current_arrived', 0):.0f} of {g.get('new_rollouts', 0):.0f})"
+            f"{g.get('current_arrived', 0):.0f} of {g.get('new_rollouts', 0):.0f}; "
+            f"{g.get('attempts', 1):.0f} attempt(s))"
             f"{'':>12}{os.getloadavg()[0]:.1f}"
         )
         for r in res.rows:  # each scored candidate: arrivals from the anchors, distance left
             print(
-                f"{'':>16}candidate at {r['env_steps']} env steps ({r['updates']} updates): "
+                f"{'':>16}attempt {r.get('attempt', 0)}: candidate at {r['env_steps']} env steps ({r['updates']} updates): "
                 f"{r.get('arrived', 0):.0f}/{r.get('rollouts', 0):.0f} arrived, "
                 f"{r.get('collided', 0):.0f} collided, {r.get('left_m', 0):.2f} m left"
             )

@@ -29,8 +29,13 @@ A job, in order:
    learn (after `critic_warmup_updates`; the actor handed back is always RL-trained), the current actor is scored by
    deterministic twin rollouts from the anchors to the target (`guard_score`); the best one by the
    swap rule is kept (TD3's actor moves a lot between checkpoints: keeping the best one by
-   evaluation matters, docs/module3.md). The job stops at its budget, or earlier once a candidate
-   arrives from every anchor without a collision.
+   evaluation matters, docs/module3.md). An attempt stops at the job's budget, or earlier once a
+   candidate arrives from every anchor without a collision. When an attempt ends with no candidate
+   that fixes the robot's route (one arriving from more anchors than the serving actor, and from
+   at least half of them), the job starts another: a fresh fine-tune
+   from the serving policy with another seed, up to `attempts` in all (some seeds' actors drift
+   off in the first actor updates and more steps do not bring them back; `try_again`). The budget
+   is per attempt, so a job takes at most `attempts` x `budget_steps` env steps.
 4. **The guarded swap.** The best candidate and the serving actor are compared on the same
    rollouts; the candidate is handed back only when it is not worse: no fewer arrivals, no more
    collisions, and on a tie no more distance left to the target. Otherwise the job hands back the
@@ -68,6 +73,7 @@ from edge.retrain_job import (  # noqa: F401 - re-exported
     GUARD_LEFT_TOLERANCE_M,
     GUARD_STALL_PROGRESS_M,
     GUARD_STALL_STEPS,
+    RETRY_SEED_STRIDE,
     _act_fn,
     _fingerprint,
     _free,
@@ -78,8 +84,10 @@ from edge.retrain_job import (  # noqa: F401 - re-exported
     _trip,
     guard_score,
     not_worse,
+    perfect,
     predict_poses,
     slow_actor,
+    try_again,
 )
 from edge.retrain_plan import MAX_PLAN_CELLS, LayoutPlanner, outage_risk, planner_warm_start  # noqa: F401
 from twin.scenario import Box, Point2D, Pose2D, Scenario
@@ -124,6 +132,9 @@ class RetrainSettings:
     noise_kind: str = "normal"
     chunk_steps: int = 250  # a candidate is scored every this many env steps
     stop_when_perfect: bool = True  # end early once a candidate arrives from every anchor
+    # fresh fine-tunes from the serving policy (another seed each), each of up to the job's budget,
+    # while no candidate beats the serving actor's arrivals (edge.retrain_job.try_again)
+    attempts: int = 3
     local_share: float = 0.75  # training trials from an anchor to the robot's target (else random)
     jitter_m: float = 0.25  # such a trial's start: an anchor moved by up to this, per axis...
     jitter_yaw_rad: float = 0.8  # ...and turned by up to this
@@ -141,8 +152,8 @@ class RetrainSettings:
     rf_risk_cost: float = 10.0
 
     def __post_init__(self) -> None:
-        if self.chunk_steps < 1 or self.warmup_steps < 0 or self.train_max_steps < 1:
-            raise ValueError("chunk_steps and train_max_steps must be >= 1, warmup_steps >= 0")
+        if self.chunk_steps < 1 or self.warmup_steps < 0 or self.train_max_steps < 1 or self.attempts < 1:
+            raise ValueError("chunk_steps, train_max_steps and attempts must be >= 1, warmup_steps >= 0")
         if not 0.0 <= self.local_share <= 1.0:
             raise ValueError(f"local_share {self.local_share} outside [0, 1]")
 
@@ -355,7 +366,6 @@ class Retrainer:
         target = job.target if job.target is not None else spec.target
         start = job.start if job.start is not None and _free(short, job.start) else None
         values: dict[str, float] = {"setup_s": self.last_setup_s, "budget_steps": float(job.budget_steps)}
-        rng = np.random.default_rng([self.seed, max(job.tick, 0)])
         serving_act = _act_fn(serving.actor)
         anchors = [start] if start is not None else []
         if start is not None and st.predict_steps > 0:
@@ -363,32 +373,6 @@ class Retrainer:
             anchors += predict_poses(short.core, serving_act, rid, start, target, st, job.tick)
             values["predict_s"] = time.perf_counter() - t
         values["anchors"] = float(len(anchors))
-
-        def factory() -> Any:
-            t = time.perf_counter()
-            env = _JobEnv(sc, tuple(job.layout), cfg, rid, anchors, target, st, rng)
-            self.last_setup_s += time.perf_counter() - t
-            return env
-
-        lcfg = LearnerConfig(
-            algo=st.algo,
-            lr=st.lr,
-            batch_size=st.batch_size,
-            buffer_size=max(job.budget_steps + 1_000, 2_000),
-            learning_starts=st.warmup_steps,
-            train_max_steps=job.max_steps or st.train_max_steps,
-            noise=st.noise,
-            noise_kind=st.noise_kind,
-            device="cpu",
-            seed=(self.seed + max(job.tick, 0)) % 2**32,
-        )
-        t = time.perf_counter()
-        learner = fine_tune(serving, factory, 0, lcfg, eval_every=0)
-        slow_actor(learner.model, st.critic_warmup_updates, st.actor_lr_scale)
-        values["critic_from_policy"] = float(learner.critic_source == "policy file")
-        if st.planner_demos > 0 and anchors:
-            values.update(planner_warm_start(short.core, learner, rid, anchors, target, st, rng, job.tick))
-        values["learner_s"] = time.perf_counter() - t
 
         def score(act: Callable[[np.ndarray], np.ndarray]) -> dict[str, float]:
             return guard_score(short.core, act, rid, anchors, target, job.tick) if anchors else {}
@@ -400,26 +384,73 @@ class Retrainer:
         best_critic: dict[str, torch.Tensor] | None = None
         best: dict[str, float] = {}
         rows: list[dict[str, Any]] = []
+        env_steps = updates = trials = attempts = 0
+        values["learner_s"] = 0.0
         t_train = time.perf_counter()
-        while learner.env_steps < job.budget_steps and not self._stop.is_set():
-            learner.learn(
-                min(st.chunk_steps, job.budget_steps - learner.env_steps), eval_every=0, stop_event=self._stop
-            )
-            if learner.updates <= st.critic_warmup_updates:
-                continue  # the actor has not moved yet: nothing RL-trained to score
-            cand = learner.export_policy().actor
-            t = time.perf_counter()
-            s = score(_act_fn(cand))
-            values["score_s"] += time.perf_counter() - t
-            rows.append({"env_steps": learner.env_steps, "updates": learner.updates, **s})
-            if best_actor is None or (s and _score_key(s) > _score_key(best)):
-                best_actor, best, best_critic = cand, s, critic_state(learner.model)
-            if st.stop_when_perfect and s and s["arrived"] == s["rollouts"] and s["collided"] == 0:
+        for attempt in range(st.attempts):
+            if self._stop.is_set() or (attempt and not try_again(best, current)):
                 break
+            attempts += 1
+            # attempt 0 draws what a job drew before retries existed; a retry another trajectory
+            rng = np.random.default_rng([self.seed, max(job.tick, 0), *([attempt] if attempt else [])])
+
+            def factory(rng: np.random.Generator = rng) -> Any:
+                t = time.perf_counter()
+                env = _JobEnv(sc, tuple(job.layout), cfg, rid, anchors, target, st, rng)
+                self.last_setup_s += time.perf_counter() - t
+                return env
+
+            lcfg = LearnerConfig(
+                algo=st.algo,
+                lr=st.lr,
+                batch_size=st.batch_size,
+                buffer_size=max(job.budget_steps + 1_000, 2_000),
+                learning_starts=st.warmup_steps,
+                train_max_steps=job.max_steps or st.train_max_steps,
+                noise=st.noise,
+                noise_kind=st.noise_kind,
+                device="cpu",
+                seed=(self.seed + max(job.tick, 0) + RETRY_SEED_STRIDE * attempt) % 2**32,
+            )
+            t = time.perf_counter()
+            learner = fine_tune(serving, factory, 0, lcfg, eval_every=0)
+            slow_actor(learner.model, st.critic_warmup_updates, st.actor_lr_scale)
+            values["critic_from_policy"] = float(learner.critic_source == "policy file")
+            if st.planner_demos > 0 and anchors:
+                values.update(
+                    planner_warm_start(short.core, learner, rid, anchors, target, st, rng, job.tick)
+                )
+            values["learner_s"] += time.perf_counter() - t
+            try:
+                while learner.env_steps < job.budget_steps and not self._stop.is_set():
+                    learner.learn(
+                        min(st.chunk_steps, job.budget_steps - learner.env_steps),
+                        eval_every=0,
+                        stop_event=self._stop,
+                    )
+                    if learner.updates <= st.critic_warmup_updates:
+                        continue  # the actor has not moved yet: nothing RL-trained to score
+                    cand = learner.export_policy().actor
+                    t = time.perf_counter()
+                    s = score(_act_fn(cand))
+                    values["score_s"] += time.perf_counter() - t
+                    rows.append(
+                        {"attempt": attempt, "env_steps": learner.env_steps, "updates": learner.updates, **s}
+                    )
+                    if best_actor is None or (s and _score_key(s) > _score_key(best)):
+                        best_actor, best, best_critic = cand, s, critic_state(learner.model)
+                    if st.stop_when_perfect and perfect(s):
+                        break
+            finally:
+                env_steps += learner.env_steps
+                updates += learner.updates
+                trials += int(getattr(learner.model, "_episode_num", 0))
+                learner.vec_env.close()
         values["train_s"] = time.perf_counter() - t_train - (values["score_s"] - score0_s)
         values["setup_s"] = self.last_setup_s  # both twin envs
-        values["env_steps"] = float(learner.env_steps)
-        values["updates"] = float(learner.updates)
+        values["env_steps"] = float(env_steps)
+        values["updates"] = float(updates)
+        values["attempts"] = float(attempts)
         winner = "new"
         handed: torch.nn.Module = best_actor if best_actor is not None else serving.actor
         handed_critic = best_critic
@@ -442,17 +473,15 @@ class Retrainer:
             winner,
             ", ".join(f"{k}={v:.3g}" for k, v in values.items()),
         )
-        trials = int(getattr(learner.model, "_episode_num", 0))
         res = RetrainResult(
             job,
             True,
             None,
             trials_done=trials,
-            env_steps=learner.env_steps,
-            updates=learner.updates,
+            env_steps=env_steps,
+            updates=updates,
             rows=rows,
             winner=winner,
             guard=values,
         )
-        learner.vec_env.close()
         return handed, handed_critic, res

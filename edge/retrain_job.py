@@ -197,6 +197,30 @@ def _score_key(s: dict[str, float]) -> tuple[float, float, float]:
     return (s["arrived"], -s["collided"], -s["left_m"])
 
 
+def perfect(s: dict[str, float]) -> bool:
+    """A candidate that arrives from every anchor without a collision (the job can stop)."""
+    return bool(s) and s["arrived"] == s["rollouts"] and s["collided"] == 0
+
+
+# A retry's learner seed: the job's seed plus this times the attempt, far from the next jobs' seeds
+# (the edge's seed plus their tick)
+RETRY_SEED_STRIDE = 1_000_003
+
+
+def try_again(best: dict[str, float], current: dict[str, float]) -> bool:
+    """Another attempt (RetrainSettings.attempts): the best candidate so far is not perfect and
+    arrives from no more anchors than the serving actor, or from fewer than half of them (a
+    candidate that still fails from most anchors is no fix). Measured from the failed demo run's
+    trigger pose (benchmarks/bench_retrain.py --start 0.11 0.29 -0.07, 2,000 env steps): 5 of 8
+    seeds gave a candidate arriving 5 of 5, the other 3 gave 0-1 of 5 at every checkpoint, a
+    trajectory that more steps did not mend; a fresh fine-tune from the serving policy did."""
+    if not best or not current:
+        return False  # no anchors: nothing to judge a retry by
+    if perfect(best):
+        return False
+    return best["arrived"] <= current["arrived"] or best["arrived"] < 0.5 * best["rollouts"]
+
+
 GUARD_LEFT_TOLERANCE_M = 0.05  # on equal arrivals and collisions: "not worse" within 5 cm left
 
 

@@ -283,7 +283,9 @@ class DemoStory:
             won = v.get("new_won", 1.0) >= 1.0
             what = (
                 f"RL fine-tuning ticks {self.retrain_start_tick}-{self.retrain_end_tick} "
-                f"({e.get('env_steps', v.get('env_steps', 0)):.0f} env steps, {e.get('updates', 0):.0f} updates, "
+                f"({e.get('env_steps', v.get('env_steps', 0)):.0f} env steps"
+                + (f" in {v['attempts']:.0f} attempts" if v.get("attempts", 1) > 1 else "")
+                + f", {e.get('updates', 0):.0f} updates, "
                 f"{e.get('wall_s', 0.0):.1f} s wall); guard: new {v.get('new_arrived', 0):.0f} vs serving "
                 f"{v.get('current_arrived', 0):.0f} arrivals of {v.get('new_rollouts', 0):.0f} twin rollouts; "
                 f"{'new policy' if won else 'serving policy kept'} v{v.get('version', 0):.0f} at tick {self.swap_tick}, "

@@ -14,7 +14,7 @@ import torch
 from edge.env import DarwinEnv
 from edge.learner import LearnerConfig, make_learner
 from edge.policy import Policy
-from edge.retrain import Retrainer, RetrainJob, RetrainSettings, not_worse, outage_risk
+from edge.retrain import Retrainer, RetrainJob, RetrainSettings, not_worse, outage_risk, try_again
 from edge.service import EdgeCore, EdgeSettings
 from proto import keys
 from proto.codec import decode_any, encode
@@ -33,6 +33,7 @@ QUICK = RetrainSettings(
     predict_steps=20,
     rollout_max_steps=80,
     stop_when_perfect=False,
+    attempts=1,  # one fine-tune per job (the retries have a test of their own)
 )
 BUDGET = 120  # env steps per job in these tests
 
@@ -414,6 +415,31 @@ def test_outage_risk_marks_floor_where_the_likely_ap_is_in_outage():
     assert risk[8:12].all() and not risk[:8].any() and not risk[12:].any()
     snr[..., 1] = 10.2  # AP1 everywhere just above lambda, below the margin: all of the east side
     assert outage_risk(snr, 10.5, reach_m=0.1, cell_m=0.05)[10:].all()
+
+
+def test_a_job_tries_again_only_while_no_candidate_beats_the_serving_actor():
+    def sc(arrived, collided=0.0):
+        return {"arrived": arrived, "collided": collided, "left_m": 1.0, "rollouts": 5.0}
+
+    assert try_again(sc(0.0), sc(0.0)) and try_again(sc(2.0), sc(3.0))  # no better than serving
+    assert not try_again(sc(4.0), sc(3.0)) and not try_again(sc(3.0), sc(0.0))  # an improvement
+    assert try_again(sc(1.0), sc(0.0))  # better, but fails from most anchors: no fix
+    assert not try_again(sc(5.0), sc(5.0))  # every anchor, no collision: nothing to gain
+    assert try_again(sc(5.0, collided=1.0), sc(5.0))
+    assert not try_again({}, {})  # no anchors: nothing to judge a retry by
+
+
+def test_a_job_whose_candidates_do_not_beat_the_serving_actor_fine_tunes_again(s2, tiny_ckpt):
+    # the tiny policy arrives from no anchor, nor does any of its candidates: every attempt runs
+    res, _ = run_job(tiny_ckpt, job(s2), replace(QUICK, attempts=2))
+    assert res.ok and res.guard["attempts"] == 2.0
+    assert res.env_steps == 2 * BUDGET  # the budget is per attempt
+    assert [(r["attempt"], r["env_steps"]) for r in res.rows] == [(0, 60), (0, 120), (1, 60), (1, 120)]
+    assert all(r["arrived"] <= res.guard["current_arrived"] for r in res.rows)
+    one, _ = run_job(tiny_ckpt, job(s2), QUICK)
+    assert one.guard["attempts"] == 1.0 and one.env_steps == BUDGET
+    # attempt 0 is the job of one attempt: the same candidates, scored the same
+    assert res.rows[:2] == [{**r, "attempt": 0} for r in one.rows]
 
 
 def test_the_swap_rule_is_not_worse_on_arrivals_then_collisions_then_distance_left():
