@@ -70,6 +70,7 @@ from edge.learner_sb3 import (  # noqa: F401 - the stable-baselines3 side, re-ex
     critic_state,
     load_actor_into_model,
     load_critic_into_model,
+    quiet,
     resolve_device,
 )
 from edge.policy import Policy
@@ -498,8 +499,10 @@ def load_learner(path: str | Path, env: EnvLike | EnvFactory, **changes: Any) ->
         _check_finite(ck.get("best_actor") or {}, path)
         _check_finite(ck.get("best_critic") or {}, path)
         lr = Learner(env, cfg)
-        model = _algo_class(cfg.algo).load(
-            io.BytesIO(ck["model_zip"]), env=lr.vec_env, device=resolve_device(cfg.device)
+        model = quiet(
+            _algo_class(cfg.algo).load(
+                io.BytesIO(ck["model_zip"]), env=lr.vec_env, device=resolve_device(cfg.device)
+            )
         )
         for p in model.policy.parameters():
             if not torch.isfinite(p).all():

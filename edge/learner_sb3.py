@@ -208,7 +208,17 @@ def _build_model(vec_env: Any, cfg: LearnerConfig, warm_with_actor: bool = False
             if cfg.noise_kind == "ou"
             else NormalActionNoise(mu, sigma)
         )
-    return _algo_class(cfg.algo, warm_with_actor)("MlpPolicy", vec_env, **kw)
+    return quiet(_algo_class(cfg.algo, warm_with_actor)("MlpPolicy", vec_env, **kw))
+
+
+def quiet(model: Any) -> Any:
+    """A logger with no output on `model`: stable-baselines3's default one makes a directory
+    under the temp dir at every learn() (tempdir/SB3-<date>, hundreds of empty ones a day of
+    experiments); nothing here reads what it logs."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def _actor_linears(model: Any, algo: str) -> list[torch.nn.Linear]:

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -283,7 +284,12 @@ def test_learner_checkpoint_refuses_bad_files(tmp_path: Path) -> None:
         load_learner(good, env, net_arch=(8,))
 
 
-def test_train_resume_then_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_train_resume_then_eval_cli(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))  # what stable-baselines3's logger uses
     out = tmp_path / "c.ckpt"
     argv = ["--scenario", "s2", *TINY, "--eval-every", "100", "--out", str(out), "--patience", "0"]
     assert cmd_train.main([*argv, "--steps", "200", "--quiet"]) == 0
@@ -305,6 +311,8 @@ def test_train_resume_then_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixtur
     for key in ("success_rate", "collisions", "avg_steps", "avg_step_reward", "ap_share", "outage_ratio"):
         assert key in summary
     assert "share on ap1" in capsys.readouterr().out
+    # a new and a resumed learner leave no stable-baselines3 log folder behind
+    assert [p.name for p in temp.iterdir() if p.name.startswith("SB3-")] == []
 
 
 def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) -> None:
