@@ -59,6 +59,14 @@ def build_parser() -> argparse.ArgumentParser:
         "(darwin demo: the story then does not depend on how fast the machine trains)",
     )
     p.add_argument(
+        "--stall-retrain-ticks",
+        type=int,
+        metavar="N",
+        default=None,
+        help="retrain from where a robot stands when it came no closer than 0.1 m to its target in N ticks "
+        "(not held, not arrived, no retraining running; default 300; 0: off)",
+    )
+    p.add_argument(
         "--batch-inference",
         action="store_true",
         help="serve a tick's robots together with one batched actor pass (default: each robot as soon as "
@@ -94,6 +102,7 @@ def settings_from_args(args: argparse.Namespace, sc, policy_path: Path | None):
         batch_inference=args.batch_inference,
         retrain_hold_ticks=args.retrain_hold_ticks,
         hold_while_retraining=args.hold_while_retraining,
+        **({} if args.stall_retrain_ticks is None else {"stall_retrain_ticks": args.stall_retrain_ticks}),
         **budgets,
     )
 

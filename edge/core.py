@@ -210,10 +210,13 @@ class EdgeCore:
         self.twin.add(tick, passing)
         if passing:
             hold = self.retraining.holding_for_retrain
+            n_before = len(self.book.commanded)
             out, held = self.module3.decide(tick, passing, self.book.commanded, hold=hold)
             if held:
                 self.retraining.note_held(tick)
             pub.extend(out)
+            served = [self.robots[rid] for rid in self.book.commanded[n_before:]]
+            pub.extend(self.retraining.on_progress(tick, served, held))
         self.times.m3_s += time.perf_counter() - t1
         return pub
 

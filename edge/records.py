@@ -59,6 +59,12 @@ class EdgeSettings:
     trigger_budget_steps: int = TRIGGER_BUDGET_STEPS
     safety_budget_steps: int = SAFETY_BUDGET_STEPS
     safety_retrain_cooldown_ticks: int = 50
+    # A robot that has come no closer than STALL_PROGRESS_M to its target over this many ticks,
+    # while neither held, nor arrived, nor waiting for a retraining, asks for one ("stall", the
+    # safety budget) from where it stands: a policy can park where no safety stop fires (a demo
+    # run swapped in a candidate that stood in front of a moved shelf for 5,600 ticks, no trigger
+    # or stop since). 300 ticks = 30 s at dt 0.1 s; 0: off. Our addition, not the paper's.
+    stall_retrain_ticks: int = 300
     retrain_max_steps: int | None = None  # per retraining trial; None: the scenario's max_steps
     twin_event_every: int = 1  # publish the twin instance every N ticks (similarity: every tick)
     # Either way each robot is served as soon as its frame and link states are in, and every robot
@@ -137,6 +143,7 @@ class EdgeSettings:
             "trigger_cooldown_ticks": 0,
             "trigger_warmup_ticks": 0,
             "safety_retrain_cooldown_ticks": 0,
+            "stall_retrain_ticks": 0,
             "hold_cooldown_ticks": 0,
         }
         optional = {"retrain_max_steps": 1, "retrain_hold_ticks": 0}  # None: not set
@@ -162,6 +169,8 @@ class RobotRecord:
     alive_seen: bool = False
     missed: int = 0  # consecutive lockstep deadlines missed
     last_safety_retrain_tick: int = -(10**9)
+    progress_m: float = math.inf  # distance left to the target at the last progress (stall watch)
+    progress_tick: int = -1  # the tick of that progress; -1: the watch starts at the next frame
     localizer: Localizer | None = None  # created at the robot's first frame in Module 1
     located: LocalizeResult | None = None  # the newest localization result
     located_tick: int = -1  # the tick of that result

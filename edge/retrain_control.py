@@ -3,7 +3,9 @@
 A Module 2 firing (after the twin's warm-up) asks for `trigger_budget_steps` of RL in the twin
 (Sec. 4.2's "one trial"); a safety stop, at most once per `safety_retrain_cooldown_ticks` per
 robot, for `safety_budget_steps` ("a few trials"), submitted once the twin has folded in the
-stop's tick so that the job trains on that tick's D_t whatever the interleaving. Between ticks
+stop's tick so that the job trains on that tick's D_t whatever the interleaving; a robot that
+stalls (no progress to its target for `stall_retrain_ticks`, see EdgeSettings) the same way, with
+the safety budget. Between ticks
 `poll` announces started jobs and swaps finished weights into the serving policy (atomic with
 respect to inference: ticks are served by the same thread), then rebases Module 2 on the
 instance it trained on. With `retrain_hold_ticks` a retraining is modelled as taking that many
@@ -15,6 +17,8 @@ Pure: the retrainer's thread is the retrainer's; this only submits and polls.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from edge.events import EdgeEvents, obstacles
@@ -23,6 +27,8 @@ from edge.records import EdgeSettings, Published, RobotRecord
 from edge.retrain import Retrainer, RetrainJob, RetrainResult
 from edge.twin_pipeline import Folded, TwinPipeline
 from proto.messages import EdgeEvent
+
+STALL_PROGRESS_M = 0.10  # the stall watch: progress is coming this much closer to the target
 
 
 class RetrainControl:
@@ -46,7 +52,8 @@ class RetrainControl:
         self.policy_version = 0
         self._announced: set[int] = set()  # id() of retrain jobs whose start was published
         self._job_start_tick: dict[int, int] = {}
-        self._pending_safety: list[tuple[int, str]] = []  # (stop tick, robot): retrains to submit
+        # (stop or stall tick, robot, cause): retrains to submit once the twin has folded that tick
+        self._pending: list[tuple[int, str, str]] = []
         self._swap_at: dict[int, int] = {}  # retrain_hold_ticks: job id -> first tick on new weights
         self._held_results: list[RetrainResult] = []
         self._holding = False  # `hold_while_retraining`: a job was asked for, none has finished since
@@ -59,11 +66,9 @@ class RetrainControl:
         pub: Published = []
         if fired is not None:
             pub.extend(self.on_trigger(tick, fired, poses, first_tick))
-        while self._pending_safety and self._pending_safety[0][0] <= tick:
-            _, rid = self._pending_safety.pop(0)
-            pub.extend(
-                self.submit(tick, "safety_stop", self.settings.safety_budget_steps, self.robots[rid], poses)
-            )
+        while self._pending and self._pending[0][0] <= tick:
+            _, rid, cause = self._pending.pop(0)
+            pub.extend(self.submit(tick, cause, self.settings.safety_budget_steps, self.robots[rid], poses))
         return pub
 
     def note_held(self, tick: int) -> None:
@@ -116,7 +121,49 @@ class RetrainControl:
             r.last_safety_retrain_tick = tick
             # submitted once the twin has folded in this tick (`on_twin`), so the job trains on
             # D_tick whatever the wall-clock interleaving of serving and twin work
-            self._pending_safety.append((tick, r.rid))
+            self._pending.append((tick, r.rid, "safety_stop"))
+        return pub
+
+    def on_progress(self, tick: int, served: list[RobotRecord], held: bool) -> Published:
+        """The stall watch over the robots commanded at `tick` (EdgeSettings.stall_retrain_ticks):
+        a robot's window restarts whenever it comes STALL_PROGRESS_M closer to its target, and
+        while it is held, arrived, or a retraining runs or waits (it is waiting on purpose, or the
+        job will change what it does). A full window without progress counts a stall and queues a
+        retraining from where the robot stands, like a safety stop's."""
+        window = self.settings.stall_retrain_ticks
+        if window == 0 or self.retrainer is None:
+            return []
+        arrive_m = self.settings.scenario.robot_model.target_radius_m
+        waiting = held or self.retrainer.busy or self._holding or bool(self._pending)
+        pub: Published = []
+        for r in served:
+            if r.pose is None:
+                continue
+            left_m = math.hypot(r.pose.x_m - r.target.x_m, r.pose.y_m - r.target.y_m)
+            if (
+                waiting
+                or r.progress_tick < 0
+                or left_m <= arrive_m
+                or left_m < r.progress_m - STALL_PROGRESS_M
+            ):
+                r.progress_m, r.progress_tick = left_m, tick
+                continue
+            if tick - r.progress_tick < window:
+                continue
+            came_m = r.progress_m - left_m
+            r.progress_m, r.progress_tick = left_m, tick  # the next window starts now
+            self.events.counts["stalls"] += 1
+            self._pending.append((tick, r.rid, "stall"))
+            pub.append(
+                self.events.event(
+                    tick,
+                    "stall",
+                    r.rid,
+                    f"{came_m:+.2f} m closer to its target in {window} ticks ({left_m:.2f} m left): "
+                    "retraining from where it stands",
+                    values={"tick": tick, "left_m": left_m, "window_ticks": window},
+                )
+            )
         return pub
 
     def submit(

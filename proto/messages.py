@@ -243,6 +243,7 @@ EdgeEventKind = Literal[
     "retrain_end",
     "swap",
     "safety_stop",
+    "stall",
     "frame_dropped",
     "frame_delayed",
     "error",

@@ -264,6 +264,7 @@ class RunSummary:
                 "swaps": c.get("swap", 0),
                 "swaps_kept_serving": self.swaps_kept,
                 "safety_stops": c.get("safety_stop", 0),
+                "stalls": c.get("stall", 0),
                 "errors": self.errors[:50],
                 "events": dict(sorted(c.items())),
                 "time_to_adapt": [a.to_dict(self.dt_s) for a in self.adaptations()],
@@ -314,7 +315,7 @@ class RunSummary:
         lines.append(
             f"  edge: {e['triggers']} trigger(s), {e['retrains']} retrain(s), {e['swaps']} swap(s) "
             f"({e['swaps'] - e['swaps_kept_serving']} new policy, {e['swaps_kept_serving']} serving kept), "
-            f"{e['safety_stops']} safety stop(s)"
+            f"{e['safety_stops']} safety stop(s)" + (f", {e['stalls']} stall(s)" if e.get("stalls") else "")
         )
         for a in e["time_to_adapt"]:
             detect = "-" if a["detect_tick"] is None else f"tick {a['detect_tick']}"

@@ -28,6 +28,7 @@ ZENOH = runtime.ZenohOptions()
         ({"retrain_max_steps": 0}, "retrain_max_steps must be an integer >= 1"),
         ({"retrain_hold_ticks": -1}, "retrain_hold_ticks must be an integer >= 0 (--retrain-hold-ticks)"),
         ({"hold_cooldown_ticks": -1}, "hold_cooldown_ticks must be an integer >= 0"),
+        ({"stall_retrain_ticks": -5}, "stall_retrain_ticks must be an integer >= 0 (--stall-retrain-ticks)"),
         ({"twin_event_every": 0}, "twin_event_every must be an integer >= 1"),
         ({"trigger_warmup_ticks": True}, "trigger_warmup_ticks must be an integer"),
         ({"run": "a/b"}, "run id"),
@@ -56,7 +57,9 @@ def test_the_edge_cli_builds_its_settings_through_the_dataclass():
     args = build_parser().parse_args(["--policy", "none", "--retrain-steps", "10", "--seed", "4"])
     s = settings_from_args(args, S2, None)
     assert (s.trigger_budget_steps, s.safety_budget_steps, s.seed) == (10, 15, 4)
-    assert s.strategy == S2.ap_strategy and s.policy_path is None
+    assert s.strategy == S2.ap_strategy and s.policy_path is None and s.stall_retrain_ticks == 300
+    off = build_parser().parse_args(["--policy", "none", "--stall-retrain-ticks", "0"])
+    assert settings_from_args(off, S2, None).stall_retrain_ticks == 0
     bad = build_parser().parse_args(["--policy", "none", "--retrain-hold-ticks", "-1"])
     with pytest.raises(ValueError, match="retrain_hold_ticks"):
         settings_from_args(bad, S2, None)

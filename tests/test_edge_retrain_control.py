@@ -1,9 +1,13 @@
-"""Retrain control: warm-up firings rebase only, triggers and safety stops submit once, holds."""
+"""Retrain control: warm-up firings rebase only, triggers and safety stops submit once, holds,
+the stall watch."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from types import SimpleNamespace
+
+import pytest
 
 from edge.service import EdgeCore, EdgeSettings
 from edge.twin_pipeline import Folded
@@ -36,6 +40,10 @@ class FakeRetrainer:
 
     def poll(self) -> list:
         return []
+
+    @property
+    def busy(self) -> bool:
+        return self.running is not None
 
 
 def make(retrainer=None, **kw) -> EdgeCore:
@@ -105,3 +113,44 @@ def test_a_modelled_retraining_holds_the_tick_it_is_due_to_swap_before():
     assert not core.holding(5)
     core.retraining.submit(4, "trigger", 100, None)  # started between ticks 4 and 5: swaps before 8
     assert not core.holding(7) and core.holding(8) and core.holding(9)
+
+
+def watch(core, ticks, held=False, step_m=0.0):
+    """Serve r0 at `ticks`, moving it `step_m` toward its target (2, 0) each tick; the events."""
+    r0, pub = core.robots["r0"], []
+    for tick in ticks:
+        p = r0.pose
+        r0.pose = Pose2D(p.x_m + step_m, p.y_m, p.yaw_rad)
+        pub += core.retraining.on_progress(tick, [r0], held)
+    return pub
+
+
+def test_a_robot_without_progress_for_the_window_asks_for_one_retraining_from_where_it_stands():
+    rt = FakeRetrainer()
+    core = make(rt, stall_retrain_ticks=30)
+    assert watch(core, range(0, 30)) == []  # the window starts at the first frame (tick 0)
+    (ev,) = [m for _, m in watch(core, [30])]
+    assert ev.kind == "stall" and ev.robot_id == "r0" and ev.values["window_ticks"] == 30
+    assert ev.values["left_m"] == pytest.approx(math.hypot(1.5, 0.5))
+    assert "retraining from where it stands" in ev.text and core.summary()["counts"]["stalls"] == 1
+    assert rt.jobs == []  # submitted once the twin has folded tick 30, like a safety stop's
+    poses = {"r0": core.robots["r0"].pose}
+    assert kinds(core.retraining.on_twin(Folded(30, None, poses), first_tick=0)) == ["retrain_start"]
+    (job,) = rt.jobs
+    assert (job.cause, job.robot_id, job.start) == ("stall", "r0", poses["r0"])
+    assert job.budget_steps == core.settings.safety_budget_steps
+    # while that job runs the robot is waiting for it: no second stall, however long
+    assert watch(core, range(31, 200)) == []
+
+
+def test_progress_held_ticks_and_the_target_restart_the_stall_window():
+    core = make(FakeRetrainer(), stall_retrain_ticks=30)
+    # 0.11 m closer every 10 ticks (slow, but progress): never a stall
+    assert watch(core, range(0, 100), step_m=0.011) == []
+    assert watch(core, range(100, 200), held=True) == []  # held for a retraining: waiting on purpose
+    assert kinds(watch(core, range(200, 231))) == ["stall"]  # the window restarted at tick 199
+    arrived = make(FakeRetrainer(), stall_retrain_ticks=30)
+    arrived.robots["r0"].pose = Pose2D(2.0, 0.1, 0.0)  # parked at the target is no stall
+    assert watch(arrived, range(0, 400)) == []
+    off = make(FakeRetrainer(), stall_retrain_ticks=0)
+    assert watch(off, range(0, 1000)) == []

@@ -401,7 +401,9 @@ class VizLogger:
             return  # one per frame in an outage: plotted, not written to the text log
         if msg.kind in ("twin_instance", "similarity") or (msg.kind == "info" and not msg.text):
             return  # per-frame events: plotted above; the text log keeps the rare ones
-        level = {"error": "ERROR", "safety_stop": "WARN", "trigger": "WARN"}.get(msg.kind, "INFO")
+        level = {"error": "ERROR", "safety_stop": "WARN", "stall": "WARN", "trigger": "WARN"}.get(
+            msg.kind, "INFO"
+        )
         who = f" {msg.robot_id}" if msg.robot_id else ""
         parts = [f"{msg.kind}{who}"]
         if msg.similarity is not None:
