@@ -446,7 +446,10 @@ class Retrainer:
                 updates += learner.updates
                 trials += int(getattr(learner.model, "_episode_num", 0))
                 learner.vec_env.close()
-        values["train_s"] = time.perf_counter() - t_train - (values["score_s"] - score0_s)
+        # RL alone: neither the candidates' scoring nor the attempts' learner setup
+        values["train_s"] = (
+            time.perf_counter() - t_train - (values["score_s"] - score0_s) - values["learner_s"]
+        )
         values["setup_s"] = self.last_setup_s  # both twin envs
         values["env_steps"] = float(env_steps)
         values["updates"] = float(updates)
