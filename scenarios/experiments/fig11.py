@@ -113,6 +113,8 @@ def main(argv: list[str]) -> int:
         grid["learned"][1]["ap_rule"] = HandoverRule(handover_weight=args.handover_weight)
     results = run_grid(grid, budget)
     text, rel = report(results, budget, sc.name)
+    if args.handover_weight is not None and "learned" in grid:
+        text += f"\nthe learned bar trained with a reward cost of {args.handover_weight:g} per handover"
     print(text)
     write_text(args.json, text)
     write_json(
