@@ -89,6 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--ap-noise", type=float, default=None, help="exploration sigma of the AP outputs (default: --noise)"
     )
     p.add_argument("--reward-scale", type=float, default=None, help="critic reward scale (1.0)")
+    p.add_argument(
+        "--handover-weight",
+        type=float,
+        default=None,
+        help="with --strategy learned: the reward's cost per handover (HandoverRule.handover_weight, default 0; "
+        "S4's learned AP target was met with 2)",
+    )
     p.add_argument("--eval-every", type=int, default=2500, help="env steps between evaluations")
     p.add_argument("--eval-trials", type=int, default=40, help="held-out trials per evaluation")
     p.add_argument(
@@ -141,6 +148,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     check_range("--eval-trials", args.eval_trials, 1, 10_000)
     check_range("--patience", args.patience, 0, 1_000_000)
     check_range("--threads", args.threads, 1, 256)
+    check_range("--handover-weight", args.handover_weight, 0.0, 100.0)
     cfg = learner_config(args)  # LearnerConfig validates the rest (ValueError: one line)
 
     import torch
@@ -151,7 +159,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     torch.set_num_threads(args.threads)
     scenario = load_scenario(args.scenario)
+    from edge.policy import HandoverRule
+
+    rule = (
+        {}
+        if args.handover_weight is None
+        else {"ap_rule": HandoverRule(handover_weight=args.handover_weight)}
+    )
     env_cfg = EnvConfig(
+        **rule,
         strategy=args.strategy,
         omega=args.omega,
         kappa=args.kappa,

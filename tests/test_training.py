@@ -315,6 +315,15 @@ def test_train_resume_then_eval_cli(
     assert [p.name for p in temp.iterdir() if p.name.startswith("SB3-")] == []
 
 
+def test_train_records_the_handover_weight_in_the_learned_policy(tmp_path: Path) -> None:
+    out = tmp_path / "h.ckpt"
+    argv = ["--scenario", "s4", "--strategy", "learned", "--handover-weight", "2", *TINY]
+    argv += ["--steps", "100", "--eval-every", "100", "--out", str(out), "--quiet", "--patience", "0"]
+    assert cmd_train.main(argv) == 0
+    pol = Policy.load(out.with_suffix(".pt"))
+    assert pol.strategy == "learned" and pol.ap_rule.handover_weight == 2.0
+
+
 def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) -> None:
     out = tmp_path / "c.ckpt"
     cmd = [sys.executable, "-m", "scenarios.cli", "train", "--scenario", "s1", *TINY]
@@ -364,6 +373,7 @@ def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) 
         (["--scenario", "s2", "--steps", "0"], "--steps 0 out of range"),
         (["--scenario", "s2", "--omega", "-1"], "--omega -1.0 out of range"),
         (["--scenario", "s2", "--threads", "0"], "--threads 0 out of range"),
+        (["--scenario", "s2", "--handover-weight", "-1"], "--handover-weight -1.0 out of range"),
         (["--scenario", "s2", "--net-arch", "3,x"], "--net-arch '3,x'"),
         (["--scenario", "s2", "--lr", "-1"], "lr must be in"),
         (["--scenario", "s2", "--noise-kind", "pink"], "unknown noise_kind 'pink'"),
