@@ -88,9 +88,9 @@ class HandoverRule:
     # Training: the reward's cost per handover the learned strategy makes, on top of Eq. 10's Phi
     # (about 0.4 at kappa = 1). On S4 the learned choice ping-ponged between two APs 2.3 dB apart
     # every 3 ticks (23 handovers in a trial that timed out): 3 ticks on the weaker AP cost
-    # choice_weight x 0.09 x 3 = 2.8, a handover only Phi. Off by default: at 5 it fixed S4's
-    # steps on seeds 0 and 2 but raised seed 0's outage (docs/notes/2026-12-25-handover-cost.md);
-    # S2 and S4 seed 1 are not measured with it yet.
+    # choice_weight x 0.09 x 3 = 2.8, a handover only Phi. Off by default: at 2 it met S4's
+    # learned AP target on 3 of 3 seeds (from 1 of 3) but S2's on 1 of 3 (from 2 of 3; steps);
+    # `darwin train --handover-weight` sets it (docs/notes/2026-12-25-handover-cost.md).
     handover_weight: float = 0.0
 
     def __post_init__(self) -> None:

@@ -186,7 +186,7 @@ def test_only_the_learned_strategy_trains_with_the_outage_weight(s1) -> None:
 
 
 def test_only_the_learned_strategy_trains_with_the_handover_weight(s1) -> None:
-    assert HandoverRule().handover_weight == 0.0  # off by default (measured on S4 only)
+    assert HandoverRule().handover_weight == 0.0  # off by default (S4 met with 2, S2 did not)
     rule = HandoverRule(handover_weight=5.0)
     learned = DarwinEnv(s1, config=EnvConfig(strategy="learned", ap_rule=rule)).core
     assert learned.handover_weight == 5.0
