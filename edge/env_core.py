@@ -70,7 +70,9 @@ class DarwinParallelEnv:
         self.omega = sc.reward.omega
         self.kappa = sc.reward.kappa
         self.outage_db = sc.rf.outage_db
-        self.ap_rule = self.config.ap_rule
+        # a rule without a handover weight of its own takes the floor's ([reward] handover_weight)
+        rule = self.config.ap_rule
+        self.ap_rule = None if rule is None else rule.resolved(sc.reward.handover_weight)
         # the reward's AP-choice weight (edge.reward.reward_terms): the learned strategy's rule only
         learned_rule = self.ap_rule is not None and self.strategy == "learned"
         self.choice_weight = self.ap_rule.choice_weight if learned_rule else 1.0

@@ -31,7 +31,7 @@ over K robots and adds exploration noise in between), so both run the same funct
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -88,10 +88,11 @@ class HandoverRule:
     # Training: the reward's cost per handover the learned strategy makes, on top of Eq. 10's Phi
     # (about 0.4 at kappa = 1). On S4 the learned choice ping-ponged between two APs 2.3 dB apart
     # every 3 ticks (23 handovers in a trial that timed out): 3 ticks on the weaker AP cost
-    # choice_weight x 0.09 x 3 = 2.8, a handover only Phi. Off by default: at 2 it met S4's
-    # learned AP target on 3 of 3 seeds (from 1 of 3) but S2's on 1 of 3 (from 2 of 3; steps);
-    # `darwin train --handover-weight` sets it (docs/notes/2026-12-25-handover-cost.md).
-    handover_weight: float = 0.0
+    # choice_weight x 0.09 x 3 = 2.8, a handover only Phi. At 2 it met S4's learned AP target on
+    # 3 of 3 seeds (from 1 of 3 at 0) but S2's on 1 of 3 (from 2 of 3; steps), so it is per
+    # floor: None takes the scenario's `[reward] handover_weight` (S4 2, the others 0; the env
+    # resolves it), `darwin train --handover-weight` sets it (docs/notes/2026-12-25-handover-cost.md).
+    handover_weight: float | None = None
 
     def __post_init__(self) -> None:
         for name, v in (
@@ -101,6 +102,8 @@ class HandoverRule:
             ("outage_weight", self.outage_weight),
             ("handover_weight", self.handover_weight),
         ):
+            if v is None and name == "handover_weight":
+                continue  # the scenario's
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 100.0:  # NaN too
                 raise ValueError(f"handover rule: {name} must be a number in [0, 100], got {v!r}")
 
@@ -110,8 +113,14 @@ class HandoverRule:
             "hysteresis_db": float(self.hysteresis_db),
             "choice_weight": float(self.choice_weight),
             "outage_weight": float(self.outage_weight),
-            "handover_weight": float(self.handover_weight),
+            "handover_weight": float(self.handover_weight or 0.0),
         }
+
+    def resolved(self, scenario_weight: float) -> HandoverRule:
+        """This rule with the scenario's handover weight where it has none of its own."""
+        if self.handover_weight is not None:
+            return self
+        return replace(self, handover_weight=float(scenario_weight))
 
     @classmethod
     def from_meta(cls, meta: dict[str, Any]) -> HandoverRule | None:

@@ -19,7 +19,8 @@ def summary(s: Scenario) -> str:
         f"{s.source}: OK  {s.name}: floor {m.x_max_m - m.x_min_m:g} x {m.y_max_m - m.y_min_m:g} m, "
         f"{len(s.robots)} robot(s), APs {aps}, obstacles {obstacles}, RF {rf}, "
         f"lambda {s.rf.outage_db:g} dB, omega {s.reward.omega:g}, kappa {s.reward.kappa:g}, "
-        f"strategy {s.ap_strategy}, dt {s.dt_s:g} s, seed {s.seed}"
+        + (f"learned handover cost {s.reward.handover_weight:g}, " if s.reward.handover_weight else "")
+        + f"strategy {s.ap_strategy}, dt {s.dt_s:g} s, seed {s.seed}"
     )
 
 

@@ -93,8 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--handover-weight",
         type=float,
         default=None,
-        help="with --strategy learned: the reward's cost per handover (HandoverRule.handover_weight, default 0; "
-        "S4's learned AP target was met with 2)",
+        help="with --strategy learned: the reward's cost per handover (HandoverRule.handover_weight; default "
+        "the scenario's [reward] handover_weight: S4 2, the others 0)",
     )
     p.add_argument("--eval-every", type=int, default=2500, help="env steps between evaluations")
     p.add_argument("--eval-trials", type=int, default=40, help="held-out trials per evaluation")

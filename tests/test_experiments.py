@@ -245,9 +245,13 @@ def test_a_handover_weight_gets_a_key_of_its_own_and_off_keeps_the_old_one(tmp_p
     from edge.training import make_env
 
     sc, b = load_scenario("s4"), budget(tmp_path)
-    off = common.config_key(make_env(sc, strategy="learned").core, b, 0)
-    on = common.config_key(
-        make_env(sc, strategy="learned", ap_rule=HandoverRule(handover_weight=5.0)).core, b, 0
-    )
+
+    def key(weight):
+        rule = {} if weight == "floor" else {"ap_rule": HandoverRule(handover_weight=weight)}
+        return common.config_key(make_env(sc, strategy="learned", **rule).core, b, 0)
+
+    off, on, floor = key(0.0), key(5.0), key("floor")
     assert "handover_weight" not in off["config"]["ap_rule"] and off["version"] == 5
     assert on["config"]["ap_rule"]["handover_weight"] == 5.0 and on != off
+    # S4's own weight (its [reward] handover_weight, 2) is the key of an explicit 2: one cache entry
+    assert floor == key(2.0) and floor["config"]["ap_rule"]["handover_weight"] == 2.0

@@ -14,7 +14,7 @@ from edge.policy import HandoverRule, Policy, command_from_action
 from edge.strategies import best_ap
 from twin.scenario import Point2D, Pose2D, load_scenario
 
-RULE = HandoverRule(offset_db=10.0, hysteresis_db=2.0)
+RULE = HandoverRule(offset_db=10.0, hysteresis_db=2.0, handover_weight=0.0)  # as a policy file records it
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +96,7 @@ def _expected_ap(env: DarwinParallelEnv, rid: str, action: np.ndarray) -> int | 
 
 def test_an_env_step_follows_the_rule_and_does_not_flip_on_small_margins(s2) -> None:
     env = DarwinParallelEnv(s2, robot_ids=["r0"], config=EnvConfig(strategy="learned", max_steps=400))
-    assert env.ap_rule == HandoverRule()  # the default for learned
+    assert env.ap_rule == HandoverRule().resolved(0.0)  # the default for learned, S2's weight
     rng = np.random.default_rng(7)
     env.reset(seed=7)
     decided = held_by_margin = 0
@@ -180,13 +180,22 @@ def test_only_the_learned_strategy_trains_with_the_outage_weight(s1) -> None:
     # a rule recorded before the outage weight existed trained without one; a bad one is named
     rec = {"offset_db": 10.0, "hysteresis_db": 2.0, "choice_weight": 10.0}
     assert HandoverRule.from_meta({"ap_rule": rec}).outage_weight == 0.0
-    assert HandoverRule.from_meta({"ap_rule": HandoverRule().to_json()}) == HandoverRule()
+    resolved = HandoverRule().resolved(0.0)  # what an env records in a policy file
+    assert HandoverRule.from_meta({"ap_rule": resolved.to_json()}) == resolved
     with pytest.raises(ValueError, match="outage_weight must be a number"):
         HandoverRule.from_meta({"ap_rule": {**rec, "outage_weight": -1.0}})
 
 
 def test_only_the_learned_strategy_trains_with_the_handover_weight(s1) -> None:
-    assert HandoverRule().handover_weight == 0.0  # off by default (S4 met with 2, S2 did not)
+    # none of its own by default: the floor's [reward] handover_weight (S1 0, S4 2)
+    assert HandoverRule().handover_weight is None
+    assert DarwinEnv(s1, config=EnvConfig(strategy="learned")).core.handover_weight == 0.0
+    s4 = load_scenario("s4")
+    assert s4.reward.handover_weight == 2.0
+    core = DarwinEnv(s4, config=EnvConfig(strategy="learned")).core
+    assert core.handover_weight == 2.0 and core.ap_rule.handover_weight == 2.0  # what a policy records
+    off = HandoverRule(handover_weight=0.0)
+    assert DarwinEnv(s4, config=EnvConfig(strategy="learned", ap_rule=off)).core.handover_weight == 0.0
     rule = HandoverRule(handover_weight=5.0)
     learned = DarwinEnv(s1, config=EnvConfig(strategy="learned", ap_rule=rule)).core
     assert learned.handover_weight == 5.0

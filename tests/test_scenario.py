@@ -100,6 +100,12 @@ BROKEN = [
         "allowed ['closest', 'best', 'learned']",
     ),
     ("rf.outage_db", "[scenario]", "[rf]\noutage_db = 1000\n[scenario]", "allowed range [-50.0, 100.0]"),
+    (
+        "reward.handover_weight",
+        "[scenario]",
+        "[reward]\nhandover_weight = -2\n[scenario]",
+        "allowed range [0.0, 100.0]",
+    ),
     ("rf.roam_after_s", "[scenario]", "[rf]\nroam_after_s = -1\n[scenario]", "allowed range [0.0, 3600.0]"),
     ("rf.roam_after_s", "[scenario]", '[rf]\nroam_after_s = "1s"\n[scenario]', "expected a number"),
     ("robot.lv_max_mps", "[scenario]", "[robot]\nlv_max_mps = -1\n[scenario]", "allowed range"),

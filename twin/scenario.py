@@ -156,6 +156,10 @@ class RfSpec:
 class RewardSpec:
     omega: float = 1.0  # Eq. 6 network weight (Table 5 uses omega = 1)
     kappa: float = 1.0  # Eq. 10 handover weight (Table 5 uses kappa = 1)
+    # The learned AP strategy's reward cost per handover, on top of Eq. 10's Phi (our addition,
+    # edge.policy.HandoverRule.handover_weight; closest / best never read it). Per floor: 2 met
+    # S4's learned AP target on 3 of 3 seeds, on S2 it cost steps (docs/notes/2026-12-25-handover-cost.md)
+    handover_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -412,10 +416,11 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: Path | None = 
         outage_db=r.number(rf_doc, "outage_db", "rf", 10.0, -50.0, 100.0),
         roam_after_s=r.number(rf_doc, "roam_after_s", "rf", RfSpec.roam_after_s, 0.0, 3600.0),
     )
-    rw_doc = r.table(doc, "reward", "", {"omega", "kappa"})
+    rw_doc = r.table(doc, "reward", "", {"omega", "kappa", "handover_weight"})
     reward = RewardSpec(
         omega=r.number(rw_doc, "omega", "reward", 1.0, 0.0, 100.0),
         kappa=r.number(rw_doc, "kappa", "reward", 1.0, 0.0, 100.0),
+        handover_weight=r.number(rw_doc, "handover_weight", "reward", 0.0, 0.0, 100.0),
     )
     net_doc = r.table(doc, "network", "", {"ap_strategy"})
     ap_strategy = r.string(net_doc, "ap_strategy", "network", "best", AP_STRATEGIES)

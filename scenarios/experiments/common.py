@@ -230,6 +230,8 @@ def config_key(core: Any, budget: Budget, seed: int) -> dict[str, Any]:
         "version": 4,
     }
     rule = key["config"].get("ap_rule")
+    if isinstance(rule, dict) and core.ap_rule is not None:
+        rule["handover_weight"] = core.ap_rule.handover_weight  # resolved: the scenario's unless set
     if isinstance(rule, dict) and not rule.get("handover_weight"):
         rule.pop("handover_weight", None)  # off: the keys of before it (learned: version 5)
     if core.strategy != "learned" and isinstance(rule, dict):

@@ -98,7 +98,7 @@ def main(argv: list[str]) -> int:
         type=float,
         default=None,
         help="the learned bar's reward cost per handover (edge.policy.HandoverRule.handover_weight; "
-        "default the rule's)",
+        "default the scenario's [reward] handover_weight)",
     )
     args = p.parse_args(argv)
     budget = resolve_budget(args)
