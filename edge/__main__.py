@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         default=None,
         help="retrain from where a robot stands when it came no closer than 0.1 m to its target in N ticks "
-        "(not held, not arrived, no retraining running; default 300; 0: off)",
+        "(not held, not arrived, no retraining running or waiting; default 300; 0: off)",
     )
     p.add_argument(
         "--batch-inference",

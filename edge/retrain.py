@@ -133,7 +133,8 @@ class RetrainSettings:
     chunk_steps: int = 250  # a candidate is scored every this many env steps
     stop_when_perfect: bool = True  # end early once a candidate arrives from every anchor
     # fresh fine-tunes from the serving policy (another seed each), each of up to the job's budget,
-    # while no candidate beats the serving actor's arrivals (edge.retrain_job.try_again)
+    # while no candidate fixes the route: more arrivals than the serving actor, from at least half
+    # of the anchors (edge.retrain_job.try_again)
     attempts: int = 3
     local_share: float = 0.75  # training trials from an anchor to the robot's target (else random)
     jitter_m: float = 0.25  # such a trial's start: an anchor moved by up to this, per axis...
