@@ -108,12 +108,13 @@ def main(argv: list[str]) -> int:
 
     sc = load_scenario(args.scenario)  # an unknown name: one line naming it (cmd_experiment)
     grid = {name: (sc, {"assoc_control": args.assoc_control, **CONFIGS[name]}) for name in args.configs}
-    if args.handover_weight is not None and "learned" in grid:
+    weighted = args.handover_weight is not None and "learned" in grid
+    if weighted:
         # only the learned strategy's reward has the term (closest / best ignore the rule)
         grid["learned"][1]["ap_rule"] = HandoverRule(handover_weight=args.handover_weight)
     results = run_grid(grid, budget)
     text, rel = report(results, budget, sc.name)
-    if args.handover_weight is not None and "learned" in grid:
+    if weighted:
         text += f"\nthe learned bar trained with a reward cost of {args.handover_weight:g} per handover"
     print(text)
     write_text(args.json, text)
