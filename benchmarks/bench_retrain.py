@@ -65,6 +65,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--critic-warmup", type=int, default=None, help="RetrainSettings.critic_warmup_updates")
     p.add_argument("--actor-lr-scale", type=float, default=None, help="RetrainSettings.actor_lr_scale")
     p.add_argument("--attempts", type=int, default=None, help="RetrainSettings.attempts (fresh fine-tunes)")
+    p.add_argument(
+        "--planner-demos",
+        type=int,
+        default=None,
+        help="RetrainSettings.planner_demos (A* pure-pursuit demonstrations per anchor in the replay buffer)",
+    )
     args = p.parse_args(argv)
     import torch
 
@@ -87,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
         over["actor_lr_scale"] = args.actor_lr_scale
     if args.attempts is not None:
         over["attempts"] = args.attempts
+    if args.planner_demos is not None:
+        over["planner_demos"] = args.planner_demos
     settings = RetrainSettings(**over)
     print(
         f"policy {policy}; S2 with D detected at ({args.d_at[0]}, {args.d_at[1]}); r0 at {tuple(args.start)} -> (2, 0); cpus {os.cpu_count()}"
@@ -139,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         for r in res.rows:  # each scored candidate: arrivals from the anchors, distance left
             print(
                 f"{'':>16}attempt {r.get('attempt', 0)}: candidate at {r['env_steps']} env steps ({r['updates']} updates): "
-                f"{r.get('arrived', 0):.0f}/{r.get('rollouts', 0):.0f} arrived, "
+                f"{r.get('arrived', 0):.0f}/{r.get('rollouts', 0):.0f} arrived "
+                f"({'own pose too' if r.get('own_arrived') else 'not from its own pose'}), "
                 f"{r.get('collided', 0):.0f} collided, {r.get('left_m', 0):.2f} m left"
             )
     tmp.cleanup()

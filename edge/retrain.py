@@ -27,12 +27,12 @@ A job, in order:
    pure-pursuit transitions from the anchors; the actor is still trained only by RL.
 3. **Keep the best candidate.** Every `chunk_steps` env steps, once the actor has started to
    learn (after `critic_warmup_updates`; the actor handed back is always RL-trained), the current actor is scored by
-   deterministic twin rollouts from the anchors to the target (`guard_score`); the best one by the
-   swap rule is kept (TD3's actor moves a lot between checkpoints: keeping the best one by
+   deterministic twin rollouts from the anchors to the target (`guard_score`); the best one is
+   kept: first arriving from the robot's own pose, then by the swap rule (TD3's actor moves a lot between checkpoints: keeping the best one by
    evaluation matters, docs/module3.md). An attempt stops at the job's budget, or earlier once a
    candidate arrives from every anchor without a collision. When an attempt ends with no candidate
-   that fixes the robot's route (one arriving from more anchors than the serving actor, and from
-   at least half of them), the job starts another: a fresh fine-tune
+   that fixes the robot's route (one arriving from the robot's own pose, from more anchors than
+   the serving actor, and from at least half of them), the job starts another: a fresh fine-tune
    from the serving policy with another seed, up to `attempts` in all (some seeds' actors drift
    off in the first actor updates and more steps do not bring them back; `try_again`). The budget
    is per attempt, so a job takes at most `attempts` x `budget_steps` env steps.
@@ -133,8 +133,8 @@ class RetrainSettings:
     chunk_steps: int = 250  # a candidate is scored every this many env steps
     stop_when_perfect: bool = True  # end early once a candidate arrives from every anchor
     # fresh fine-tunes from the serving policy (another seed each), each of up to the job's budget,
-    # while no candidate fixes the route: more arrivals than the serving actor, from at least half
-    # of the anchors (edge.retrain_job.try_again)
+    # while no candidate fixes the route: arriving from the robot's own pose, more arrivals than the
+    # serving actor, from at least half of the anchors (edge.retrain_job.try_again)
     attempts: int = 3
     local_share: float = 0.75  # training trials from an anchor to the robot's target (else random)
     jitter_m: float = 0.25  # such a trial's start: an anchor moved by up to this, per axis...

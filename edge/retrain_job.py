@@ -145,10 +145,12 @@ def guard_score(
     target: Point2D,
     seed: int,
 ) -> dict[str, float]:
-    """`act` from each start to `target` in the twin: arrivals, collisions, mean distance left (m)."""
+    """`act` from each start to `target` in the twin: arrivals, collisions, mean distance left (m),
+    and whether it arrives from the first start (`own_arrived`: the robot's own pose, anchor 0)."""
     from edge.training import run_trial
 
     arrived = collided = 0
+    own_arrived = 0.0
     left_m = 0.0
     for k, s in enumerate(starts):
         watch = _StallWatch(rid, target)
@@ -157,6 +159,8 @@ def guard_score(
         )
         last = watch.last
         arrived += int(stats[rid].arrived)
+        if k == 0:
+            own_arrived = float(stats[rid].arrived)
         collided += int(stats[rid].collided)
         p = last.get("pose", {"x_m": s.x_m, "y_m": s.y_m})
         left_m += 0.0 if stats[rid].arrived else math.hypot(p["x_m"] - target.x_m, p["y_m"] - target.y_m)
@@ -166,6 +170,7 @@ def guard_score(
         "collided": float(collided),
         "left_m": left_m / n,
         "rollouts": float(n),
+        "own_arrived": own_arrived,
     }
 
 
@@ -192,9 +197,10 @@ class _StallWatch:
             self.stop.set()
 
 
-def _score_key(s: dict[str, float]) -> tuple[float, float, float]:
-    """Candidates during a job: more arrivals, then fewer collisions, then less distance left."""
-    return (s["arrived"], -s["collided"], -s["left_m"])
+def _score_key(s: dict[str, float]) -> tuple[float, float, float, float]:
+    """Candidates during a job: arriving from the robot's own pose first (where it stands while it
+    is held, try_again), then more arrivals, fewer collisions, less distance left."""
+    return (s["own_arrived"], s["arrived"], -s["collided"], -s["left_m"])
 
 
 def perfect(s: dict[str, float]) -> bool:
@@ -209,15 +215,20 @@ RETRY_SEED_STRIDE = 1_000_003
 
 def try_again(best: dict[str, float], current: dict[str, float]) -> bool:
     """Another attempt (RetrainSettings.attempts): the best candidate so far is not perfect and
-    arrives from no more anchors than the serving actor, or from fewer than half of them (a
-    candidate that still fails from most anchors is no fix). Measured from the failed demo run's
-    trigger pose (benchmarks/bench_retrain.py --start 0.11 0.29 -0.07, 2,000 env steps): 5 of 8
-    seeds gave a candidate arriving 5 of 5, the other 3 gave 0-1 of 5 at every checkpoint, a
-    trajectory that more steps did not mend; a fresh fine-tune from the serving policy did."""
+    does not arrive from the robot's own pose (anchor 0), or arrives from no more anchors than the
+    serving actor, or from fewer than half of them (a candidate that still fails from most anchors
+    is no fix). Measured from the failed demo run's trigger pose (benchmarks/bench_retrain.py
+    --start 0.11 0.29 -0.07, 2,000 env steps): 5 of 8 seeds gave a candidate arriving 5 of 5, the
+    other 3 gave 0-1 of 5 at every checkpoint, a trajectory that more steps did not mend; a fresh
+    fine-tune from the serving policy did. The own pose: a demo run swapped in a 3-of-5 candidate
+    and r0, held where the trigger found it, then stalled until the stall watch retrained
+    (docs/notes/2026-12-25-retrain-retries.md)."""
     if not best or not current:
         return False  # no anchors: nothing to judge a retry by
     if perfect(best):
         return False
+    if not best["own_arrived"]:
+        return True
     return best["arrived"] <= current["arrived"] or best["arrived"] < 0.5 * best["rollouts"]
 
 

@@ -418,8 +418,8 @@ def test_outage_risk_marks_floor_where_the_likely_ap_is_in_outage():
 
 
 def test_a_job_tries_again_only_while_no_candidate_beats_the_serving_actor():
-    def sc(arrived, collided=0.0):
-        return {"arrived": arrived, "collided": collided, "left_m": 1.0, "rollouts": 5.0}
+    def sc(arrived, collided=0.0, own=1.0):
+        return {"arrived": arrived, "collided": collided, "left_m": 1.0, "rollouts": 5.0, "own_arrived": own}
 
     assert try_again(sc(0.0), sc(0.0)) and try_again(sc(2.0), sc(3.0))  # no better than serving
     assert not try_again(sc(4.0), sc(3.0)) and not try_again(sc(3.0), sc(0.0))  # an improvement
@@ -427,6 +427,19 @@ def test_a_job_tries_again_only_while_no_candidate_beats_the_serving_actor():
     assert not try_again(sc(5.0), sc(5.0))  # every anchor, no collision: nothing to gain
     assert try_again(sc(5.0, collided=1.0), sc(5.0))
     assert not try_again({}, {})  # no anchors: nothing to judge a retry by
+    # better than serving from most anchors, but not from where the robot stands: no fix for it
+    assert try_again(sc(4.0, own=0.0), sc(0.0, own=0.0)) and not try_again(sc(4.0), sc(0.0, own=0.0))
+
+
+def test_candidates_rank_the_robots_own_pose_first_then_arrivals_collisions_distance():
+    from edge.retrain_job import _score_key
+
+    def sc(arrived, own, collided=0.0, left_m=1.0):
+        return {"arrived": arrived, "collided": collided, "left_m": left_m, "rollouts": 5.0, "own_arrived": own}
+
+    ranked = sorted([sc(4.0, 0.0), sc(2.0, 1.0), sc(3.0, 1.0, collided=1.0), sc(3.0, 1.0)], key=_score_key)
+    assert ranked[::-1] == [sc(3.0, 1.0), sc(3.0, 1.0, collided=1.0), sc(2.0, 1.0), sc(4.0, 0.0)]
+    assert _score_key(sc(3.0, 1.0, left_m=0.2)) > _score_key(sc(3.0, 1.0, left_m=0.4))
 
 
 def test_a_job_whose_candidates_do_not_beat_the_serving_actor_fine_tunes_again(s2, tiny_ckpt):
@@ -474,7 +487,7 @@ def scripted_scores(monkeypatch, arrived: list[float]):
         out = act(np.zeros((1, core.obs_dim), dtype=np.float32))[0].copy()
         a = arrived[min(len(calls), len(arrived) - 1)]
         calls.append(out)
-        return {"arrived": a, "collided": 0.0, "left_m": 1.0 - 0.1 * a, "rollouts": 3.0}
+        return {"arrived": a, "collided": 0.0, "left_m": 1.0 - 0.1 * a, "rollouts": 3.0, "own_arrived": float(a > 0)}
 
     monkeypatch.setattr(edge.retrain, "guard_score", score)
     return calls
