@@ -13,12 +13,13 @@ EXPERIMENTS = {
     "fig11": "closest vs best AP, omega = 2, kappa = 2, learned (Fig. 11a)",
     "fig12": "accuracy against end-to-end overhead (Fig. 12)",
     "oracle": "RF-aware A* planner: the lower bound on steps",
+    "baselines": "a policy against greedy turn-to-target and the A* oracle, on spread and detour targets",
 }
 
 
 def main(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help"):
-        rows = "\n".join(f"  {k:<7} {v}" for k, v in EXPERIMENTS.items())
+        rows = "\n".join(f"  {k:<9} {v}" for k, v in EXPERIMENTS.items())
         print(f"usage: darwin experiment NAME [--json OUT] [--plot PNG] ...\n\nexperiments:\n{rows}")
         return 0
     name = argv[0]

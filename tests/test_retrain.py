@@ -435,7 +435,13 @@ def test_candidates_rank_the_robots_own_pose_first_then_arrivals_collisions_dist
     from edge.retrain_job import _score_key
 
     def sc(arrived, own, collided=0.0, left_m=1.0):
-        return {"arrived": arrived, "collided": collided, "left_m": left_m, "rollouts": 5.0, "own_arrived": own}
+        return {
+            "arrived": arrived,
+            "collided": collided,
+            "left_m": left_m,
+            "rollouts": 5.0,
+            "own_arrived": own,
+        }
 
     ranked = sorted([sc(4.0, 0.0), sc(2.0, 1.0), sc(3.0, 1.0, collided=1.0), sc(3.0, 1.0)], key=_score_key)
     assert ranked[::-1] == [sc(3.0, 1.0), sc(3.0, 1.0, collided=1.0), sc(2.0, 1.0), sc(4.0, 0.0)]
@@ -487,7 +493,13 @@ def scripted_scores(monkeypatch, arrived: list[float]):
         out = act(np.zeros((1, core.obs_dim), dtype=np.float32))[0].copy()
         a = arrived[min(len(calls), len(arrived) - 1)]
         calls.append(out)
-        return {"arrived": a, "collided": 0.0, "left_m": 1.0 - 0.1 * a, "rollouts": 3.0, "own_arrived": float(a > 0)}
+        return {
+            "arrived": a,
+            "collided": 0.0,
+            "left_m": 1.0 - 0.1 * a,
+            "rollouts": 3.0,
+            "own_arrived": float(a > 0),
+        }
 
     monkeypatch.setattr(edge.retrain, "guard_score", score)
     return calls
