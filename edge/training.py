@@ -7,6 +7,7 @@ an action function; one shared actor acts for each robot), `evaluate` / `eval_ta
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ import torch
 from edge.env import DarwinEnv, DarwinParallelEnv, EnvConfig
 from edge.learner import policy_meta
 from edge.policy import Policy
-from twin.scenario import Box, Point2D, Scenario
+from twin.scenario import Box, Point2D, Pose2D, Scenario
 
 ActFn = Callable[[np.ndarray], np.ndarray]  # (N, obs_dim) -> (N, act_dim) in [-1, 1]
 
@@ -140,8 +141,53 @@ def cover_targets(core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dic
     return out
 
 
+DETOUR_CHECK_M = 0.02  # a straight line is tested every this many metres
+DETOUR_DRAWS = 5_000  # free-floor draws per trial to find a pair that needs a detour, at most
+
+
+def needs_detour(core: DarwinParallelEnv, start: Pose2D | Point2D, target: Point2D) -> bool:
+    """The straight segment start -> target passes within edge.planner.PLAN_CLEARANCE_M of a box of
+    the env's layout: a robot driving it would be stopped by the 25 cm safety stop."""
+    from edge.planner import PLAN_CLEARANCE_M
+
+    n = max(int(math.hypot(target.x_m - start.x_m, target.y_m - start.y_m) / DETOUR_CHECK_M), 1)
+    t = np.linspace(0.0, 1.0, n + 1)
+    px = start.x_m + t * (target.x_m - start.x_m)
+    py = start.y_m + t * (target.y_m - start.y_m)
+    for b in core.layout:
+        dx = np.maximum(np.maximum(b.x_min_m - px, px - b.x_max_m), 0.0)
+        dy = np.maximum(np.maximum(b.y_min_m - py, py - b.y_max_m), 0.0)
+        if np.any(np.hypot(dx, dy) < PLAN_CLEARANCE_M):
+            return True
+    return False
+
+
+def detour_trials(core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dict[str, Any]]:
+    """Trials between free-floor points whose straight line passes a box (`needs_detour`). From the
+    scenario's start no free-floor target needs a detour on S1-S4 (the shelves stand in the
+    corners), so each robot's start is drawn too: a free point with a random heading, as training
+    trials start. A layout without boxes has no such pair: fewer trials (none) come back."""
+    rng = np.random.default_rng(seed)
+    out: list[dict[str, Any]] = []
+    for _ in range(n_trials):
+        starts: dict[str, Pose2D] = {}
+        targets: dict[str, Point2D] = {}
+        for rid in core.possible_agents:
+            for _ in range(DETOUR_DRAWS):
+                a = core.sample_free_point(rng, [(p.x_m, p.y_m) for p in starts.values()])
+                start = Pose2D(a.x_m, a.y_m, float(rng.uniform(-math.pi, math.pi)))
+                t = core.sample_free_point(rng, [(a.x_m, a.y_m)])
+                if needs_detour(core, start, t):
+                    starts[rid], targets[rid] = start, t
+                    break
+            else:
+                return out  # no pair needs a detour on this layout
+        out.append({"starts": starts, "targets": targets})
+    return out
+
+
 # The evaluation target sets by name: `darwin eval --targets`, `Learner.evaluate(targets=...)`
-TARGET_SETS = {"random": eval_targets, "cover": cover_targets}
+TARGET_SETS = {"random": eval_targets, "cover": cover_targets, "detour": detour_trials}
 
 
 def target_trials(kind: str, core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dict[str, Any]]:

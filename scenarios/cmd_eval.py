@@ -4,7 +4,8 @@
 
 Each trial starts from the scenario's start pose with a target on the free floor: drawn at random
 (seeded, the default), or with `--targets cover` spread evenly over the floor as training's
-selection trials are (corners and wall edges included, a stricter test).
+selection trials are (corners and wall edges included, a stricter test). `--targets detour` draws
+the start too, so that the straight line to the target passes a shelf (edge.training.needs_detour).
 Prints a short table and writes JSON: success rate, collisions, average steps, average reward,
 share of time on each AP, outage ratio, handovers per trial.
 """
@@ -32,7 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--targets",
         default="random",
         help="random (default: drawn with --seed) | cover (spread evenly over the floor, corners and wall "
-        "edges included: what darwin train selects its best actor on)",
+        "edges included: what darwin train selects its best actor on) | detour (start and target both "
+        "drawn, their straight line passing a shelf: a planner's test; none on a floor without shelves)",
     )
     p.add_argument("--fixed-target", action="store_true", help="use the scenario's own target every trial")
     p.add_argument("--json", default=None, help="write the result here")
@@ -115,6 +117,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         opts = [{"random_starts": False, "random_targets": False}] * args.trials
     elif args.targets != "random":
         opts = target_trials(args.targets, env.core, args.trials, args.seed)
+        if not opts:
+            raise ArgError(
+                f"--targets {args.targets}: no start / target pair needs a detour on {scenario.name}"
+            )
     res = evaluate(policy, env, args.trials, seed=args.seed, options_list=opts)
     res["config"] = {
         "scenario": scenario.name,

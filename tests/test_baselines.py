@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from edge.training import make_env
+from edge.training import detour_trials, make_env, needs_detour
 from scenarios.experiments import baselines
 from scenarios.experiments.common import ArgError
 from twin.scenario import Point2D, Pose2D, load_scenario
@@ -23,25 +23,23 @@ def s2_core():
 def test_a_detour_is_a_straight_line_within_the_planners_clearance_of_a_shelf(s2_core):
     # S2's shelf A stands at (-1.5, 1.0), 0.56 x 0.77 m
     origin = Pose2D(0.0, 0.0, 0.0)
-    assert baselines.needs_detour(s2_core, origin, Point2D(-2.2, 1.1))  # through A
-    assert not baselines.needs_detour(s2_core, origin, Point2D(2.0, 0.0))  # free floor
+    assert needs_detour(s2_core, origin, Point2D(-2.2, 1.1))  # through A
+    assert not needs_detour(s2_core, origin, Point2D(2.0, 0.0))  # free floor
     # passing 0.2 m beside A's lower edge (y 0.615) is inside the 0.26 m clearance; 0.3 m is not
-    assert baselines.needs_detour(s2_core, Pose2D(-2.0, 0.415, 0.0), Point2D(-1.0, 0.415))
-    assert not baselines.needs_detour(s2_core, Pose2D(-2.0, 0.315, 0.0), Point2D(-1.0, 0.315))
+    assert needs_detour(s2_core, Pose2D(-2.0, 0.415, 0.0), Point2D(-1.0, 0.415))
+    assert not needs_detour(s2_core, Pose2D(-2.0, 0.315, 0.0), Point2D(-1.0, 0.315))
 
 
 def test_detour_trials_all_need_a_detour_and_are_drawn_by_seed(s2_core):
-    trials = baselines.detour_trials(s2_core, 6, seed=3)
+    trials = detour_trials(s2_core, 6, seed=3)
     assert len(trials) == 6
     for t in trials:
         (s,), (g,) = t["starts"].values(), t["targets"].values()
-        assert baselines.needs_detour(s2_core, s, g)
+        assert needs_detour(s2_core, s, g)
         assert math.hypot(g.x_m - s.x_m, g.y_m - s.y_m) > 0.5
-    again = baselines.detour_trials(s2_core, 6, seed=3)
+    again = detour_trials(s2_core, 6, seed=3)
     assert [t["targets"] for t in again] == [t["targets"] for t in trials]
-    assert [t["targets"] for t in baselines.detour_trials(s2_core, 6, seed=4)] != [
-        t["targets"] for t in trials
-    ]
+    assert [t["targets"] for t in detour_trials(s2_core, 6, seed=4)] != [t["targets"] for t in trials]
 
 
 def test_greedy_turns_towards_the_target_and_drives_only_when_facing_it():
@@ -94,3 +92,17 @@ def test_a_floor_without_shelves_reports_no_detour_set():
     }
     assert row["detour"]["summary"] == {"trials": 0}
     assert "no pair needs one" in baselines.table([row])
+
+
+def test_darwin_eval_takes_the_detour_set_and_refuses_it_on_a_floor_without_shelves(tmp_path, capsys):
+    from scenarios import cmd_eval
+    from twin.scenario import SHIPPED_DIR
+
+    out = tmp_path / "e.json"
+    pol = str(SHIPPED_DIR / "policies" / "s2.pt")
+    argv = ["--scenario", "s2", "--policy", pol, "--trials", "2", "--targets", "detour", "--json", str(out)]
+    assert cmd_eval.main(argv) == 0
+    res = json.loads(out.read_text())
+    assert res["config"]["targets"] == "detour" and res["summary"]["trials"] == 2
+    assert cmd_eval.main(["--scenario", "s1", "--policy", pol, "--trials", "2", "--targets", "detour"]) == 2
+    assert "no start / target pair needs a detour on S1" in capsys.readouterr().err

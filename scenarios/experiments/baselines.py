@@ -7,7 +7,7 @@ the scenario's start:
 
 - `spread`: the `darwin eval` targets (edge.training.eval_targets, seed 1000), trial for trial;
 - `detour`: free-floor start and target pairs whose straight line passes through a shelf grown
-  by the planner's clearance (`needs_detour`): a controller that does not plan around shelves
+  by the planner's clearance (edge.training.needs_detour, `darwin eval --targets detour`): a controller that does not plan around shelves
   parks at the safety stop. (From the scenario's start no free-floor target needs a detour on
   S1-S4: the shelves stand in the corners.)
 
@@ -33,8 +33,6 @@ from scenarios.experiments.common import ArgError, check_range, text_table, writ
 
 CONTROLLERS = ("policy", "greedy", "oracle")
 TARGET_SETS = ("spread", "detour")
-DETOUR_CHECK_M = 0.02  # the straight line is tested every this many metres
-DETOUR_DRAWS = 5_000  # free-floor draws to find the detour targets in, at most
 
 
 def greedy_command(
@@ -47,45 +45,6 @@ def greedy_command(
         np.array([[target.x_m, target.y_m]]), 0, x_m, y_m, yaw_rad, lv_max_mps, av_max_radps
     )
     return lv, av
-
-
-def needs_detour(core: Any, start: Any, target: Any) -> bool:
-    """The straight segment start -> target passes within edge.planner.PLAN_CLEARANCE_M of a shelf
-    (a box of the twin's layout): a robot driving it would be stopped by the 25 cm safety stop."""
-    from edge.planner import PLAN_CLEARANCE_M
-
-    n = max(int(math.hypot(target.x_m - start.x_m, target.y_m - start.y_m) / DETOUR_CHECK_M), 1)
-    t = np.linspace(0.0, 1.0, n + 1)
-    px = start.x_m + t * (target.x_m - start.x_m)
-    py = start.y_m + t * (target.y_m - start.y_m)
-    c = PLAN_CLEARANCE_M
-    for b in core.layout:
-        dx = np.maximum(np.maximum(b.x_min_m - px, px - b.x_max_m), 0.0)
-        dy = np.maximum(np.maximum(b.y_min_m - py, py - b.y_max_m), 0.0)
-        if np.any(np.hypot(dx, dy) < c):
-            return True
-    return False
-
-
-def detour_trials(core: Any, n_trials: int, seed: int) -> list[dict[str, Any]]:
-    """`n_trials` trials between free-floor points whose straight line passes a shelf. From the
-    scenario's start every free-floor target has a free straight line on these floors (the shelves
-    stand in the corners), so the start is drawn too: a free point with a random heading, as the
-    training trials start (the policy has seen such starts)."""
-    from twin.scenario import Pose2D
-
-    rid = next(r.id for r in core.scenario.robots if r.id in core.possible_agents)
-    rng = np.random.default_rng(seed)
-    out: list[dict[str, Any]] = []
-    for _ in range(DETOUR_DRAWS):
-        if len(out) == n_trials:
-            break
-        a = core.sample_free_point(rng)
-        start = Pose2D(a.x_m, a.y_m, float(rng.uniform(-math.pi, math.pi)))
-        t = core.sample_free_point(rng, [(a.x_m, a.y_m)])
-        if needs_detour(core, start, t):
-            out.append({"starts": {rid: start}, "targets": {rid: t}})
-    return out
 
 
 def _act_fn(kind: str, core: Any, policy: Any, rid: str, planner: Any, roomy: Any) -> Any:
@@ -124,7 +83,7 @@ def run_scenario(name: str, policy_path: Path, n_trials: int, seed: int) -> dict
     from edge.policy import Policy
     from edge.retrain import RetrainSettings
     from edge.retrain_plan import LayoutPlanner
-    from edge.training import eval_targets, make_env, run_trial
+    from edge.training import detour_trials, eval_targets, make_env, run_trial
     from twin.scenario import load_scenario
 
     sc = load_scenario(name)
