@@ -330,6 +330,7 @@ class Learner:
         eval_trials: int = 40,
         eval_seed: int = 500,
         eval_max_steps: int | None = 400,
+        select_targets: str = "cover",
         patience: int | None = None,
         checkpoint: str | Path | None = None,
         policy_out: str | Path | None = None,
@@ -365,7 +366,9 @@ class Learner:
 
         def do_eval() -> bool:
             me.state.wall_s = wall0 + time.perf_counter() - t0
-            res = me.evaluate(eval_trials, eval_seed, max_steps=eval_max_steps, targets="cover")["summary"]
+            res = me.evaluate(eval_trials, eval_seed, max_steps=eval_max_steps, targets=select_targets)[
+                "summary"
+            ]
             row = {
                 "env_steps": me.env_steps,
                 "updates": me.updates,

@@ -186,8 +186,21 @@ def detour_trials(core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dic
     return out
 
 
+def mixed_targets(core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dict[str, Any]]:
+    """Half `detour_trials`, the rest `cover_targets` (all cover on a floor without boxes): a
+    selection set that also asks for detours, which no cover target from the scenario's start
+    needs on S1-S4 (`darwin train --select-targets mixed`)."""
+    detours = detour_trials(core, n_trials // 2, seed)
+    return cover_targets(core, n_trials - len(detours), seed) + detours
+
+
 # The evaluation target sets by name: `darwin eval --targets`, `Learner.evaluate(targets=...)`
-TARGET_SETS = {"random": eval_targets, "cover": cover_targets, "detour": detour_trials}
+TARGET_SETS = {
+    "random": eval_targets,
+    "cover": cover_targets,
+    "detour": detour_trials,
+    "mixed": mixed_targets,
+}
 
 
 def target_trials(kind: str, core: DarwinParallelEnv, n_trials: int, seed: int) -> list[dict[str, Any]]:

@@ -27,6 +27,7 @@ from scenarios.experiments.common import ArgError, check_range, fail, versions
 # env steps per algorithm (robot-steps, all robots counted) that reach >= 95 % on S1-S4 from
 # scratch with the defaults (docs/module3.md, "Learner"); --patience usually stops well before
 DEFAULT_STEPS = {"td3": 40_000, "sac": 30_000, "ddpg": 60_000}
+SELECT_TARGETS = ("cover", "mixed")  # edge.training.TARGET_SETS that selection may score on
 
 
 def add_env_args(p: argparse.ArgumentParser, strategy_default: str) -> None:
@@ -99,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=int, default=2500, help="env steps between evaluations")
     p.add_argument("--eval-trials", type=int, default=40, help="held-out trials per evaluation")
     p.add_argument(
+        "--select-targets",
+        default="cover",
+        help="the evaluations' trials, on which the best actor is kept: cover (targets spread over the floor "
+        "from the scenario's start) or mixed (half of them start / target pairs that need a detour)",
+    )
+    p.add_argument(
         "--patience", type=int, default=2, help="stop this many evaluations after a 100 %% best (0: never)"
     )
     p.add_argument("--threads", type=int, default=1, help="torch threads (1)")
@@ -146,6 +153,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     check_range("--steps", args.steps, 1, 100_000_000)
     check_range("--eval-every", args.eval_every, 1, 100_000_000)
     check_range("--eval-trials", args.eval_trials, 1, 10_000)
+    if args.select_targets not in SELECT_TARGETS:
+        raise ArgError(f"--select-targets {args.select_targets!r} is not one of {', '.join(SELECT_TARGETS)}")
     check_range("--patience", args.patience, 0, 1_000_000)
     check_range("--threads", args.threads, 1, 256)
     check_range("--handover-weight", args.handover_weight, 0.0, 100.0)
@@ -211,6 +220,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         remaining,
         eval_every=args.eval_every,
         eval_trials=args.eval_trials,
+        select_targets=args.select_targets,
         patience=args.patience or None,
         checkpoint=out,
         policy_out=policy_out,

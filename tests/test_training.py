@@ -121,6 +121,36 @@ def test_selection_targets_cover_the_floor_better_than_random_draws() -> None:
         core.sample_cover(0, seed=1)
 
 
+def test_mixed_selection_is_half_detours_and_all_cover_without_shelves() -> None:
+    from edge.training import cover_targets, mixed_targets, needs_detour
+
+    core = DarwinEnv(load_scenario("s2")).core
+    mixed = mixed_targets(core, 11, seed=500)
+    assert len(mixed) == 11
+    cover, detours = mixed[:6], mixed[6:]
+    assert [o["targets"] for o in cover] == [o["targets"] for o in cover_targets(core, 6, seed=500)]
+    assert all(needs_detour(core, o["starts"]["r0"], o["targets"]["r0"]) for o in detours)
+    empty = DarwinEnv(load_scenario("s1")).core  # no shelves: no pair needs a detour
+    assert [o["targets"] for o in mixed_targets(empty, 6, 500)] == [
+        o["targets"] for o in cover_targets(empty, 6, 500)
+    ]
+
+
+def test_training_selects_on_the_named_target_set(empty_s2, monkeypatch: pytest.MonkeyPatch) -> None:
+    cfg = LearnerConfig(net_arch=(16, 16), batch_size=16, learning_starts=50, train_max_steps=40, seed=3)
+    learner = make_learner(empty_s2, cfg)
+    seen = []
+    plain = learner.evaluate
+
+    def evaluate(*a, **kw):
+        seen.append(kw["targets"])
+        return plain(*a, **kw)
+
+    monkeypatch.setattr(learner, "evaluate", evaluate)
+    learner.learn(100, eval_every=50, eval_trials=2, eval_max_steps=20, select_targets="mixed")
+    assert seen == ["mixed", "mixed"]
+
+
 def test_selection_targets_differ_per_robot_within_a_trial() -> None:
     from edge.training import cover_targets
 
@@ -378,6 +408,10 @@ def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) 
         (["--scenario", "s2", "--lr", "-1"], "lr must be in"),
         (["--scenario", "s2", "--noise-kind", "pink"], "unknown noise_kind 'pink'"),
         (["--scenario", "s2", "--resume", "--out", "/nonexistent/x.ckpt"], "does not exist"),
+        (
+            ["--scenario", "s2", "--select-targets", "detours"],
+            "--select-targets 'detours' is not one of cover, mixed",
+        ),
         (["--scenario", "nope"], "nope"),
     ],
 )
