@@ -297,7 +297,8 @@ class Learner:
         """`edge.training.evaluate` of the serving policy (deterministic) on `trials` trials from
         the scenario's starts to targets over the floor (seed `seed`; `darwin eval` uses 1000):
         `targets` "random" draws them as `darwin eval` does (`eval_targets`), "cover" spreads
-        them evenly over it (`cover_targets`, what selection uses). Runs on a separate env (built
+        them evenly over it (`cover_targets`, what selection uses by default), "detour" and
+        "mixed" (`edge.training.TARGET_SETS`) ask for detours around boxes. Runs on a separate env (built
         by the factory) so that training's trial goes on; `max_steps` caps each trial (default:
         the env's). Returns {"summary", "trials"}."""
         from edge.training import evaluate, target_trials
@@ -344,7 +345,9 @@ class Learner:
         the end): evaluate, keep the best actor, save `checkpoint` and write `policy_out` (the best
         actor). With `patience`, stop once the best evaluation is 100% success with 0 collisions
         and `patience` later evaluations did not beat it. `total` is the progress bar's end (the
-        whole run's steps when resuming). Returns this call's evaluation rows."""
+        whole run's steps when resuming). The evaluations score `eval_trials` trials of the target
+        set `select_targets` (edge.training.TARGET_SETS: cover, or mixed with detours). Returns
+        this call's evaluation rows."""
         from stable_baselines3.common.callbacks import BaseCallback
 
         if steps < 0:
