@@ -326,7 +326,9 @@ def test_c_with_the_shipped_policy_the_robot_then_reaches_its_target_without_col
     # the RL fine-tuning's best candidate (1,250 env steps) 2 of 5, and more fine-tuning collapsed
     # to 0 of 5 by 1,500 steps (benchmarks/bench_retrain.py --d-at 1.0 0.0). The policy shipped
     # now arrives 2 of 5; fine-tuned from its file's critic, 2 of 5 at the first candidate and 0
-    # of 5 after it, so the guard keeps it (docs/notes/2026-12-25-retrain-critic.md). The robot then does not reach its target
+    # of 5 after it, so the guard keeps it (docs/notes/2026-12-25-retrain-critic.md); with
+    # planner demonstrations in the buffer, or 6,000 steps at a 10x faster actor, no candidate
+    # arrives from the robot's own pose (docs/notes/2026-12-25-detours.md). The robot then does not reach its target
     # within 900 ticks. What would fix it: a policy trained on randomised shelf layouts, so that
     # it steers by its laser, not by the floor it was trained on. The mechanics of a retrain and
     # swap are checked by the test above and by `darwin demo`
