@@ -153,3 +153,17 @@ def test_shipped_policies_load() -> None:
     for path in sorted(SHIPPED.parent.glob("s*.pt")):
         pol = Policy.load(path)
         assert pol.obs_dim == 82 and pol.n_aps == 2, path
+
+
+def test_each_shipped_policy_has_the_sidecar_of_its_own_bytes() -> None:
+    # the sidecar is what docs/module3.md's table quotes: it must describe this file, not the last
+    import hashlib
+    import json
+
+    paths = sorted(SHIPPED.parent.glob("s*.pt"))
+    assert [p.stem for p in paths] == ["s1", "s2", "s3", "s4"]
+    for path in paths:
+        side = json.loads(path.with_suffix(".json").read_text())
+        assert side["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest(), path
+        assert side["eval"]["trials"] == 20 and side["eval"]["collisions"] == 0, path
+        assert side["eval"]["success_rate"] >= 0.95, path
