@@ -2,14 +2,14 @@
 
 Reaching random targets is a weak test on these floors: a greedy turn-to-target controller (turn
 towards the target, drive when roughly facing it; `greedy_command`) reaches most of them, since
-most straight lines from the start are free. So each floor is judged on two target sets, both from
-the scenario's start:
+most straight lines from the start are free. So each floor is judged on two target sets:
 
-- `spread`: the `darwin eval` targets (edge.training.eval_targets, seed 1000), trial for trial;
-- `detour`: free-floor start and target pairs whose straight line passes through a shelf grown
-  by the planner's clearance (edge.training.needs_detour, `darwin eval --targets detour`): a controller that does not plan around shelves
-  parks at the safety stop. (From the scenario's start no free-floor target needs a detour on
-  S1-S4: the shelves stand in the corners.)
+- `spread`: the `darwin eval` targets from the scenario's start (edge.training.eval_targets, seed
+  1000), trial for trial;
+- `detour`: free-floor start and target pairs whose straight line passes through a shelf grown by
+  the planner's clearance (edge.training.detour_trials, `darwin eval --targets detour`): a
+  controller that does not plan around shelves parks at the safety stop. (From the scenario's
+  start no free-floor target needs a detour on S1-S4: the shelves stand in the corners.)
 
 Three controllers drive each trial through the same twin env (the policy's AP strategy, link rule
 and safety stop; odometry as the edge sees it): the shipped policy (or `--policy`), `greedy`, and
@@ -53,7 +53,7 @@ def _act_fn(kind: str, core: Any, policy: Any, rid: str, planner: Any, roomy: An
 
     if kind == "policy":
         return policy.raw
-    state: dict[str, Any] = {"path": None, "idx": 0, "for": None}
+    state: dict[str, Any] = {"path": None, "idx": 0}  # one act per trial: planned at its first step
 
     def act(obs: np.ndarray) -> np.ndarray:
         from edge.planner import pursuit_command
@@ -63,10 +63,9 @@ def _act_fn(kind: str, core: Any, policy: Any, rid: str, planner: Any, roomy: An
         if kind == "greedy":
             lv, av = greedy_command(p.x_m, p.y_m, p.yaw_rad, r.target, core.lv_max_mps, core.av_max_radps)
         else:
-            if state["for"] != (r.target.x_m, r.target.y_m):  # a new trial: plan from here
+            if state["path"] is None:
                 path = roomy.plan(p, r.target)  # None: no path with the extra room
                 state["path"] = path if path is not None else planner.plan(p, r.target)[0]
-                state["idx"], state["for"] = 0, (r.target.x_m, r.target.y_m)
             lv, av, state["idx"] = pursuit_command(
                 state["path"], state["idx"], p.x_m, p.y_m, p.yaw_rad, core.lv_max_mps, core.av_max_radps
             )
