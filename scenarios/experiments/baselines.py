@@ -143,26 +143,22 @@ def run_scenario(name: str, policy_path: Path, n_trials: int, seed: int) -> dict
 
 
 def summarise(trials: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per controller: success, collisions, timeouts, mean steps, steps against the A* bound on the
-    trials it finished (summed steps over summed bounds, and how many), outage, handovers."""
+    """Per controller: `darwin eval`'s summary (edge.training.summarise: success, collisions,
+    timeouts, mean steps, outage, handovers, ...) and steps against the A* bound on the trials it
+    finished (summed steps over summed bounds, and how many)."""
+    from edge.training import summarise as eval_summary
+
     out: dict[str, Any] = {"trials": len(trials)}
     if not trials:
         return out  # S1 has no shelves: no pair needs a detour
+    n_aps = len(trials[0][CONTROLLERS[0]]["ap_share"])
     for c in CONTROLLERS:
-        rows = [t[c] for t in trials]
         done = [t for t in trials if t[c]["arrived"]]
         bound = sum(t["bound_steps"] for t in done)
-        steps = sum(r["steps"] for r in rows)
         out[c] = {
-            "success_rate": float(np.mean([r["arrived"] for r in rows])) if rows else 0.0,
-            "collisions": int(sum(r["collided"] for r in rows)),
-            "timeouts": int(sum(r["truncated"] for r in rows)),
-            "avg_steps": float(np.mean([r["steps"] for r in rows])) if rows else 0.0,
+            **eval_summary([t[c] for t in trials], n_aps),
             "arrived": len(done),
             "steps_vs_bound": (sum(t[c]["steps"] for t in done) / bound) if bound else None,
-            "outage_ratio": (sum(r["outage_ratio"] * r["steps"] for r in rows) / steps) if steps else 0.0,
-            "handovers_per_trial": float(np.mean([r["handovers"] for r in rows])) if rows else 0.0,
-            "safety_stops_per_trial": float(np.mean([r["safety_stops"] for r in rows])) if rows else 0.0,
         }
     return out
 
