@@ -71,6 +71,14 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="RetrainSettings.planner_demos (A* pure-pursuit demonstrations per anchor in the replay buffer)",
     )
+    p.add_argument(
+        "--jitter-own",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also drive the handed actor from N copies of r0's pose jittered by up to 5 cm per axis and "
+        "0.1 rad, and print how many arrive (a live robot stands a little off the pose the job scored)",
+    )
     args = p.parse_args(argv)
     import torch
 
@@ -110,6 +118,30 @@ def main(argv: list[str] | None = None) -> int:
         bare.critic = None
         files["new"] = Path(tmp.name) / "no_critic.pt"
         bare.save(files["new"])
+    jittered: list[Pose2D] = []
+    if args.jitter_own > 0:
+        import numpy as np
+
+        from edge.env import DarwinEnv, EnvConfig
+        from edge.retrain_job import _act_fn, guard_score
+
+        serving = Policy.load(policy)
+        twin = DarwinEnv(
+            sc,
+            layout,
+            EnvConfig(
+                strategy=serving.strategy,
+                state_assoc=serving.state_assoc,
+                max_steps=settings.rollout_max_steps,
+            ),
+            robot_id="r0",
+        )
+        rng = np.random.default_rng(args.seed)
+        x, y, yaw = args.start
+        jittered = [
+            Pose2D(x + rng.uniform(-0.05, 0.05), y + rng.uniform(-0.05, 0.05), yaw + rng.uniform(-0.1, 0.1))
+            for _ in range(args.jitter_own)
+        ]
     for critic, budget, rep in itertools.product(args.critics, args.budgets, range(args.repeats)):
         rt = Retrainer(sc, files[critic], seed=args.seed + rep, settings=settings)
         rt.warm(block=True)  # the live edge warms its retrainer at start
@@ -144,6 +176,13 @@ def main(argv: list[str] | None = None) -> int:
             f"{g.get('attempts', 1):.0f} attempt(s))"
             f"{'':>12}{os.getloadavg()[0]:.1f}"
         )
+        if jittered and res.actor_state is not None:
+            handed = Policy.load(policy)
+            handed.actor.load_state_dict(res.actor_state)
+            j = guard_score(twin.core, _act_fn(handed.actor), "r0", jittered, Point2D(2.0, 0.0), 100 + rep)
+            print(
+                f"{'':>16}handed actor from {len(jittered)} jittered copies of r0's pose: {j['arrived']:.0f} arrived"
+            )
         for r in res.rows:  # each scored candidate: arrivals from the anchors, distance left
             print(
                 f"{'':>16}attempt {r.get('attempt', 0)}: candidate at {r['env_steps']} env steps ({r['updates']} updates): "
