@@ -58,6 +58,12 @@ class EnvConfig:
     # with the learned strategy only, whose handover rule moves from the serving AP. A policy trained
     # so is evaluated so whatever the strategy (policy meta "state_assoc").
     state_assoc: bool | None = None
+    # A training curriculum: this share of the random targets (reset without targets, respawn) is
+    # drawn from the dead zones, the free cells where no AP's mean SNR reaches outage_db. They
+    # are 3-4 % of S2-S4's floor, so a run of ~150 trials meets a handful; a target there needs
+    # the robot to enter the zone already facing it, as its last command carries it on (Sec.
+    # 4.3.5). 0 = uniform targets (and the env's random draws exactly as without this field).
+    dead_zone_targets: float = 0.0
 
 
 @dataclass

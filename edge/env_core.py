@@ -116,6 +116,10 @@ class DarwinParallelEnv:
         self._robots: dict[str, _Robot] = {}
         self._tick = 0
         self._spawn_cells = self._free_cells()
+        share = self.config.dead_zone_targets
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"dead_zone_targets must be in [0, 1], got {share!r}")
+        self._dead_cells = self.dead_cells() if share > 0.0 else self._spawn_cells[:0]
 
     # -- spaces (PettingZoo style) -------------------------------------------------------------
     def observation_space(self, agent: str) -> gym.spaces.Box:
@@ -167,6 +171,25 @@ class DarwinParallelEnv:
                 return Point2D(float(x), float(y))
         x, y = self._spawn_cells[rng.integers(len(self._spawn_cells))]
         return Point2D(float(x), float(y))
+
+    def dead_cells(self) -> np.ndarray:
+        """The free cells where no AP's mean SNR reaches outage_db (twin.replay's map): the dead zones."""
+        cells = self._spawn_cells
+        best_db = np.array([self.radio.mean_snr_db(x, y).max() for x, y in cells])
+        return cells[best_db < self.outage_db]
+
+    def _random_target(self, rng: np.random.Generator, start: Pose2D) -> Point2D:
+        """A training target: uniform on the free floor, or with probability dead_zone_targets a
+        dead-zone cell at least MIN_START_TARGET_M from the start (EnvConfig). The extra draw
+        happens only with a share > 0, so that the default's random stream is unchanged."""
+        away = [(start.x_m, start.y_m)]
+        dead = self._dead_cells
+        if len(dead) and rng.random() < self.config.dead_zone_targets:
+            far = dead[np.hypot(dead[:, 0] - start.x_m, dead[:, 1] - start.y_m) >= MIN_START_TARGET_M]
+            if len(far):
+                x, y = far[rng.integers(len(far))]
+                return Point2D(float(x), float(y))
+        return self.sample_free_point(rng, away)
 
     def sample_cover(self, n: int, seed: int, away_from: list[tuple[float, float]] = ()) -> list[Point2D]:
         """`n` points of free floor spread evenly over it: farthest-point sampling of the free cells
@@ -235,7 +258,7 @@ class DarwinParallelEnv:
         taken = [(o.pose.x_m, o.pose.y_m) for k, o in self._robots.items() if k != rid]
         p = self._connected_start(rng, taken)
         start = Pose2D(p.x_m, p.y_m, float(rng.uniform(-math.pi, math.pi)))
-        target = self.sample_free_point(rng, [(start.x_m, start.y_m)])
+        target = self._random_target(rng, start)
         r = self._robots[rid] = self._add_robot(rid, start, target, int(rng.integers(2**62)))
         r.last_cmd_tick = self._tick
         self._sense(r, self.world.robot_pose(rid), False)
@@ -289,7 +312,7 @@ class DarwinParallelEnv:
             if rid in targets:
                 target = targets[rid]
             elif rand_target or rid not in spec:
-                target = self.sample_free_point(rng, [(start.x_m, start.y_m)])
+                target = self._random_target(rng, start)
             else:
                 target = spec[rid].target
             for v, what in (

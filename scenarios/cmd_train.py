@@ -106,6 +106,13 @@ def build_parser() -> argparse.ArgumentParser:
         "from the scenario's start) or mixed (half of them start / target pairs that need a detour)",
     )
     p.add_argument(
+        "--dead-zone-targets",
+        type=float,
+        default=0.0,
+        help="share of the training targets drawn inside dead zones, where no AP reaches the outage "
+        "threshold (0..1; default 0: uniform over the free floor)",
+    )
+    p.add_argument(
         "--patience", type=int, default=2, help="stop this many evaluations after a 100 %% best (0: never)"
     )
     p.add_argument("--threads", type=int, default=1, help="torch threads (1)")
@@ -156,6 +163,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.select_targets not in SELECT_TARGETS:
         raise ArgError(f"--select-targets {args.select_targets!r} is not one of {', '.join(SELECT_TARGETS)}")
     check_range("--patience", args.patience, 0, 1_000_000)
+    check_range("--dead-zone-targets", args.dead_zone_targets, 0.0, 1.0)
     check_range("--threads", args.threads, 1, 256)
     check_range("--handover-weight", args.handover_weight, 0.0, 100.0)
     cfg = learner_config(args)  # LearnerConfig validates the rest (ValueError: one line)
@@ -183,6 +191,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         outage_db=args.outage_db,
         initial_ap=args.initial_ap,
         assoc_control=args.assoc_control,
+        dead_zone_targets=args.dead_zone_targets,
     )
 
     def factory() -> DarwinEnv:
@@ -205,6 +214,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "seed": args.seed,
         "versions": versions(),
         "algo": learner.cfg.algo,
+        "dead_zone_targets": args.dead_zone_targets,
     }
     log = Path(str(out) + ".evals.jsonl")
     log.parent.mkdir(parents=True, exist_ok=True)

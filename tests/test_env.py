@@ -290,6 +290,48 @@ def test_a_start_in_outage_is_unreachable_unless_the_robot_starts_on_the_best_ap
     assert info["decided"] and info["lv_mps"] == pytest.approx(0.22)
 
 
+def test_dead_zone_targets_draw_that_share_of_training_targets_where_no_ap_reaches_lambda(s2) -> None:
+    plain = DarwinParallelEnv(s2, robot_ids=["r0"])
+    dead = plain.dead_cells()
+    # S2's dead zones: a few percent of the free floor, each cell below lambda on every AP
+    assert 0 < len(dead) < 0.1 * len(plain._spawn_cells)
+    assert all(plain.radio.mean_snr_db(x, y).max() < plain.outage_db for x, y in dead)
+    dead_set = {(round(x, 6), round(y, 6)) for x, y in dead}
+
+    def targets(env: DarwinParallelEnv, n: int) -> list[tuple[float, float]]:
+        out = []
+        for k in range(n):
+            env.reset(seed=k)
+            t = env.robot("r0").target
+            out.append((round(t.x_m, 6), round(t.y_m, 6)))
+        return out
+
+    def reachable(env: DarwinParallelEnv) -> bool:  # a dead cell MIN_START_TARGET_M from the start
+        p = env.robot("r0").pose
+        return bool((np.hypot(dead[:, 0] - p.x_m, dead[:, 1] - p.y_m) >= 0.8).any())
+
+    env = DarwinParallelEnv(s2, robot_ids=["r0"], config=EnvConfig(dead_zone_targets=1.0))
+    drawn = 0
+    for k in range(12):
+        env.reset(seed=k)
+        t = env.robot("r0").target
+        if reachable(env):  # else (a start beside the only dead zone) a uniform target
+            assert (round(t.x_m, 6), round(t.y_m, 6)) in dead_set, k
+            drawn += 1
+    assert drawn >= 8
+    for _ in range(5):  # a robot whose trial ended starts a new one: the same curriculum
+        env.respawn("r0")
+        t = env.robot("r0").target
+        assert not reachable(env) or (round(t.x_m, 6), round(t.y_m, 6)) in dead_set
+    half = DarwinParallelEnv(s2, robot_ids=["r0"], config=EnvConfig(dead_zone_targets=0.5))
+    assert 8 <= sum(t in dead_set for t in targets(half, 40)) <= 28
+    # share 0 draws exactly what the env drew before the curriculum existed
+    zero = DarwinParallelEnv(s2, robot_ids=["r0"], config=EnvConfig(dead_zone_targets=0.0))
+    assert targets(zero, 10) == targets(plain, 10)
+    with pytest.raises(ValueError, match="dead_zone_targets must be in"):
+        DarwinParallelEnv(s2, robot_ids=["r0"], config=EnvConfig(dead_zone_targets=1.5))
+
+
 def test_random_starts_begin_connected(s2) -> None:
     env = DarwinParallelEnv(s2, robot_ids=["r0"])
     for k in range(20):

@@ -412,6 +412,7 @@ def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) 
             ["--scenario", "s2", "--select-targets", "detours"],
             "--select-targets 'detours' is not one of cover, mixed",
         ),
+        (["--scenario", "s2", "--dead-zone-targets", "1.5"], "--dead-zone-targets 1.5 out of range"),
         (["--scenario", "nope"], "nope"),
     ],
 )
