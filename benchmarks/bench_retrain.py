@@ -72,6 +72,12 @@ def main(argv: list[str] | None = None) -> int:
         help="RetrainSettings.planner_demos (A* pure-pursuit demonstrations per anchor in the replay buffer)",
     )
     p.add_argument(
+        "--own-copies",
+        type=int,
+        default=None,
+        help="RetrainSettings.own_copies (jittered copies of the robot's pose the job scores besides it)",
+    )
+    p.add_argument(
         "--jitter-own",
         type=int,
         default=0,
@@ -103,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         over["attempts"] = args.attempts
     if args.planner_demos is not None:
         over["planner_demos"] = args.planner_demos
+    if args.own_copies is not None:
+        over["own_copies"] = args.own_copies
     settings = RetrainSettings(**over)
     print(
         f"policy {policy}; S2 with D detected at ({args.d_at[0]}, {args.d_at[1]}); r0 at {tuple(args.start)} -> (2, 0); cpus {os.cpu_count()}"
@@ -120,10 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         bare.save(files["new"])
     jittered: list[Pose2D] = []
     if args.jitter_own > 0:
-        import numpy as np
-
         from edge.env import DarwinEnv, EnvConfig
-        from edge.retrain_job import _act_fn, guard_score
+        from edge.retrain_job import _act_fn, guard_score, jittered_poses
 
         serving = Policy.load(policy)
         twin = DarwinEnv(
@@ -136,12 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             ),
             robot_id="r0",
         )
-        rng = np.random.default_rng(args.seed)
-        x, y, yaw = args.start
-        jittered = [
-            Pose2D(x + rng.uniform(-0.05, 0.05), y + rng.uniform(-0.05, 0.05), yaw + rng.uniform(-0.1, 0.1))
-            for _ in range(args.jitter_own)
-        ]
+        jittered = jittered_poses(Pose2D(*args.start), args.jitter_own, args.seed)
     for critic, budget, rep in itertools.product(args.critics, args.budgets, range(args.repeats)):
         rt = Retrainer(sc, files[critic], seed=args.seed + rep, settings=settings)
         rt.warm(block=True)  # the live edge warms its retrainer at start
@@ -187,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"{'':>16}attempt {r.get('attempt', 0)}: candidate at {r['env_steps']} env steps ({r['updates']} updates): "
                 f"{r.get('arrived', 0):.0f}/{r.get('rollouts', 0):.0f} arrived "
-                f"({'own pose too' if r.get('own_arrived') else 'not from its own pose'}), "
+                f"(own pose: {r.get('own_arrived', 0) * r.get('own_rollouts', 0):.0f} of {r.get('own_rollouts', 0):.0f}), "
                 f"{r.get('collided', 0):.0f} collided, {r.get('left_m', 0):.2f} m left"
             )
     tmp.cleanup()

@@ -142,6 +142,9 @@ class RetrainSettings:
     train_max_steps: int = 400  # training trial cap (edge.learner's default)
     predict_steps: int = 60  # the serving actor's rollout from the robot's pose (6 s of sim time)
     predict_every: int = 15  # an anchor every this many of its steps
+    # the robot's own pose is scored from itself and this many jittered copies (a few cm, 0.1 rad:
+    # edge.retrain_job.jittered_poses); try_again and perfect ask that they all arrive
+    own_copies: int = 4
     guard: bool = True  # swap only a candidate that is not worse than the serving actor
     rollout_max_steps: int = 400  # prediction and scoring rollouts (40 s)
     planner_demos: int = 0  # planner warm-start: pure-pursuit demonstrations per anchor, in the buffer
@@ -155,6 +158,8 @@ class RetrainSettings:
     def __post_init__(self) -> None:
         if self.chunk_steps < 1 or self.warmup_steps < 0 or self.train_max_steps < 1 or self.attempts < 1:
             raise ValueError("chunk_steps, train_max_steps and attempts must be >= 1, warmup_steps >= 0")
+        if self.own_copies < 0:
+            raise ValueError(f"own_copies must be >= 0, got {self.own_copies}")
         if not 0.0 <= self.local_share <= 1.0:
             raise ValueError(f"local_share {self.local_share} outside [0, 1]")
 
@@ -376,7 +381,9 @@ class Retrainer:
         values["anchors"] = float(len(anchors))
 
         def score(act: Callable[[np.ndarray], np.ndarray]) -> dict[str, float]:
-            return guard_score(short.core, act, rid, anchors, target, job.tick) if anchors else {}
+            if not anchors:
+                return {}
+            return guard_score(short.core, act, rid, anchors, target, job.tick, own_copies=st.own_copies)
 
         t = time.perf_counter()
         current = score(serving_act)

@@ -137,6 +137,44 @@ def _trip(rid: str, start: Pose2D, target: Point2D) -> dict[str, Any]:
     return {"starts": {rid: start}, "targets": {rid: target}}
 
 
+# The robot's own pose is scored from itself and from copies moved by up to these (per axis, and in
+# yaw): a demo run swapped in a candidate that arrived from the exact trigger pose, while r0, held
+# 0.07 rad off it, stalled; the same actor arrives 0 of 5 from there. Of 16 handed candidates
+# 15 arrived from 8 of 8 such copies, one (5 of 5 from its anchors) from 4 of 8
+# (docs/notes/2026-12-25-retrain-retries.md).
+OWN_JITTER_M = 0.05
+OWN_JITTER_RAD = 0.1
+
+
+def jittered_poses(pose: Pose2D, n: int, seed: int) -> list[Pose2D]:
+    """`n` copies of `pose` moved uniformly by up to OWN_JITTER_M per axis and OWN_JITTER_RAD in yaw."""
+    rng = np.random.default_rng(seed)
+    return [
+        Pose2D(
+            pose.x_m + rng.uniform(-OWN_JITTER_M, OWN_JITTER_M),
+            pose.y_m + rng.uniform(-OWN_JITTER_M, OWN_JITTER_M),
+            pose.yaw_rad + rng.uniform(-OWN_JITTER_RAD, OWN_JITTER_RAD),
+        )
+        for _ in range(n)
+    ]
+
+
+def _rollout(
+    core: Any, act: Callable[[np.ndarray], np.ndarray], rid: str, start: Pose2D, target: Point2D, seed: int
+) -> tuple[bool, bool, float]:
+    """One deterministic twin rollout: arrived, collided, distance left (m; 0 on arrival)."""
+    from edge.training import run_trial
+
+    watch = _StallWatch(rid, target)
+    stats = run_trial(
+        core, act, seed=seed, options=_trip(rid, start, target), stop_event=watch.stop, on_step=watch
+    )
+    s = stats[rid]
+    p = watch.last.get("pose", {"x_m": start.x_m, "y_m": start.y_m})
+    left_m = 0.0 if s.arrived else math.hypot(p["x_m"] - target.x_m, p["y_m"] - target.y_m)
+    return bool(s.arrived), bool(s.collided), left_m
+
+
 def guard_score(
     core: Any,
     act: Callable[[np.ndarray], np.ndarray],
@@ -144,33 +182,31 @@ def guard_score(
     starts: list[Pose2D],
     target: Point2D,
     seed: int,
+    own_copies: int = 0,
 ) -> dict[str, float]:
     """`act` from each start to `target` in the twin: arrivals, collisions, mean distance left (m),
-    and whether it arrives from the first start (`own_arrived`: the robot's own pose, anchor 0)."""
-    from edge.training import run_trial
-
+    and `own_arrived`, the share of rollouts arriving from the robot's own pose (the first start)
+    and from `own_copies` jittered copies of it (jittered_poses). Arrivals, collisions and the
+    distance left count the starts only, so that they compare with the serving actor's as before."""
     arrived = collided = 0
-    own_arrived = 0.0
+    own = 0
     left_m = 0.0
     for k, s in enumerate(starts):
-        watch = _StallWatch(rid, target)
-        stats = run_trial(
-            core, act, seed=seed + k, options=_trip(rid, s, target), stop_event=watch.stop, on_step=watch
-        )
-        last = watch.last
-        arrived += int(stats[rid].arrived)
-        if k == 0:
-            own_arrived = float(stats[rid].arrived)
-        collided += int(stats[rid].collided)
-        p = last.get("pose", {"x_m": s.x_m, "y_m": s.y_m})
-        left_m += 0.0 if stats[rid].arrived else math.hypot(p["x_m"] - target.x_m, p["y_m"] - target.y_m)
+        a, c, left = _rollout(core, act, rid, s, target, seed + k)
+        arrived, collided, left_m = arrived + a, collided + c, left_m + left
+        own += int(a and k == 0)
+    if starts and own_copies > 0:
+        copies = jittered_poses(starts[0], own_copies, seed)
+        for j, s in enumerate(copies):
+            own += int(_rollout(core, act, rid, s, target, seed + len(starts) + j)[0])
     n = max(len(starts), 1)
     return {
         "arrived": float(arrived),
         "collided": float(collided),
         "left_m": left_m / n,
         "rollouts": float(n),
-        "own_arrived": own_arrived,
+        "own_arrived": own / (1 + own_copies) if starts else 0.0,
+        "own_rollouts": float(1 + own_copies) if starts else 0.0,
     }
 
 
@@ -204,8 +240,9 @@ def _score_key(s: dict[str, float]) -> tuple[float, float, float, float]:
 
 
 def perfect(s: dict[str, float]) -> bool:
-    """A candidate that arrives from every anchor without a collision (the job can stop)."""
-    return bool(s) and s["arrived"] == s["rollouts"] and s["collided"] == 0
+    """A candidate that arrives from every anchor and every copy of the robot's own pose, without
+    a collision (the job can stop)."""
+    return bool(s) and s["arrived"] == s["rollouts"] and s["collided"] == 0 and s["own_arrived"] == 1.0
 
 
 # A retry's learner seed: the job's seed plus this times the attempt, far from the next jobs' seeds
@@ -215,19 +252,20 @@ RETRY_SEED_STRIDE = 1_000_003
 
 def try_again(best: dict[str, float], current: dict[str, float]) -> bool:
     """Another attempt (RetrainSettings.attempts): the best candidate so far is not perfect and
-    does not arrive from the robot's own pose (anchor 0), or arrives from no more anchors than the
+    does not arrive from the robot's own pose (anchor 0) and each of its jittered copies, or arrives from no more anchors than the
     serving actor, or from fewer than half of them (a candidate that still fails from most anchors
     is no fix). Measured from the failed demo run's trigger pose (benchmarks/bench_retrain.py
     --start 0.11 0.29 -0.07, 2,000 env steps): 5 of 8 seeds gave a candidate arriving 5 of 5, the
     other 3 gave 0-1 of 5 at every checkpoint, a trajectory that more steps did not mend; a fresh
     fine-tune from the serving policy did. The own pose: a demo run swapped in a 3-of-5 candidate
-    and r0, held where the trigger found it, then stalled until the stall watch retrained
+    and r0, held where the trigger found it, then stalled until the stall watch retrained; another
+    swapped one arriving from the exact pose, and r0 stalled 0.07 rad off it (OWN_JITTER_RAD)
     (docs/notes/2026-12-25-retrain-retries.md)."""
     if not best or not current:
         return False  # no anchors: nothing to judge a retry by
     if perfect(best):
         return False
-    if not best["own_arrived"]:
+    if best["own_arrived"] < 1.0:
         return True
     return best["arrived"] <= current["arrived"] or best["arrived"] < 0.5 * best["rollouts"]
 

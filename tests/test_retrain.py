@@ -429,6 +429,44 @@ def test_a_job_tries_again_only_while_no_candidate_beats_the_serving_actor():
     assert not try_again({}, {})  # no anchors: nothing to judge a retry by
     # better than serving from most anchors, but not from where the robot stands: no fix for it
     assert try_again(sc(4.0, own=0.0), sc(0.0, own=0.0)) and not try_again(sc(4.0), sc(0.0, own=0.0))
+    # from the exact pose but not from each jittered copy of it (own_arrived is their share)
+    assert try_again(sc(4.0, own=0.8), sc(0.0)) and try_again(sc(5.0, own=0.8), sc(5.0))
+
+
+def test_a_candidate_is_perfect_only_from_every_anchor_and_every_copy_of_the_robots_pose():
+    from edge.retrain_job import perfect
+
+    full = {"arrived": 5.0, "collided": 0.0, "left_m": 0.0, "rollouts": 5.0, "own_arrived": 1.0}
+    assert perfect(full) and not perfect({})
+    assert not perfect({**full, "own_arrived": 0.8})  # a copy 0.1 rad off the robot's pose fails
+    assert not perfect({**full, "arrived": 4.0}) and not perfect({**full, "collided": 1.0})
+
+
+def test_the_robots_own_pose_is_scored_from_jittered_copies_of_it(monkeypatch):
+    import edge.retrain_job as rj
+
+    origin, other = Pose2D(0.5, 0.2, 0.3), Pose2D(1.0, 1.0, 0.0)
+    copies = rj.jittered_poses(origin, 4, seed=7)
+    assert copies == rj.jittered_poses(origin, 4, seed=7) and copies != rj.jittered_poses(origin, 4, seed=8)
+    for c in copies:
+        assert abs(c.x_m - origin.x_m) <= rj.OWN_JITTER_M and abs(c.y_m - origin.y_m) <= rj.OWN_JITTER_M
+        assert 0 < abs(c.yaw_rad - origin.yaw_rad) <= rj.OWN_JITTER_RAD
+    driven = []
+
+    def rollout(core, act, rid, start, target, seed):  # arrives from the given poses, except copy 2
+        driven.append(start)
+        ok = start != copies[2]
+        return ok, False, 0.0 if ok else 0.5
+
+    monkeypatch.setattr(rj, "_rollout", rollout)
+    s = rj.guard_score(None, None, "r0", [origin, other], Point2D(2.0, 0.0), seed=7, own_copies=4)
+    assert driven == [origin, other, *copies]  # the anchors, then the copies of anchor 0
+    # arrivals count the anchors only; own_arrived is the share of the own pose and its copies
+    assert s["arrived"] == 2.0 and s["rollouts"] == 2.0 and s["left_m"] == 0.0
+    assert s["own_arrived"] == 4 / 5 and s["own_rollouts"] == 5.0
+    driven.clear()
+    assert rj.guard_score(None, None, "r0", [origin], Point2D(2.0, 0.0), seed=7)["own_arrived"] == 1.0
+    assert driven == [origin]  # no copies asked: the exact pose alone
 
 
 def test_candidates_rank_the_robots_own_pose_first_then_arrivals_collisions_distance():
@@ -489,7 +527,7 @@ def scripted_scores(monkeypatch, arrived: list[float]):
 
     calls = []
 
-    def score(core, act, rid, starts, target, seed):
+    def score(core, act, rid, starts, target, seed, own_copies=0):
         out = act(np.zeros((1, core.obs_dim), dtype=np.float32))[0].copy()
         a = arrived[min(len(calls), len(arrived) - 1)]
         calls.append(out)
