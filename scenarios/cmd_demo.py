@@ -287,7 +287,14 @@ class DemoStory:
                 + (f" in {v['attempts']:.0f} attempts" if v.get("attempts", 1) > 1 else "")
                 + f", {e.get('updates', 0):.0f} updates, "
                 f"{e.get('wall_s', 0.0):.1f} s wall); guard: new {v.get('new_arrived', 0):.0f} vs serving "
-                f"{v.get('current_arrived', 0):.0f} arrivals of {v.get('new_rollouts', 0):.0f} twin rollouts; "
+                f"{v.get('current_arrived', 0):.0f} arrivals of {v.get('new_rollouts', 0):.0f} twin rollouts"
+                + (
+                    f" (new from r0's pose and {v['new_own_rollouts'] - 1:.0f} jittered copies: "
+                    f"{v.get('new_own_arrived', 0) * v['new_own_rollouts']:.0f} arrive)"
+                    if v.get("new_own_rollouts")
+                    else ""
+                )
+                + "; "
                 f"{'new policy' if won else 'serving policy kept'} v{v.get('version', 0):.0f} at tick {self.swap_tick}, "
                 f"{self.swap_tick - self.trigger_tick} tick(s) after detection"
             )
