@@ -197,6 +197,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     def factory() -> DarwinEnv:
         return DarwinEnv(scenario, config=env_cfg)
 
+    if args.dead_zone_targets > 0 and not len(factory().core.dead_cells()):
+        raise ArgError(
+            f"--dead-zone-targets {args.dead_zone_targets}: {scenario.name} has no dead zone "
+            f"(every free cell reaches lambda on some AP), so the curriculum would draw nothing"
+        )
+
     name = Path(args.scenario).stem.lower()
     out = Path(args.out or f"runs/{name}-{args.algo}-seed{args.seed}.ckpt")
     policy_out = Path(args.policy_out or out.with_suffix(".pt"))

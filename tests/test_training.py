@@ -413,6 +413,7 @@ def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) 
             "--select-targets 'detours' is not one of cover, mixed",
         ),
         (["--scenario", "s2", "--dead-zone-targets", "1.5"], "--dead-zone-targets 1.5 out of range"),
+        (["--scenario", "s1", "--dead-zone-targets", "0.2"], "S1 has no dead zone"),
         (["--scenario", "nope"], "nope"),
     ],
 )
