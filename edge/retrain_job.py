@@ -186,7 +186,7 @@ def guard_score(
 ) -> dict[str, float]:
     """`act` from each start to `target` in the twin: arrivals, collisions, mean distance left (m),
     and `own_arrived`, the share of rollouts arriving from the robot's own pose (the first start)
-    and from `own_copies` jittered copies of it (jittered_poses). Arrivals, collisions and the
+    and from `own_copies` jittered copies of it (jittered_poses; those clear of the boxes, _free). Arrivals, collisions and the
     distance left count the starts only, so that they compare with the serving actor's as before."""
     arrived = collided = 0
     own = 0
@@ -195,18 +195,19 @@ def guard_score(
         a, c, left = _rollout(core, act, rid, s, target, seed + k)
         arrived, collided, left_m = arrived + a, collided + c, left_m + left
         own += int(a and k == 0)
-    if starts and own_copies > 0:
-        copies = jittered_poses(starts[0], own_copies, seed)
-        for j, s in enumerate(copies):
-            own += int(_rollout(core, act, rid, s, target, seed + len(starts) + j)[0])
+    # a copy moved within the clearance of a box (a robot standing close to a shelf) is left out:
+    # it would test the box, not the candidate
+    copies = [c for c in jittered_poses(starts[0], own_copies, seed) if _free(core, c)] if starts else []
+    for j, s in enumerate(copies):
+        own += int(_rollout(core, act, rid, s, target, seed + len(starts) + j)[0])
     n = max(len(starts), 1)
     return {
         "arrived": float(arrived),
         "collided": float(collided),
         "left_m": left_m / n,
         "rollouts": float(n),
-        "own_arrived": own / (1 + own_copies) if starts else 0.0,
-        "own_rollouts": float(1 + own_copies) if starts else 0.0,
+        "own_arrived": own / (1 + len(copies)) if starts else 0.0,
+        "own_rollouts": float(1 + len(copies)) if starts else 0.0,
     }
 
 
@@ -252,9 +253,9 @@ RETRY_SEED_STRIDE = 1_000_003
 
 def try_again(best: dict[str, float], current: dict[str, float]) -> bool:
     """Another attempt (RetrainSettings.attempts): the best candidate so far is not perfect and
-    does not arrive from the robot's own pose (anchor 0) and each of its jittered copies, or arrives from no more anchors than the
-    serving actor, or from fewer than half of them (a candidate that still fails from most anchors
-    is no fix). Measured from the failed demo run's trigger pose (benchmarks/bench_retrain.py
+    does not arrive from the robot's own pose (anchor 0) and each of its jittered copies, or
+    arrives from no more anchors than the serving actor, or from fewer than half of them (a
+    candidate that still fails from most anchors is no fix). Measured from the failed demo run's trigger pose (benchmarks/bench_retrain.py
     --start 0.11 0.29 -0.07, 2,000 env steps): 5 of 8 seeds gave a candidate arriving 5 of 5, the
     other 3 gave 0-1 of 5 at every checkpoint, a trajectory that more steps did not mend; a fresh
     fine-tune from the serving policy did. The own pose: a demo run swapped in a 3-of-5 candidate

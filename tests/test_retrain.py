@@ -442,9 +442,10 @@ def test_a_candidate_is_perfect_only_from_every_anchor_and_every_copy_of_the_rob
     assert not perfect({**full, "arrived": 4.0}) and not perfect({**full, "collided": 1.0})
 
 
-def test_the_robots_own_pose_is_scored_from_jittered_copies_of_it(monkeypatch):
+def test_the_robots_own_pose_is_scored_from_jittered_copies_of_it(s2, monkeypatch):
     import edge.retrain_job as rj
 
+    core = DarwinEnv(s2).core
     origin, other = Pose2D(0.5, 0.2, 0.3), Pose2D(1.0, 1.0, 0.0)
     copies = rj.jittered_poses(origin, 4, seed=7)
     assert copies == rj.jittered_poses(origin, 4, seed=7) and copies != rj.jittered_poses(origin, 4, seed=8)
@@ -459,14 +460,22 @@ def test_the_robots_own_pose_is_scored_from_jittered_copies_of_it(monkeypatch):
         return ok, False, 0.0 if ok else 0.5
 
     monkeypatch.setattr(rj, "_rollout", rollout)
-    s = rj.guard_score(None, None, "r0", [origin, other], Point2D(2.0, 0.0), seed=7, own_copies=4)
+    s = rj.guard_score(core, None, "r0", [origin, other], Point2D(2.0, 0.0), seed=7, own_copies=4)
     assert driven == [origin, other, *copies]  # the anchors, then the copies of anchor 0
     # arrivals count the anchors only; own_arrived is the share of the own pose and its copies
     assert s["arrived"] == 2.0 and s["rollouts"] == 2.0 and s["left_m"] == 0.0
     assert s["own_arrived"] == 4 / 5 and s["own_rollouts"] == 5.0
     driven.clear()
-    assert rj.guard_score(None, None, "r0", [origin], Point2D(2.0, 0.0), seed=7)["own_arrived"] == 1.0
+    assert rj.guard_score(core, None, "r0", [origin], Point2D(2.0, 0.0), seed=7)["own_arrived"] == 1.0
     assert driven == [origin]  # no copies asked: the exact pose alone
+    # a robot 16 cm from a shelf: copies moved within the 15 cm clearance are left out, not driven
+    box = core.layout[0]
+    near = Pose2D(box.x_max_m + 0.16, 0.5 * (box.y_min_m + box.y_max_m), 0.0)
+    assert rj._free(core, near)
+    driven.clear()
+    s = rj.guard_score(core, None, "r0", [near], Point2D(2.0, 0.0), seed=3, own_copies=20)
+    assert all(rj._free(core, p) for p in driven) and 1 < len(driven) < 21
+    assert s["own_rollouts"] == len(driven) and s["own_arrived"] == 1.0
 
 
 def test_candidates_rank_the_robots_own_pose_first_then_arrivals_collisions_distance():
