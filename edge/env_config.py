@@ -64,6 +64,13 @@ class EnvConfig:
     # the robot to enter the zone already facing it, as its last command carries it on (Sec.
     # 4.3.5). 0 = uniform targets (and the env's random draws exactly as without this field).
     dead_zone_targets: float = 0.0
+    # A training curriculum for policies that steer around a shelf wherever it stands (a live
+    # shelf move: the twin's layout changes under the serving policy): each training trial with a
+    # random start (respawn, reset without starts) moves every box of the env's layout by up to
+    # this per axis, uniformly, kept on the map; trials with given starts (evaluation, the guard's
+    # rollouts) keep the layout. 0 = a fixed layout (and the env's draws exactly as without it).
+    # One robot only: moving a box under other robots would drop it on them.
+    layout_jitter_m: float = 0.0
 
 
 @dataclass

@@ -6,6 +6,7 @@ semantics").
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -120,6 +121,12 @@ class DarwinParallelEnv:
         if not 0.0 <= share <= 1.0:
             raise ValueError(f"dead_zone_targets must be in [0, 1], got {share!r}")
         self._dead_cells = self.dead_cells() if share > 0.0 else self._spawn_cells[:0]
+        jitter = self.config.layout_jitter_m
+        if not 0.0 <= jitter <= 100.0:
+            raise ValueError(f"layout_jitter_m must be in [0, 100] m, got {jitter!r}")
+        if jitter > 0.0 and len(self.possible_agents) != 1:
+            raise ValueError(f"layout_jitter_m needs one robot, got {len(self.possible_agents)}")
+        self._base_layout = self.layout  # what layout_jitter_m moves the boxes from
 
     # -- spaces (PettingZoo style) -------------------------------------------------------------
     def observation_space(self, agent: str) -> gym.spaces.Box:
@@ -171,6 +178,28 @@ class DarwinParallelEnv:
                 return Point2D(float(x), float(y))
         x, y = self._spawn_cells[rng.integers(len(self._spawn_cells))]
         return Point2D(float(x), float(y))
+
+    def _jitter_layout(self, rng: np.random.Generator) -> None:
+        """EnvConfig.layout_jitter_m: every box of the base layout moved by up to the jitter per
+        axis, kept on the map."""
+        j, m = self.config.layout_jitter_m, self.scenario.map
+        boxes = []
+        for b in self._base_layout:
+            cx = min(max(b.cx_m + rng.uniform(-j, j), m.x_min_m + b.w_m / 2), m.x_max_m - b.w_m / 2)
+            cy = min(max(b.cy_m + rng.uniform(-j, j), m.y_min_m + b.h_m / 2), m.y_max_m - b.h_m / 2)
+            boxes.append(replace(b, cx_m=float(cx), cy_m=float(cy)))
+        self._set_layout(tuple(boxes))
+
+    def _set_layout(self, layout: tuple[Box, ...]) -> None:
+        """Another layout for the next trial (called with no robot on the floor, or before reset
+        removes them): the world's boxes, the RF map's obstacles and the free cells follow."""
+        self.layout = layout
+        self.scenario = self.scenario.with_obstacles(layout)
+        self.world.set_obstacles(layout)
+        self.radio.set_obstacles(layout)
+        self._spawn_cells = self._free_cells()
+        if self.config.dead_zone_targets > 0.0:
+            self._dead_cells = self.dead_cells()
 
     def dead_cells(self) -> np.ndarray:
         """The free cells where no AP's mean SNR reaches outage_db (twin.replay's map): the dead zones."""
@@ -255,6 +284,8 @@ class DarwinParallelEnv:
             raise ValueError(f"respawn: unknown robot {rid!r}")
         rng = self.np_random
         self.world.remove_robot(rid)
+        if self.config.layout_jitter_m > 0.0:
+            self._jitter_layout(rng)
         taken = [(o.pose.x_m, o.pose.y_m) for k, o in self._robots.items() if k != rid]
         p = self._connected_start(rng, taken)
         start = Pose2D(p.x_m, p.y_m, float(rng.uniform(-math.pi, math.pi)))
@@ -295,6 +326,11 @@ class DarwinParallelEnv:
                 raise ValueError(f"reset option {name!r} names unknown robot(s) {sorted(bad)}")
         rand_start = bool(opts.get("random_starts", self.config.random_starts))
         rand_target = bool(opts.get("random_targets", self.config.random_targets))
+        if self.config.layout_jitter_m > 0.0:
+            if rand_start and not starts:
+                self._jitter_layout(rng)
+            elif self.layout != self._base_layout:  # given starts: the env's own layout again
+                self._set_layout(self._base_layout)
         spec = {r.id: r for r in self.scenario.robots}
         taken: list[tuple[float, float]] = []
         for rid in list(self.world.robot_ids()):

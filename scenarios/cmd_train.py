@@ -113,6 +113,14 @@ def build_parser() -> argparse.ArgumentParser:
         "threshold (0..1; default 0: uniform over the free floor)",
     )
     p.add_argument(
+        "--layout-jitter",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="move every shelf by up to M metres per axis in each training trial (evaluation keeps the "
+        "floor's layout; default 0: a fixed layout)",
+    )
+    p.add_argument(
         "--patience", type=int, default=2, help="stop this many evaluations after a 100 %% best (0: never)"
     )
     p.add_argument("--threads", type=int, default=1, help="torch threads (1)")
@@ -164,6 +172,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise ArgError(f"--select-targets {args.select_targets!r} is not one of {', '.join(SELECT_TARGETS)}")
     check_range("--patience", args.patience, 0, 1_000_000)
     check_range("--dead-zone-targets", args.dead_zone_targets, 0.0, 1.0)
+    check_range("--layout-jitter", args.layout_jitter, 0.0, 100.0)
     check_range("--threads", args.threads, 1, 256)
     check_range("--handover-weight", args.handover_weight, 0.0, 100.0)
     cfg = learner_config(args)  # LearnerConfig validates the rest (ValueError: one line)
@@ -192,6 +201,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         initial_ap=args.initial_ap,
         assoc_control=args.assoc_control,
         dead_zone_targets=args.dead_zone_targets,
+        layout_jitter_m=args.layout_jitter,
     )
 
     def factory() -> DarwinEnv:
@@ -221,6 +231,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "versions": versions(),
         "algo": learner.cfg.algo,
         "dead_zone_targets": args.dead_zone_targets,
+        "layout_jitter_m": args.layout_jitter,
     }
     log = Path(str(out) + ".evals.jsonl")
     log.parent.mkdir(parents=True, exist_ok=True)

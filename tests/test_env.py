@@ -332,6 +332,41 @@ def test_dead_zone_targets_draw_that_share_of_training_targets_where_no_ap_reach
         DarwinParallelEnv(s2, robot_ids=["r0"], config=EnvConfig(dead_zone_targets=1.5))
 
 
+def test_layout_jitter_moves_the_shelves_per_training_trial_and_evaluation_keeps_the_floors(s2) -> None:
+    base = tuple(s2.obstacles)
+    env = DarwinParallelEnv(s2, robot_ids=["r0"], config=EnvConfig(layout_jitter_m=1.2))
+    m = s2.map
+    seen = set()
+    for k in range(6):
+        if k % 2:
+            env.respawn("r0")
+        else:
+            env.reset(seed=k)
+        lay = env.layout
+        assert [b.id for b in lay] == [b.id for b in base] and lay != base
+        for b, b0 in zip(lay, base, strict=True):
+            assert abs(b.cx_m - b0.cx_m) <= 1.2 + 1e-9 and abs(b.cy_m - b0.cy_m) <= 1.2 + 1e-9
+            assert m.x_min_m <= b.x_min_m and b.x_max_m <= m.x_max_m
+            assert m.y_min_m <= b.y_min_m and b.y_max_m <= m.y_max_m
+        # the world and the RF map drive on the moved shelves; the robot starts clear of them
+        assert sorted(env.world._boxes) == sorted(b.id for b in lay) and env.radio._boxes == lay
+        p = env.robot("r0").pose
+        for b in lay:
+            dx = max(b.x_min_m - p.x_m, 0.0, p.x_m - b.x_max_m)
+            dy = max(b.y_min_m - p.y_m, 0.0, p.y_m - b.y_max_m)
+            assert math.hypot(dx, dy) >= 0.4 - 1e-9
+        seen.add(lay)
+    assert len(seen) == 6
+    # a trial with given starts (evaluation, the guard's rollouts) is on the floor's own layout
+    spec = s2.robots[0]
+    env.reset(seed=9, options={"starts": {"r0": spec.start}, "targets": {"r0": spec.target}})
+    assert env.layout == base and env.radio._boxes == base
+    with pytest.raises(ValueError, match="layout_jitter_m needs one robot"):
+        DarwinParallelEnv(load_scenario("warehouse"), config=EnvConfig(layout_jitter_m=0.5))
+    with pytest.raises(ValueError, match="layout_jitter_m must be in"):
+        DarwinParallelEnv(s2, config=EnvConfig(layout_jitter_m=-0.1))
+
+
 def test_random_starts_begin_connected(s2) -> None:
     env = DarwinParallelEnv(s2, robot_ids=["r0"])
     for k in range(20):

@@ -414,6 +414,7 @@ def test_ctrl_c_leaves_the_last_checkpoint_and_resume_continues(tmp_path: Path) 
         ),
         (["--scenario", "s2", "--dead-zone-targets", "1.5"], "--dead-zone-targets 1.5 out of range"),
         (["--scenario", "s1", "--dead-zone-targets", "0.2"], "S1 has no dead zone"),
+        (["--scenario", "s2", "--layout-jitter", "-1"], "--layout-jitter -1.0 out of range"),
         (["--scenario", "nope"], "nope"),
     ],
 )
