@@ -37,6 +37,14 @@ def build_parser() -> argparse.ArgumentParser:
         "drawn, their straight line passing a shelf: a planner's test; none on a floor without shelves)",
     )
     p.add_argument("--fixed-target", action="store_true", help="use the scenario's own target every trial")
+    p.add_argument(
+        "--move-shelf",
+        nargs=3,
+        action="append",
+        default=[],
+        metavar=("ID", "X", "Y"),
+        help="evaluate with shelf ID moved to (X, Y) m, as `darwin obstacle move` does live (repeatable)",
+    )
     p.add_argument("--json", default=None, help="write the result here")
     p.add_argument(
         "--sidecar",
@@ -75,6 +83,28 @@ def sidecar(args: argparse.Namespace, res: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def moved_layout(scenario: Any, moves: list[list[str]]) -> tuple[Any, ...] | None:
+    """The scenario's boxes with each `[id, x, y]` of `moves` moved to (x, y); None: no move."""
+    if not moves:
+        return None
+    from dataclasses import replace
+
+    boxes = {b.id: b for b in scenario.obstacles}
+    for sid, x, y in moves:
+        if sid not in boxes:
+            raise ArgError(
+                f"--move-shelf: no shelf {sid!r} in {scenario.name} (known: {', '.join(boxes) or 'none'})"
+            )
+        try:
+            cx, cy = float(x), float(y)
+        except ValueError:
+            raise ArgError(f"--move-shelf {sid} {x} {y}: X and Y must be numbers in metres") from None
+        if not scenario.map.contains(cx, cy, 0.0):
+            raise ArgError(f"--move-shelf {sid}: ({cx}, {cy}) is off the {scenario.name} map")
+        boxes[sid] = replace(boxes[sid], cx_m=cx, cy_m=cy)
+    return tuple(boxes.values())
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     check_range("--trials", args.trials, 1, 100_000)
     check_range("--seed", args.seed, 0, 2**63 - 1)
@@ -90,6 +120,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from twin.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    layout = moved_layout(scenario, args.move_shelf)
     from edge.policy import Policy
     from edge.training import evaluate, make_env, set_torch_threads, target_trials
 
@@ -98,6 +129,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     m = policy.meta
     env = make_env(
         scenario,
+        layout,
         strategy=args.strategy or policy.strategy,
         omega=args.omega if args.omega is not None else m.get("omega"),
         kappa=args.kappa if args.kappa is not None else m.get("kappa"),
@@ -135,6 +167,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "initial_ap": args.initial_ap,
         "assoc_control": args.assoc_control,
         "max_steps": env.core.max_steps,
+        "moved_shelves": {sid: [float(x), float(y)] for sid, x, y in args.move_shelf},
     }
     return res
 

@@ -329,8 +329,10 @@ def test_c_with_the_shipped_policy_the_robot_then_reaches_its_target_without_col
     # of 5 after it, so the guard keeps it (docs/notes/2026-12-25-retrain-critic.md); with
     # planner demonstrations in the buffer, or 6,000 steps at a 10x faster actor, no candidate
     # arrives from the robot's own pose (docs/notes/2026-12-25-detours.md). The robot then does not reach its target
-    # within 900 ticks. What would fix it: a policy trained on randomised shelf layouts, so that
-    # it steers by its laser, not by the floor it was trained on. The mechanics of a retrain and
+    # within 900 ticks. A policy trained on moving shelves steers by its laser instead: with seed 1
+    # of `darwin train --scenario s2 --layout-jitter 1.2` as s2.pt this test passed (the serving
+    # actor drove round D; docs/notes/2026-12-25-layout-jitter.md), but that seed is 1.17 x the
+    # oracle on spread targets and 1 of 4, so it is not the shipped file. The mechanics of a retrain and
     # swap are checked by the test above and by `darwin demo`
     # (tests/test_e2e.py::test_darwin_demo_records_and_says_how_to_open_it).
     # The trigger's retraining is modelled as taking 30 ticks (--retrain-hold-ticks): the robot

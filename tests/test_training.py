@@ -431,6 +431,55 @@ def test_cuda_without_a_gpu_is_one_line_exit_2(capsys: pytest.CaptureFixture[str
     assert "torch sees no GPU" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize(
+    ("move", "cause"),
+    [
+        (["Z", "1.0", "0.0"], "no shelf 'Z' in S2 (known: A, D)"),
+        (["D", "9.0", "0.0"], "(9.0, 0.0) is off the S2 map"),
+        (["D", "one", "0.0"], "X and Y must be numbers"),
+    ],
+)
+def test_eval_refuses_a_shelf_move_it_cannot_make(move, cause, capsys: pytest.CaptureFixture[str]) -> None:
+    policy = ROOT / "scenarios" / "policies" / "s2.pt"
+    assert cmd_eval.main(["--scenario", "s2", "--policy", str(policy), "--move-shelf", *move]) == 2
+    err = capsys.readouterr().err
+    assert cause in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_eval_with_a_moved_shelf_drives_on_that_layout(tmp_path: Path) -> None:
+    from edge.training import needs_detour
+
+    policy = ROOT / "scenarios" / "policies" / "s2.pt"
+    out = tmp_path / "moved.json"
+    argv = [
+        "--scenario",
+        "s2",
+        "--policy",
+        str(policy),
+        "--trials",
+        "1",
+        "--fixed-target",
+        "--json",
+        str(out),
+    ]
+    assert cmd_eval.main([*argv, "--move-shelf", "D", "1.0", "0.0"]) == 0
+    res = json.loads(out.read_text())
+    assert res["config"]["moved_shelves"] == {"D": [1.0, 0.0]}
+    # the layout it drove on: D across the scenario's straight run from its start to its target
+    sc = load_scenario("s2")
+    layout = cmd_eval.moved_layout(sc, [["D", "1.0", "0.0"]])
+    env = DarwinEnv(sc, layout)
+    spec = sc.robots[0]
+    assert needs_detour(env.core, spec.start, spec.target) and not needs_detour(
+        DarwinEnv(sc).core, spec.start, spec.target
+    )
+    # and the run drove on it: the straight run the floor's own layout allows is gone
+    assert cmd_eval.main(argv) == 0
+    plain = json.loads(out.read_text())
+    assert plain["config"]["moved_shelves"] == {}
+    assert res["trials"][0]["steps"] > plain["trials"][0]["steps"] + 20, (res["trials"], plain["trials"])
+
+
 def test_eval_refuses_a_missing_policy(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cmd_eval.main(["--scenario", "s2", "--policy", str(tmp_path / "none.pt")]) == 2
     assert "no such checkpoint" in capsys.readouterr().err
