@@ -84,25 +84,25 @@ def sidecar(args: argparse.Namespace, res: dict[str, Any]) -> dict[str, Any]:
 
 
 def moved_layout(scenario: Any, moves: list[list[str]]) -> tuple[Any, ...] | None:
-    """The scenario's boxes with each `[id, x, y]` of `moves` moved to (x, y); None: no move."""
+    """The scenario's boxes after each `[id, x, y]` of `moves`, by the live world keeper's rules
+    (twin.layout.apply_op: on the map, off the walls, the other boxes and the robots' starts);
+    None: no move."""
     if not moves:
         return None
-    from dataclasses import replace
+    from twin.layout import LayoutError, apply_op, initial_layout
 
-    boxes = {b.id: b for b in scenario.obstacles}
+    layout = initial_layout(scenario)
+    starts = {r.id: (r.start.x_m, r.start.y_m) for r in scenario.robots}
     for sid, x, y in moves:
-        if sid not in boxes:
-            raise ArgError(
-                f"--move-shelf: no shelf {sid!r} in {scenario.name} (known: {', '.join(boxes) or 'none'})"
-            )
         try:
             cx, cy = float(x), float(y)
         except ValueError:
             raise ArgError(f"--move-shelf {sid} {x} {y}: X and Y must be numbers in metres") from None
-        if not scenario.map.contains(cx, cy, 0.0):
-            raise ArgError(f"--move-shelf {sid}: ({cx}, {cy}) is off the {scenario.name} map")
-        boxes[sid] = replace(boxes[sid], cx_m=cx, cy_m=cy)
-    return tuple(boxes.values())
+        try:
+            layout = apply_op(layout, "move", scenario, starts, obstacle_id=sid, cx_m=cx, cy_m=cy)
+        except LayoutError as exc:
+            raise ArgError(f"--move-shelf {sid} {x} {y}: {exc}") from None
+    return layout.obstacles
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

@@ -434,8 +434,9 @@ def test_cuda_without_a_gpu_is_one_line_exit_2(capsys: pytest.CaptureFixture[str
 @pytest.mark.parametrize(
     ("move", "cause"),
     [
-        (["Z", "1.0", "0.0"], "no shelf 'Z' in S2 (known: A, D)"),
-        (["D", "9.0", "0.0"], "(9.0, 0.0) is off the S2 map"),
+        (["Z", "1.0", "0.0"], "unknown obstacle 'Z'; known: A, D"),
+        (["D", "9.0", "0.0"], "reaches outside the map"),
+        (["D", "0.1", "0.0"], "r0"),  # dropped on the robot's start
         (["D", "one", "0.0"], "X and Y must be numbers"),
     ],
 )
