@@ -204,8 +204,8 @@ class DarwinParallelEnv:
     def dead_cells(self) -> np.ndarray:
         """The free cells where no AP's mean SNR reaches outage_db (twin.replay's map): the dead zones."""
         cells = self._spawn_cells
-        best_db = np.array([self.radio.mean_snr_db(x, y).max() for x, y in cells])
-        return cells[best_db < self.outage_db]
+        ix, iy = self.radio.nearest_indices(cells)  # mean_snr_db's lookup, for every cell at once
+        return cells[self.radio.mean_map_db[:, ix, iy].max(axis=0) < self.outage_db]
 
     def _random_target(self, rng: np.random.Generator, start: Pose2D) -> Point2D:
         """A training target: uniform on the free floor, or with probability dead_zone_targets a
