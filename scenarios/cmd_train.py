@@ -207,11 +207,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     def factory() -> DarwinEnv:
         return DarwinEnv(scenario, config=env_cfg)
 
-    if args.dead_zone_targets > 0 and not len(factory().core.dead_cells()):
-        raise ArgError(
-            f"--dead-zone-targets {args.dead_zone_targets}: {scenario.name} has no dead zone "
-            f"(every free cell reaches lambda on some AP), so the curriculum would draw nothing"
-        )
+    dead_zone: dict[str, int] = {}  # the curriculum's pool, printed with the result (S2-S4: 3-4 %)
+    if args.dead_zone_targets > 0:
+        core = factory().core
+        dead_zone = {"dead_cells": len(core.dead_cells()), "free_cells": len(core._spawn_cells)}
+        if not dead_zone["dead_cells"]:
+            raise ArgError(
+                f"--dead-zone-targets {args.dead_zone_targets}: {scenario.name} has no dead zone "
+                f"(every free cell reaches lambda on some AP), so the curriculum would draw nothing"
+            )
 
     name = Path(args.scenario).stem.lower()
     out = Path(args.out or f"runs/{name}-{args.algo}-seed{args.seed}.ckpt")
@@ -270,6 +274,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "checkpoint": str(out),
         "policy": str(policy_out),
         "evals": str(log),
+        **dead_zone,
     }
 
 

@@ -431,6 +431,18 @@ def test_cuda_without_a_gpu_is_one_line_exit_2(capsys: pytest.CaptureFixture[str
     assert "torch sees no GPU" in err and len(err.strip().splitlines()) == 1
 
 
+def test_train_with_dead_zone_targets_reports_the_pool_it_draws_from(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "dz.ckpt"
+    argv = ["--scenario", "s2", "--steps", "200", "--eval-every", "200", "--eval-trials", "1"]
+    assert cmd_train.main([*argv, "--dead-zone-targets", "0.5", "--out", str(out), "--quiet"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    # S2's dead zones: a few percent of its free floor (the figure docs/notes quote)
+    assert 0 < res["dead_cells"] < 0.1 * res["free_cells"], res
+    assert Policy.load(out.with_suffix(".pt")).meta["dead_zone_targets"] == 0.5
+
+
 @pytest.mark.parametrize(
     ("move", "cause"),
     [
